@@ -1,0 +1,112 @@
+"""Typed publish/subscribe over LCM with the counters every service reports in its heartbeat.
+
+Every packet is decoded with the type the channel registry names for it. A packet that fails to decode
+(random bytes, truncated, another type) counts as a decode error; a decoded message with a NaN or
+infinite number, or one the handler rejects with InputError, counts as dropped. Either is logged at
+most once a second per channel and never reaches the handler's caller: the service never crashes on
+input.
+"""
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass
+from typing import Callable
+
+import lcm
+
+from services.runtime.channels import channel as channel_spec
+from services.runtime.errors import InputError
+from services.runtime.ratelog import RateLimitedLog
+from services.runtime.validate import first_non_finite
+
+DEFAULT_URL = "udpm://239.255.76.67:7667?ttl=0&recv_buf_size=8388608"
+"""Used when neither --lcm-url nor LCM_DEFAULT_URL is given: ttl=0 keeps traffic on this host, and an
+8 MiB receive buffer holds a burst of 320x240 images."""
+
+log = logging.getLogger("aquatrack.bus")
+
+
+def resolve_url(url: str | None) -> str:
+    """--lcm-url wins, then LCM_DEFAULT_URL, then DEFAULT_URL. A udpm URL without recv_buf_size gets one
+    large enough for images."""
+    url = url or os.environ.get("LCM_DEFAULT_URL") or DEFAULT_URL
+    if url.startswith("udpm://") and "recv_buf_size" not in url:
+        url += ("&" if "?" in url else "?") + "recv_buf_size=8388608"
+    return url
+
+
+@dataclass
+class Counters:
+    received: int = 0
+    """Messages decoded and handled."""
+    published: int = 0
+    """Messages published."""
+    decode_errors: int = 0
+    """Packets that failed to decode."""
+    dropped: int = 0
+    """Decoded but rejected: non-finite numbers or InputError from the handler."""
+
+
+class Bus:
+    """One LCM instance with typed, validated subscriptions. Pass ``memq://`` in tests."""
+
+    def __init__(self, url: str | None = None):
+        self.url = resolve_url(url)
+        self.lcm = lcm.LCM(self.url)
+        self.counters = Counters()
+        self._ratelog = RateLimitedLog(log)
+        self._subscriptions = []
+
+    def subscribe(self, name: str, handler: Callable[[object], None], validate: bool = True):
+        """Calls ``handler(msg)`` with each valid message on channel ``name``."""
+        msg_type = channel_spec(name).msg_type
+        counters = self.counters
+
+        def on_packet(chan: str, data: bytes) -> None:
+            try:
+                msg = msg_type.decode(data)
+            except Exception as exc:  # lcm-gen raises ValueError or struct.error on bad bytes
+                counters.decode_errors += 1
+                self._ratelog.warning(f"decode:{chan}", "%s: dropped undecodable packet (%d bytes): %s",
+                                      chan, len(data), exc)
+                return
+            if validate:
+                bad = first_non_finite(msg)
+                if bad is not None:
+                    counters.dropped += 1
+                    self._ratelog.warning(f"finite:{chan}", "%s: dropped message with non-finite %s", chan, bad)
+                    return
+            try:
+                handler(msg)
+            except InputError as exc:
+                counters.dropped += 1
+                self._ratelog.warning(f"input:{chan}", "%s: dropped message: %s", chan, exc)
+                return
+            counters.received += 1
+
+        sub = self.lcm.subscribe(name, on_packet)
+        self._subscriptions.append(sub)
+        return sub
+
+    def subscribe_raw(self, pattern: str, handler: Callable[[str, bytes], None]):
+        """Raw packets on every channel matching the regex ``pattern`` (for tools like hz)."""
+        sub = self.lcm.subscribe(pattern, handler)
+        self._subscriptions.append(sub)
+        return sub
+
+    def publish(self, name: str, msg) -> None:
+        expected = channel_spec(name).msg_type
+        if not isinstance(msg, expected):
+            raise TypeError(f"{name} carries {expected.__name__}, not {type(msg).__name__}")
+        self.lcm.publish(name, msg.encode())
+        self.counters.published += 1
+
+    def handle(self, timeout_s: float) -> bool:
+        """Handles at most one packet, waiting up to ``timeout_s``; True when one was handled."""
+        return self.lcm.handle_timeout(max(0, int(timeout_s * 1000))) > 0
+
+    def close(self) -> None:
+        for sub in self._subscriptions:
+            self.lcm.unsubscribe(sub)
+        self._subscriptions.clear()

@@ -1,0 +1,68 @@
+"""Frozen-dataclass configs with a docstring per field, CLI overrides and a resolved-config log line.
+
+Declare a field with ``param(default, "what it is [unit]")``; ``add_config_args`` turns every field into
+``--field-name`` and ``config_from_args`` builds the frozen config back (CleanRL's ``Args``).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import typing
+from typing import Any
+
+
+def param(default: Any, doc: str, **kwargs) -> Any:
+    """A dataclass field with its documentation (shown by --help)."""
+    if isinstance(default, (list, dict, set)):
+        raise TypeError("use a tuple for sequence defaults: configs are frozen")
+    return dataclasses.field(default=default, metadata={"doc": doc}, **kwargs)
+
+
+def _parse_bool(text: str) -> bool:
+    low = text.lower()
+    if low in ("1", "true", "yes", "on"):
+        return True
+    if low in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true/false, got {text!r}")
+
+
+def add_config_args(parser: argparse.ArgumentParser, cls: type) -> None:
+    hints = typing.get_type_hints(cls)
+    group = parser.add_argument_group(f"{cls.__name__} (config)")
+    for f in dataclasses.fields(cls):
+        kind = hints[f.name]
+        doc = f.metadata.get("doc", "")
+        flag = "--" + f.name.replace("_", "-")
+        origin = typing.get_origin(kind)
+        if kind is bool:
+            group.add_argument(flag, type=_parse_bool, default=f.default, metavar="BOOL",
+                               help=f"{doc} (default: {f.default})")
+        elif origin is tuple:
+            item = typing.get_args(kind)[0]
+            group.add_argument(flag, type=item, nargs="+", default=f.default,
+                               help=f"{doc} (default: {' '.join(map(str, f.default))})")
+        else:
+            group.add_argument(flag, type=kind, default=f.default, help=f"{doc} (default: {f.default})")
+
+
+def config_from_args(cls: type, ns: argparse.Namespace):
+    values = {}
+    for f in dataclasses.fields(cls):
+        value = getattr(ns, f.name)
+        values[f.name] = tuple(value) if isinstance(value, list) else value
+    return cls(**values)
+
+
+def config_to_json(config) -> str:
+    return json.dumps(dataclasses.asdict(config), sort_keys=True)
+
+
+def replace(config, **overrides):
+    """Like dataclasses.replace, with a clear error naming the valid fields for a wrong name."""
+    names = {f.name for f in dataclasses.fields(config)}
+    unknown = sorted(set(overrides) - names)
+    if unknown:
+        raise KeyError(f"unknown {type(config).__name__} field(s) {unknown}; valid: {sorted(names)}")
+    return dataclasses.replace(config, **overrides)

@@ -1,0 +1,35 @@
+"""The one declarative list of processes: what the launcher starts, what each service reads and
+writes. The supervisor (deploy/), the health checks and the tests read it (openpilot's process_config)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from services.runtime import channels as ch
+
+
+@dataclass(frozen=True)
+class Process:
+    name: str
+    """Service name; runs as ``python -m <module>``."""
+    module: str
+    """Python module to run."""
+    inputs: tuple[str, ...]
+    """Channels it subscribes to."""
+    outputs: tuple[str, ...]
+    """Channels it publishes (besides HEARTBEAT)."""
+    sim: bool = True
+    """Started by deploy/start-sim.sh."""
+    robot: bool = True
+    """Started by deploy/start-robot.sh."""
+
+
+PROCESSES: tuple[Process, ...] = (
+    Process("pid", "services.pid", inputs=(ch.TRACKS,), outputs=(ch.PID_RATE, ch.PID_SPEED)),
+)
+
+
+def process(name: str) -> Process:
+    for p in PROCESSES:
+        if p.name == name:
+            return p
+    raise KeyError(f"unknown process {name!r}; known: {', '.join(p.name for p in PROCESSES)}")

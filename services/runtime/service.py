@@ -1,0 +1,127 @@
+"""The loop every service runs: handle bus messages with a timeout, fire timers, beat the heartbeat,
+and exit cleanly within a second of SIGINT or SIGTERM.
+
+A service's ``__main__`` builds its parser with ``service_parser``, creates its Bus from ``--lcm-url``,
+wires its core's inputs and outputs to channels, and calls ``ServiceRunner.run``.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import time
+from typing import Callable
+
+import aquatrack
+from services.runtime import channels
+from services.runtime.bus import Bus
+from services.runtime.config import add_config_args, config_from_args, config_to_json
+
+POLL_S = 0.05
+"""Longest wait in the bus before timers and the stop flag are looked at again [s]; bounds exit time."""
+
+
+def service_parser(name: str, description: str, config_cls: type | None = None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=f"python -m services.{name}", description=description)
+    parser.add_argument("--lcm-url", default=None,
+                        help="LCM provider URL (default: $LCM_DEFAULT_URL, else udpm with ttl=0); memq:// in tests")
+    parser.add_argument("--log-level", default="INFO", help="logging level (default: INFO)")
+    parser.add_argument("--duration-s", type=float, default=None,
+                        help="stop by itself after this many seconds (default: run until SIGINT/SIGTERM)")
+    if config_cls is not None:
+        add_config_args(parser, config_cls)
+    return parser
+
+
+def setup_logging(level: str) -> None:
+    logging.basicConfig(level=getattr(logging, level.upper(), logging.INFO),
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+
+
+def parse_config(parser: argparse.ArgumentParser, config_cls: type, argv=None):
+    """Parses argv, sets up logging and logs the resolved config; returns (namespace, config)."""
+    ns = parser.parse_args(argv)
+    setup_logging(ns.log_level)
+    config = config_from_args(config_cls, ns)
+    logging.getLogger(f"aquatrack.{parser.prog.split('.')[-1]}").info("config %s", config_to_json(config))
+    return ns, config
+
+
+class ServiceRunner:
+    """Runs one service on a Bus until stopped; publishes heartbeat_t on HEARTBEAT once a second."""
+
+    def __init__(self, name: str, bus: Bus, heartbeat_period_s: float = 1.0):
+        self.name = name
+        self.bus = bus
+        self.heartbeat_period_s = heartbeat_period_s
+        self._timers: list[list] = []  # [period_s, next_due_monotonic, callback]
+        self._stop = False
+        self._started = time.monotonic()
+        self.restarts = int(os.environ.get("AQUATRACK_RESTARTS", "0"))
+        self.add_timer(heartbeat_period_s, self.beat)
+        self.log = logging.getLogger(f"aquatrack.{name}")
+
+    def add_timer(self, period_s: float, callback: Callable[[], None]) -> None:
+        self._timers.append([period_s, time.monotonic() + period_s, callback])
+
+    def stop(self, *_args) -> None:
+        self._stop = True
+
+    def heartbeat_msg(self) -> aquatrack.heartbeat_t:
+        c = self.bus.counters
+        msg = aquatrack.heartbeat_t()
+        msg.utime = time.time_ns() // 1000
+        msg.service = self.name
+        msg.pid = os.getpid()
+        msg.received = c.received
+        msg.published = c.published + 1  # this beat included
+        msg.decode_errors = c.decode_errors
+        msg.dropped = c.dropped
+        msg.restarts = self.restarts
+        msg.uptime_s = time.monotonic() - self._started
+        return msg
+
+    def beat(self) -> None:
+        self.bus.publish(channels.HEARTBEAT, self.heartbeat_msg())
+
+    def _fire_due_timers(self) -> float:
+        now = time.monotonic()
+        next_due = now + POLL_S
+        for timer in self._timers:
+            period, due, callback = timer
+            if now >= due:
+                callback()
+                # skip missed periods rather than firing a burst after a stall
+                timer[1] = due + period * max(1, int((now - due) // period) + 1)
+            next_due = min(next_due, timer[1])
+        return max(0.0, next_due - time.monotonic())
+
+    def run(self, duration_s: float | None = None) -> int:
+        """Loops until SIGINT/SIGTERM, ``stop()`` or ``duration_s``; returns the exit code (0)."""
+        previous = {sig: signal.signal(sig, self.stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+        deadline = None if duration_s is None else time.monotonic() + duration_s
+        self.log.info("%s running on %s (pid %d)", self.name, self.bus.url, os.getpid())
+        try:
+            self.beat()
+            while not self._stop:
+                wait_s = min(self._fire_due_timers(), POLL_S)
+                try:
+                    while self.bus.handle(wait_s) and not self._stop:
+                        wait_s = 0.0  # drain what is queued before looking at timers again
+                        if self._timers_due():
+                            break
+                except OSError:  # select() interrupted by a signal
+                    pass
+                if deadline is not None and time.monotonic() >= deadline:
+                    break
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+            self.beat()
+            self.log.info("%s stopped: %s", self.name, self.bus.counters)
+        return 0
+
+    def _timers_due(self) -> bool:
+        now = time.monotonic()
+        return any(now >= timer[1] for timer in self._timers)

@@ -1,0 +1,72 @@
+"""Shared test helpers: start a service process, wait for its heartbeat."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+
+from services.runtime import channels as ch
+from services.runtime.bus import Bus
+from tests.conftest import ROOT
+
+
+def start_service(module: str, url: str, *args: str, env: dict | None = None) -> subprocess.Popen:
+    full_env = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
+    return subprocess.Popen([sys.executable, "-m", module, "--lcm-url", url, "--log-level", "WARNING", *args],
+                            cwd=ROOT, env=full_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def wait_for(bus: Bus, channel: str, predicate, timeout_s: float):
+    """Handles the bus until a message on ``channel`` satisfies ``predicate``; returns it or None."""
+    found = []
+
+    def on_msg(msg):
+        if not found and predicate(msg):
+            found.append(msg)
+
+    sub = bus.subscribe(channel, on_msg)
+    deadline = time.monotonic() + timeout_s
+    try:
+        while not found and time.monotonic() < deadline:
+            bus.handle(0.05)
+    finally:
+        bus.lcm.unsubscribe(sub)
+    return found[0] if found else None
+
+
+def wait_heartbeat(bus: Bus, service: str, timeout_s: float = 15.0, predicate=lambda hb: True):
+    return wait_for(bus, ch.HEARTBEAT, lambda hb: hb.service == service and predicate(hb), timeout_s)
+
+
+def tracks_msg(seq: int, xc: float = 0.2, yc: float = -0.1, area: float = 0.03, lost: bool = False):
+    """A track list with one target at (xc, yc) of the given area, 25 Hz timestamps."""
+    import aquatrack
+
+    msg = aquatrack.track_list_t()
+    msg.utime = 1_000_000 + seq * 40_000
+    msg.frame_seq = seq
+    msg.image_width, msg.image_height = 320, 240
+    msg.target_lost = lost
+    msg.target_id = -1 if lost else 1
+    msg.target_state = [0.0] * 5 if lost else [xc, yc, area, 1.0, 0.9]
+    msg.target_box = [0.0] * 4
+    if not lost:
+        t = aquatrack.track_t()
+        t.id, t.state, t.rate, t.age, t.hits, t.hit_streak = 1, list(msg.target_state), [0.0] * 5, seq, seq, seq
+        msg.tracks, msg.num_tracks = [t], 1
+    return msg
+
+
+def valid_message(channel: str, seq: int):
+    """A valid message of ``channel``'s type for input-feeding tests."""
+    spec = ch.channel(channel)
+    if channel == ch.TRACKS:
+        return tracks_msg(seq)
+    msg = spec.msg_type()
+    msg.utime = 1_000_000 + seq * 40_000
+    if "frame_seq" in msg.__slots__:
+        msg.frame_seq = seq
+    if "valid" in msg.__slots__:
+        msg.valid = True
+    return msg

@@ -1,0 +1,107 @@
+"""Every service process: --help, garbage flood on every input at ~1 kHz, clean SIGTERM exit."""
+import math
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+import aquatrack
+from services.runtime import channels as ch
+from services.runtime.bus import Bus
+from services.runtime.processes import PROCESSES
+from tests.conftest import ROOT
+from tests.helpers import start_service, valid_message, wait_heartbeat
+
+NAMES = [p.name for p in PROCESSES]
+
+
+@pytest.mark.parametrize("proc", PROCESSES, ids=NAMES)
+def test_help(proc):
+    out = subprocess.run([sys.executable, "-m", proc.module, "--help"], cwd=ROOT, capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0 and "--lcm-url" in out.stdout
+
+
+def garbage_packets(channel: str, seq: int, rng: random.Random):
+    """Four bad packets for ``channel``: random bytes, truncated, wrong type, non-finite."""
+    good = valid_message(channel, seq).encode()
+    other = aquatrack.heartbeat_t() if channel != ch.HEARTBEAT else aquatrack.depth_t()
+    nan_msg = valid_message(channel, seq)
+    nan_msg.utime = seq
+    floats = [n for n, t in zip(nan_msg.__slots__, nan_msg.__typenames__) if t in ("float", "double")]
+    return [
+        bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 64))),
+        good[: rng.randint(1, len(good) - 1)],
+        other.encode(),
+    ], floats
+
+
+@pytest.mark.parametrize("proc", [p for p in PROCESSES if p.inputs], ids=[p.name for p in PROCESSES if p.inputs])
+def test_garbage_flood_is_counted_and_valid_messages_still_handled(proc, udpm_url):
+    service = start_service(proc.module, udpm_url)
+    bus = Bus(udpm_url)
+    try:
+        assert wait_heartbeat(bus, proc.name, 30) is not None, "service never beat"
+        outputs = {name: 0 for name in proc.outputs}
+        for name in proc.outputs:
+            bus.subscribe(name, lambda m, name=name: outputs.__setitem__(name, outputs[name] + 1))
+        rng = random.Random(1)
+        sent_garbage = sent_nan = sent_valid = 0
+        seq = 0
+        period_s = 1e-3
+        t0 = time.monotonic()
+        next_t = t0
+        while time.monotonic() - t0 < 2.0:
+            for channel in proc.inputs:
+                seq += 1
+                bad, floats = garbage_packets(channel, seq, rng)
+                kind = seq % 5
+                if kind < 3:
+                    bus.lcm.publish(channel, bad[kind])
+                    sent_garbage += 1
+                elif kind == 3 and floats:
+                    msg = valid_message(channel, seq)
+                    value = getattr(msg, floats[0])
+                    setattr(msg, floats[0], [math.nan] * len(value) if isinstance(value, list) else math.nan)
+                    bus.lcm.publish(channel, msg.encode())
+                    sent_nan += 1
+                else:
+                    bus.publish(channel, valid_message(channel, seq))
+                    sent_valid += 1
+            next_t += period_s
+            while bus.handle(max(0.0, next_t - time.monotonic())):
+                pass
+        assert sent_garbage + sent_nan + sent_valid >= 1500  # ~1 kHz for 2 s
+        beat = wait_heartbeat(bus, proc.name, 5, lambda hb: hb.decode_errors >= sent_garbage)
+        assert beat is not None, "heartbeat never counted the decode errors"
+        assert beat.decode_errors == sent_garbage
+        assert beat.dropped == sent_nan
+        assert beat.received >= sent_valid
+        assert service.poll() is None, "service died under garbage"
+        for name in proc.outputs:
+            assert outputs[name] >= 0.95 * sent_valid, (name, outputs[name], sent_valid)
+    finally:
+        service.send_signal(signal.SIGTERM)
+        service.wait(timeout=5)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+@pytest.mark.parametrize("proc", PROCESSES, ids=NAMES)
+def test_signal_exits_within_one_second(proc, sig, udpm_url):
+    service = start_service(proc.module, udpm_url)
+    bus = Bus(udpm_url)
+    try:
+        assert wait_heartbeat(bus, proc.name, 30) is not None
+        t0 = time.monotonic()
+        service.send_signal(sig)
+        code = service.wait(timeout=5)
+        elapsed = time.monotonic() - t0
+    finally:
+        if service.poll() is None:
+            service.kill()
+    assert code == 0, service.stdout.read()
+    assert elapsed < 1.0, elapsed
