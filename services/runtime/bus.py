@@ -57,6 +57,7 @@ class Bus:
         self.counters = Counters()
         self._ratelog = RateLimitedLog(log)
         self._subscriptions = []
+        self._publish_types: dict[str, type] = {}
 
     def subscribe(self, name: str, handler: Callable[[object], None], validate: bool = True):
         """Calls ``handler(msg)`` with each valid message on channel ``name``."""
@@ -96,8 +97,10 @@ class Bus:
         return sub
 
     def publish(self, name: str, msg) -> None:
-        expected = channel_spec(name).msg_type
-        if not isinstance(msg, expected):
+        expected = self._publish_types.get(name)
+        if expected is None:
+            expected = self._publish_types[name] = channel_spec(name).msg_type
+        if type(msg) is not expected:
             raise TypeError(f"{name} carries {expected.__name__}, not {type(msg).__name__}")
         self.lcm.publish(name, msg.encode())
         self.counters.published += 1

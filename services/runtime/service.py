@@ -57,6 +57,7 @@ class ServiceRunner:
         self.heartbeat_period_s = heartbeat_period_s
         self._timers: list[list] = []  # [period_s, next_due_monotonic, callback]
         self._stop = False
+        self._next_due = 0.0
         self._started = time.monotonic()
         self.restarts = int(os.environ.get("AQUATRACK_RESTARTS", "0"))
         self.add_timer(heartbeat_period_s, self.beat)
@@ -85,43 +86,38 @@ class ServiceRunner:
     def beat(self) -> None:
         self.bus.publish(channels.HEARTBEAT, self.heartbeat_msg())
 
-    def _fire_due_timers(self) -> float:
+    def _fire_due_timers(self) -> None:
         now = time.monotonic()
-        next_due = now + POLL_S
         for timer in self._timers:
             period, due, callback = timer
             if now >= due:
                 callback()
                 # skip missed periods rather than firing a burst after a stall
                 timer[1] = due + period * max(1, int((now - due) // period) + 1)
-            next_due = min(next_due, timer[1])
-        return max(0.0, next_due - time.monotonic())
+        self._next_due = min(timer[1] for timer in self._timers)
 
     def run(self, duration_s: float | None = None) -> int:
         """Loops until SIGINT/SIGTERM, ``stop()`` or ``duration_s``; returns the exit code (0)."""
         previous = {sig: signal.signal(sig, self.stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-        deadline = None if duration_s is None else time.monotonic() + duration_s
+        deadline = float("inf") if duration_s is None else time.monotonic() + duration_s
         self.log.info("%s running on %s (pid %d)", self.name, self.bus.url, os.getpid())
+        handle = self.bus.handle
         try:
             self.beat()
+            self._fire_due_timers()
             while not self._stop:
-                wait_s = min(self._fire_due_timers(), POLL_S)
+                now = time.monotonic()
+                if now >= self._next_due:
+                    self._fire_due_timers()
+                if now >= deadline:
+                    break
                 try:
-                    while self.bus.handle(wait_s) and not self._stop:
-                        wait_s = 0.0  # drain what is queued before looking at timers again
-                        if self._timers_due():
-                            break
+                    handle(min(POLL_S, max(0.0, self._next_due - now)))
                 except OSError:  # select() interrupted by a signal
                     pass
-                if deadline is not None and time.monotonic() >= deadline:
-                    break
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
             self.beat()
             self.log.info("%s stopped: %s", self.name, self.bus.counters)
         return 0
-
-    def _timers_due(self) -> bool:
-        now = time.monotonic()
-        return any(now >= timer[1] for timer in self._timers)
