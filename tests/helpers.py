@@ -69,4 +69,6 @@ def valid_message(channel: str, seq: int):
         msg.frame_seq = seq
     if "valid" in msg.__slots__:
         msg.valid = True
+    if channel == ch.ROBOT_CMD:
+        msg.frame_seq = -1  # not frame-driven: a lockstep simulator applies it without stepping
     return msg

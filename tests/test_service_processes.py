@@ -82,8 +82,10 @@ def test_garbage_flood_is_counted_and_valid_messages_still_handled(proc, udpm_ur
         assert beat.dropped == sent_nan
         assert beat.received >= sent_valid
         assert service.poll() is None, "service died under garbage"
-        for name in proc.outputs:
-            assert outputs[name] >= 0.95 * sent_valid, (name, outputs[name], sent_valid)
+        if proc.trigger is not None:
+            valid_triggers = sent_valid // len(proc.inputs)
+            for name in proc.outputs:
+                assert outputs[name] >= 0.95 * valid_triggers, (name, outputs[name], valid_triggers)
     finally:
         service.send_signal(signal.SIGTERM)
         service.wait(timeout=5)

@@ -10,11 +10,11 @@ import struct
 class sim_tick_t(object):
     """ Simulator clock tick, one per control step (frame). """
 
-    __slots__ = ["utime", "frame_seq", "clock", "real_time_factor"]
+    __slots__ = ["utime", "frame_seq", "clock", "real_time_factor", "lockstep_timeouts", "rejected_commands"]
 
-    __typenames__ = ["int64_t", "int64_t", "int8_t", "double"]
+    __typenames__ = ["int64_t", "int64_t", "int8_t", "double", "int64_t", "int64_t"]
 
-    __dimensions__ = [None, None, None, None]
+    __dimensions__ = [None, None, None, None, None, None]
 
     CLOCK_REALTIME = 0
     CLOCK_LOCKSTEP = 1
@@ -44,6 +44,18 @@ class sim_tick_t(object):
         LCM Type: double
         """
 
+        self.lockstep_timeouts = 0
+        """
+        lockstep frames whose command did not come before the timeout [count]
+        LCM Type: int64_t
+        """
+
+        self.rejected_commands = 0
+        """
+        robot commands rejected (NaN or inf) so far [count]
+        LCM Type: int64_t
+        """
+
 
     def encode(self):
         buf = BytesIO()
@@ -52,7 +64,7 @@ class sim_tick_t(object):
         return buf.getvalue()
 
     def _encode_one(self, buf):
-        buf.write(struct.pack(">qqbd", self.utime, self.frame_seq, self.clock, self.real_time_factor))
+        buf.write(struct.pack(">qqbdqq", self.utime, self.frame_seq, self.clock, self.real_time_factor, self.lockstep_timeouts, self.rejected_commands))
 
     @staticmethod
     def decode(data: bytes):
@@ -67,13 +79,13 @@ class sim_tick_t(object):
     @staticmethod
     def _decode_one(buf):
         self = sim_tick_t()
-        self.utime, self.frame_seq, self.clock, self.real_time_factor = struct.unpack(">qqbd", buf.read(25))
+        self.utime, self.frame_seq, self.clock, self.real_time_factor, self.lockstep_timeouts, self.rejected_commands = struct.unpack(">qqbdqq", buf.read(41))
         return self
 
     @staticmethod
     def _get_hash_recursive(parents):
         if sim_tick_t in parents: return 0
-        tmphash = (0xb7acc4129196d506) & 0xffffffffffffffff
+        tmphash = (0xd3fcdfad80c99888) & 0xffffffffffffffff
         tmphash  = (((tmphash<<1)&0xffffffffffffffff) + (tmphash>>63)) & 0xffffffffffffffff
         return tmphash
     _packed_fingerprint = None

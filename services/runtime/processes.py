@@ -17,6 +17,8 @@ class Process:
     """Channels it subscribes to."""
     outputs: tuple[str, ...]
     """Channels it publishes (besides HEARTBEAT)."""
+    trigger: str | None = None
+    """Input channel each message of which makes one message on every output (None: own clock)."""
     sim: bool = True
     """Started by deploy/start-sim.sh."""
     robot: bool = True
@@ -24,7 +26,9 @@ class Process:
 
 
 PROCESSES: tuple[Process, ...] = (
-    Process("pid", "services.pid", inputs=(ch.TRACKS,), outputs=(ch.PID_RATE, ch.PID_SPEED)),
+    Process("sim", "services.sim", inputs=(ch.ROBOT_CMD, ch.SIM_CONTROL),
+            outputs=(ch.ORACLE_DETECTIONS, ch.ROBOT_STATE, ch.DEPTH, ch.SIM_TICK), robot=False),
+    Process("pid", "services.pid", inputs=(ch.TRACKS,), outputs=(ch.PID_RATE, ch.PID_SPEED), trigger=ch.TRACKS),
 )
 
 

@@ -58,6 +58,7 @@ class ServiceRunner:
         self._timers: list[list] = []  # [period_s, next_due_monotonic, callback]
         self._stop = False
         self._next_due = 0.0
+        self._poll: Callable[[], float] | None = None
         self._started = time.monotonic()
         self.restarts = int(os.environ.get("AQUATRACK_RESTARTS", "0"))
         self.add_timer(heartbeat_period_s, self.beat)
@@ -65,6 +66,10 @@ class ServiceRunner:
 
     def add_timer(self, period_s: float, callback: Callable[[], None]) -> None:
         self._timers.append([period_s, time.monotonic() + period_s, callback])
+
+    def set_poll(self, poll: Callable[[], float]) -> None:
+        """``poll()`` runs after every bus wait and returns how long it may sleep before the next call [s]."""
+        self._poll = poll
 
     def stop(self, *_args) -> None:
         self._stop = True
@@ -111,8 +116,13 @@ class ServiceRunner:
                     self._fire_due_timers()
                 if now >= deadline:
                     break
+                wait_s = min(POLL_S, max(0.0, self._next_due - now))
+                if self._poll is not None:
+                    wait_s = min(wait_s, max(0.0, self._poll()))
+                    if self._stop:
+                        break
                 try:
-                    handle(min(POLL_S, max(0.0, self._next_due - now)))
+                    handle(wait_s)
                 except OSError:  # select() interrupted by a signal
                     pass
         finally:

@@ -1,0 +1,1 @@
+"""Bus shell of the simulator (the core is sim.core.SimCore)."""

@@ -1,0 +1,157 @@
+"""The target: a human-sized diver moved kinematically by named, seeded scenarios.
+
+The random scenario follows the paper's study 1: the diver moves in all three directions at
+short-term constant speeds (piecewise-constant velocity segments of random duration), kept inside a
+bounded volume and depth band. Scripted scenarios: straight, circle, stop_and_go, sudden_turn, static.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.runtime.config import param
+
+# Diver geometry, boxes in the diver frame (x toward the head, y left, z up; swimming prone):
+# (name, centre xyz [m], half extents xyz [m], rgba). About 1.9 m long with fins, 0.6 m across the arms.
+SUIT_RGBA = (0.95, 0.62, 0.08, 1.0)
+DIVER_BOXES = (
+    ("torso", (0.0, 0.0, 0.0), (0.32, 0.20, 0.13), SUIT_RGBA),
+    ("head", (0.45, 0.0, 0.02), (0.11, 0.10, 0.11), (0.15, 0.15, 0.15, 1.0)),
+    ("tank", (0.02, 0.0, 0.21), (0.28, 0.09, 0.09), (0.75, 0.75, 0.78, 1.0)),
+    ("left_arm", (0.52, 0.25, -0.02), (0.26, 0.05, 0.05), SUIT_RGBA),
+    ("right_arm", (0.52, -0.25, -0.02), (0.26, 0.05, 0.05), SUIT_RGBA),
+    ("left_leg", (-0.70, 0.10, 0.0), (0.38, 0.07, 0.07), SUIT_RGBA),
+    ("right_leg", (-0.70, -0.10, 0.0), (0.38, 0.07, 0.07), SUIT_RGBA),
+    ("left_fin", (-1.20, 0.11, 0.0), (0.14, 0.09, 0.015), (0.05, 0.05, 0.05, 1.0)),
+    ("right_fin", (-1.20, -0.11, 0.0), (0.14, 0.09, 0.015), (0.05, 0.05, 0.05, 1.0)),
+)
+
+
+def box_corners(centre, half) -> np.ndarray:
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+    return np.asarray(centre, dtype=float) + signs * np.asarray(half, dtype=float)
+
+
+DIVER_CORNERS = np.concatenate([box_corners(c, h) for _n, c, h, _rgba in DIVER_BOXES])
+"""All box corners in the diver frame, shape (72, 3): the projected box of the diver is theirs."""
+
+
+@dataclass(frozen=True)
+class DiverParams:
+    forward_speed_m_s: tuple[float, ...] = param((0.5, 0.8), "range of forward (heading) speed per segment [m/s]")
+    lateral_speed_max_m_s: float = param(0.35, "largest lateral speed per segment [m/s]")
+    vertical_speed_max_m_s: float = param(0.35, "largest vertical speed per segment [m/s]")
+    segment_s: tuple[float, ...] = param((2.0, 6.0), "range of segment durations [s]")
+    turn_rate_max_rad_s: float = param(0.25, "largest heading change rate per segment [rad/s]")
+    bound_xy_m: float = param(60.0, "half-size of the square the diver stays in [m]")
+    depth_band_m: tuple[float, ...] = param((2.0, 15.0), "depth band the diver stays in [m]")
+    start_distance_m: float = param(3.0, "initial distance ahead of the robot [m]")
+
+
+@dataclass
+class DiverPose:
+    position_m: np.ndarray
+    yaw_rad: float
+    velocity_m_s: np.ndarray
+
+
+class Diver:
+    """Moves the diver one control period at a time; ``scenario`` picks how."""
+
+    def __init__(self, scenario: str, seed: int, params: DiverParams = DiverParams(),
+                 start_m=(3.0, 0.0, -5.0), start_yaw_rad: float = 0.0):
+        if scenario not in SCENARIOS:
+            raise KeyError(f"unknown scenario {scenario!r}; valid: {', '.join(sorted(SCENARIOS))}")
+        self.scenario = scenario
+        self.params = params
+        self.rng = np.random.default_rng(seed)
+        self.position = np.array(start_m, dtype=float)
+        self.yaw = float(start_yaw_rad)
+        self.t_s = 0.0
+        self.velocity_body = np.zeros(3)  # forward, lateral (left), vertical (up) [m/s]
+        self.turn_rate = 0.0
+        self.segment_end_s = 0.0
+        self._step = SCENARIOS[scenario]
+
+    @property
+    def pose(self) -> DiverPose:
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        f, l, u = self.velocity_body
+        return DiverPose(self.position.copy(), self.yaw, np.array([c * f - s * l, s * f + c * l, u]))
+
+    def step(self, dt_s: float) -> DiverPose:
+        self._step(self, dt_s)
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        f, l, u = self.velocity_body
+        self.position += dt_s * np.array([c * f - s * l, s * f + c * l, u])
+        self.yaw += self.turn_rate * dt_s
+        self.t_s += dt_s
+        self._keep_in_bounds()
+        return self.pose
+
+    def _keep_in_bounds(self) -> None:
+        p = self.params
+        lo, hi = -p.depth_band_m[1], -p.depth_band_m[0]
+        if self.position[2] < lo and self.velocity_body[2] < 0 or self.position[2] > hi and self.velocity_body[2] > 0:
+            self.velocity_body[2] = -self.velocity_body[2]
+        self.position[2] = min(hi + 0.5, max(lo - 0.5, self.position[2]))
+        r = math.hypot(self.position[0], self.position[1])
+        if r > p.bound_xy_m:
+            # steer back toward the centre of the volume
+            self.yaw = math.atan2(-self.position[1], -self.position[0])
+            self.turn_rate = 0.0
+
+
+def _random(d: Diver, dt_s: float) -> None:
+    if d.t_s >= d.segment_end_s:
+        p, rng = d.params, d.rng
+        d.velocity_body = np.array([rng.uniform(*p.forward_speed_m_s),
+                                    rng.uniform(-p.lateral_speed_max_m_s, p.lateral_speed_max_m_s),
+                                    rng.uniform(-p.vertical_speed_max_m_s, p.vertical_speed_max_m_s)])
+        d.turn_rate = rng.uniform(-p.turn_rate_max_rad_s, p.turn_rate_max_rad_s)
+        d.segment_end_s = d.t_s + rng.uniform(*p.segment_s)
+
+
+def _straight(d: Diver, dt_s: float) -> None:
+    d.velocity_body = np.array([0.6, 0.0, 0.0])
+    d.turn_rate = 0.0
+
+
+def _circle(d: Diver, dt_s: float) -> None:
+    d.velocity_body = np.array([0.6, 0.0, 0.0])
+    d.turn_rate = 0.6 / 8.0  # 8 m radius
+
+
+def _stop_and_go(d: Diver, dt_s: float) -> None:
+    moving = (d.t_s % 10.0) < 6.0
+    d.velocity_body = np.array([0.7 if moving else 0.0, 0.0, 0.0])
+    d.turn_rate = 0.0
+
+
+def _sudden_turn(d: Diver, dt_s: float) -> None:
+    """Straight for 8 s, then a 60 deg turn to the left and a slow climb."""
+    d.turn_rate = 0.0
+    if d.t_s < 8.0:
+        d.velocity_body = np.array([0.6, 0.0, 0.0])
+    elif d.segment_end_s == 0.0:
+        d.yaw += math.radians(60.0)
+        d.velocity_body = np.array([0.6, 0.0, 0.15])
+        d.segment_end_s = d.t_s
+
+
+def _static(d: Diver, dt_s: float) -> None:
+    d.velocity_body = np.zeros(3)
+    d.turn_rate = 0.0
+
+
+SCENARIOS = {
+    "random": _random,
+    "straight": _straight,
+    "circle": _circle,
+    "stop_and_go": _stop_and_go,
+    "sudden_turn": _sudden_turn,
+    "static": _static,
+}
+"""Named scenarios; each is a function that sets the diver's body velocity and turn rate."""

@@ -1,0 +1,96 @@
+"""Physical and sensor parameters of the simulator, SI units, with their sources.
+
+Robot figures: Aqua-class amphibious hexapod (Dudek et al., "AQUA: An Amphibious Autonomous Robot",
+IEEE Computer 2007; Independent Robotics' Aqua2 sheet): body about 0.65 m x 0.45 m x 0.13 m, about
+16-18 kg in the water, six flippers at front, middle and rear on both sides, about 0.2 m long. The drag
+coefficients are those of a flat box (Hoerner, "Fluid-Dynamic Drag", 1965: C_d about 1.0-1.2 broadside,
+about 0.8-0.9 for a blunt box end-on) and the projected areas of the body on each axis. The response
+delay follows the paper's delay figure (effect begins a few hundred ms after a step).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from services.runtime.config import param
+
+
+@dataclass(frozen=True)
+class SwimmerParams:
+    length_m: float = param(0.65, "body length along x [m] (Aqua: about 0.65 m)")
+    width_m: float = param(0.45, "body width along y [m] (Aqua: about 0.45 m)")
+    height_m: float = param(0.13, "body height along z [m] (Aqua: about 0.13 m)")
+    mass_kg: float = param(17.0, "mass [kg] (Aqua: 16-18 kg)")
+    rho_kg_m3: float = param(1000.0, "water density [kg/m^3]")
+    gravity_m_s2: float = param(9.81, "gravitational acceleration [m/s^2]")
+    buoyancy_coef: float = param(1.0, "B_coef: buoyancy = m g B_coef upward; < 1 sinks, > 1 rises [-]")
+    buoyancy_offset_m: float = param(0.02, "centre of buoyancy above the centre of mass (righting moment) [m]")
+    cd_x: float = param(0.85, "drag coefficient along body x (end-on box) [-]")
+    cd_y: float = param(1.05, "drag coefficient along body y [-]")
+    cd_z: float = param(1.15, "drag coefficient along body z (broadside flat box) [-]")
+    area_x_m2: float = param(0.0845, "projected area normal to x: width x height [m^2]")
+    area_y_m2: float = param(0.0845, "projected area normal to y: length x height [m^2]")
+    area_z_m2: float = param(0.2925, "projected area normal to z: length x width [m^2]")
+    angular_damping_nms: tuple[float, ...] = param((2.0, 3.0, 3.0),
+                                                  "linear angular drag per body axis x, y, z [N m s/rad]")
+    angular_damping_scale: float = param(1.0, "multiplier on angular drag: the paper's 'increased angle damping' [-]")
+    flipper_x_m: tuple[float, ...] = param((0.28, 0.0, -0.28), "flipper mount x: front, middle, rear [m]")
+    flipper_y_m: float = param(0.25, "flipper mount |y| from the centre line [m]")
+    flipper_thrust_max_n: float = param(12.0, "largest thrust of one flipper [N]")
+    flipper_faulty: tuple[bool, ...] = param((False,) * 6,
+                                            "per flipper (left front, left mid, left rear, right front, right mid, "
+                                            "right rear): gives no thrust")
+    transport_delay_s: float = param(0.35, "dead time between a command and its first effect [s]")
+    lag_tau_s: float = param(0.15, "first-order lag of the gait response after the dead time [s]")
+    speed_max_m_s: float = param(1.2, "command saturation: forward speed [m/s]")
+    rate_max_rad_s: float = param(1.0, "command saturation: roll, pitch and yaw rate [rad/s]")
+    heave_max_m_s: float = param(0.5, "command saturation: heave speed [m/s]")
+
+    @property
+    def inertia_kg_m2(self) -> tuple[float, float, float]:
+        """Principal moments of a solid box of the body's size [kg m^2]."""
+        lx, ly, lz, m = self.length_m, self.width_m, self.height_m, self.mass_kg
+        return (m * (ly**2 + lz**2) / 12, m * (lx**2 + lz**2) / 12, m * (lx**2 + ly**2) / 12)
+
+    def terminal_speed_m_s(self, force_n: float, axis: int) -> float:
+        """Closed form of F = 1/2 rho v^2 C_d A solved for v [m/s]."""
+        cd = (self.cd_x, self.cd_y, self.cd_z)[axis]
+        area = (self.area_x_m2, self.area_y_m2, self.area_z_m2)[axis]
+        return math.sqrt(2 * abs(force_n) / (self.rho_kg_m3 * cd * area))
+
+
+@dataclass(frozen=True)
+class WaterParams:
+    current_m_s: tuple[float, ...] = param((0.0, 0.0, 0.0), "constant current, world frame [m/s]")
+    current_variation_m_s: float = param(0.0, "amplitude of the slowly varying current part [m/s]")
+    current_period_s: float = param(60.0, "period of the slowly varying current [s]")
+    wave_amplitude_m: float = param(0.0, "surface wave amplitude [m]")
+    wave_period_s: float = param(8.0, "wave period [s]")
+    surface_z_m: float = param(0.0, "world z of the water surface [m]")
+
+
+@dataclass(frozen=True)
+class CameraParams:
+    width_px: int = param(320, "image width [px]")
+    height_px: int = param(240, "image height [px]")
+    rate_hz: float = param(25.0, "frame rate = control rate [Hz]")
+    vfov_deg: float = param(60.0, "vertical field of view [deg]")
+    mount_x_m: float = param(0.33, "camera position ahead of the centre of mass [m]")
+    near_m: float = param(0.1, "near clip plane [m]")
+    far_m: float = param(40.0, "far clip plane [m]")
+    attenuation_per_m: float = param(0.12, "clear-water attenuation: visibility = exp(-c d) [1/m]")
+    turbidity: float = param(0.0, "extra attenuation and scatter noise, 0 clear .. 1 murky [-]")
+    fog_region: str = param("none", "image region with strong fog: none | left | right")
+    fog_attenuation_per_m: float = param(0.5, "attenuation inside the fog region [1/m]")
+    water_rgb: tuple[int, ...] = param((20, 85, 110), "colour of deep water [0..255]")
+    light_decay_per_m: float = param(0.04, "sunlight falls as exp(-k depth) [1/m]")
+    min_visibility: float = param(0.06, "below this visibility the target is invisible: no box [-]")
+
+    @property
+    def fy_px(self) -> float:
+        return (self.height_px / 2) / math.tan(math.radians(self.vfov_deg) / 2)
+
+    @property
+    def fx_px(self) -> float:
+        return self.fy_px  # square pixels
+

@@ -1,0 +1,140 @@
+"""Camera projection, diver scenarios, oracle detections and determinism of the whole world."""
+import math
+
+import numpy as np
+import pytest
+
+import aquatrack
+from services.runtime import channels as ch
+from sim.camera import Camera
+from sim.core import SimConfig, SimCore, WorldParams
+from sim.diver import DIVER_BOXES, Diver, DiverPose
+from sim.params import CameraParams
+from sim.swimmer import SwimmerSim
+
+
+def hand_projected_box(diver_xyz, diver_yaw, cam_x, width=320, height=240, vfov_deg=60.0):
+    """Pinhole by hand for a level robot at the origin facing +x: camera at (cam_x, 0, 0),
+    f = (H/2)/tan(vfov/2), u = W/2 - f y/x, v = H/2 - f z/x over every diver box corner."""
+    f = (height / 2) / math.tan(math.radians(vfov_deg) / 2)
+    c, s = math.cos(diver_yaw), math.sin(diver_yaw)
+    us, vs = [], []
+    for _name, (cx, cy, cz), (hx, hy, hz), _rgba in DIVER_BOXES:
+        for sx in (-1, 1):
+            for sy in (-1, 1):
+                for sz in (-1, 1):
+                    px, py, pz = cx + sx * hx, cy + sy * hy, cz + sz * hz
+                    x = diver_xyz[0] + c * px - s * py - cam_x
+                    y = diver_xyz[1] + s * px + c * py
+                    z = diver_xyz[2] + pz
+                    us.append(width / 2 - f * y / x)
+                    vs.append(height / 2 - f * z / x)
+    return max(0, min(us)), max(0, min(vs)), min(width, max(us)), min(height, max(vs))
+
+
+@pytest.fixture
+def level_robot():
+    sim = SwimmerSim()
+    sim.reset(position_m=(0.0, 0.0, 0.0))
+    return sim
+
+
+@pytest.mark.parametrize("xyz,yaw", [((4.0, 0.5, 0.3), 0.0), ((3.0, -0.4, -0.2), 1.2), ((6.0, 0.0, 0.0), -0.5)])
+def test_projected_box_matches_hand_pinhole_and_rendered_mask(level_robot, xyz, yaw):
+    cam = Camera(CameraParams(), level_robot.client)
+    pose = DiverPose(np.array(xyz), yaw, np.zeros(3))
+    view = cam.target_view(level_robot.state(), pose)
+    expected = hand_projected_box(xyz, yaw, CameraParams().mount_x_m)
+    assert view.box == pytest.approx(expected, abs=1.0)
+    _rgb, mask = cam.render(level_robot.state(), pose, np.random.default_rng(0))
+    rows, cols = np.nonzero(mask)
+    rendered = (cols.min(), rows.min(), cols.max() + 1, rows.max() + 1)
+    assert rendered == pytest.approx(view.box, abs=1.5)  # the renderer agrees with the geometry
+
+
+def test_box_absent_out_of_view_and_fogged_out(level_robot):
+    cam = Camera(CameraParams(), level_robot.client)
+    behind = cam.target_view(level_robot.state(), DiverPose(np.array([-4.0, 0, 0]), 0.0, np.zeros(3)))
+    assert behind.box is None
+    far = cam.target_view(level_robot.state(), DiverPose(np.array([30.0, 0, 0]), 0.0, np.zeros(3)))
+    assert far.box is None and far.visibility < CameraParams().min_visibility
+    fog = Camera(CameraParams(fog_region="left", fog_attenuation_per_m=2.0), level_robot.client)
+    left = fog.target_view(level_robot.state(), DiverPose(np.array([4.0, 1.8, 0]), 0.0, np.zeros(3)))
+    assert left.in_fog and left.box is None
+    right = fog.target_view(level_robot.state(), DiverPose(np.array([4.0, -1.0, 0]), 0.0, np.zeros(3)))
+    assert right.box is not None and not right.in_fog
+
+
+def test_fog_darkens_the_diver_in_the_fog_region(level_robot):
+    pose = DiverPose(np.array([4.0, 1.6, 0.0]), 0.0, np.zeros(3))
+    clear = Camera(CameraParams(), level_robot.client)
+    foggy = Camera(CameraParams(fog_region="left"), level_robot.client)
+    rgb_clear, mask = clear.render(level_robot.state(), pose, np.random.default_rng(0))
+    rgb_fog, _ = foggy.render(level_robot.state(), pose, np.random.default_rng(0))
+    water = np.asarray(CameraParams().water_rgb, float)
+    contrast = [np.abs(img[mask].astype(float) - water).mean() for img in (rgb_clear, rgb_fog)]
+    assert contrast[1] < 0.7 * contrast[0]
+
+
+def test_random_diver_speeds_stay_in_the_specified_ranges():
+    d = Diver("random", seed=3)
+    speeds = []
+    for _ in range(25 * 120):
+        d.step(0.04)
+        speeds.append(d.velocity_body.copy())
+        assert -15.5 <= d.position[2] <= -1.5
+    speeds = np.array(speeds)
+    assert speeds[:, 0].min() >= 0.5 and speeds[:, 0].max() <= 0.8
+    assert np.abs(speeds[:, 1]).max() <= 0.35 and np.abs(speeds[:, 2]).max() <= 0.35
+    # piecewise constant: few distinct segments, not a new velocity every step
+    changes = np.count_nonzero(np.any(np.diff(speeds, axis=0) != 0, axis=1))
+    assert 120 / 6 - 2 <= changes <= 120 / 2 + 2
+
+
+def test_unknown_scenario_and_parameter_errors_list_valid_names():
+    with pytest.raises(KeyError, match="valid: .*circle.*random"):
+        Diver("spinning", 0)
+    core = SimCore()
+    with pytest.raises(KeyError, match="valid: .*angular_damping_scale"):
+        core.set_param("angular_dampening", 2.0)
+    core.set_param("angular_damping_scale", 2.0)
+    assert core.swimmer.damping[2] == pytest.approx(2 * core.world.swimmer.angular_damping_nms[2])
+
+
+def scripted_run(world: WorldParams, frames: int):
+    core = SimCore(world)
+    trajectory = []
+    cmd = aquatrack.robot_cmd_t()
+    for k in range(frames):
+        out = core.outputs()
+        cmd.frame_seq = k
+        cmd.speed_m_s = 0.6
+        cmd.yaw_rate_rad_s = 0.3 * math.sin(k / 20)
+        cmd.pitch_rate_rad_s = 0.1 * math.cos(k / 30)
+        core.apply_command(cmd)
+        core.advance()
+        dets = out[ch.ORACLE_DETECTIONS]
+        trajectory.append(out[ch.ROBOT_STATE].position_m + out[ch.ROBOT_STATE].orientation_xyzw
+                          + [v for d in dets.detections for v in (d.x1, d.y1, d.x2, d.y2, d.confidence)])
+    core.close()
+    return trajectory
+
+
+def test_same_seed_gives_bit_identical_trajectory_and_detections():
+    world = WorldParams(sim=SimConfig(scenario="random", seed=11))
+    a, b = scripted_run(world, 300), scripted_run(world, 300)
+    assert a == b
+    c = scripted_run(WorldParams(sim=SimConfig(scenario="random", seed=12)), 300)
+    assert c != a
+
+
+def test_oracle_confidence_falls_with_distance_and_fog():
+    from sim.camera import TargetView
+    from sim.oracle import OracleDetector, OracleParams
+
+    det = OracleDetector(OracleParams(), 320, 240, 0)
+    box = (140.0, 100.0, 180.0, 140.0)
+    near = det.true_confidence(TargetView(box, 3.0, math.exp(-0.12 * 3), False))
+    far = det.true_confidence(TargetView(box, 9.0, math.exp(-0.12 * 9), False))
+    fog = det.true_confidence(TargetView(box, 3.0, math.exp(-0.5 * 3), True))
+    assert near > far and near > fog > 0
