@@ -24,7 +24,8 @@ class SwimmerParams:
     rho_kg_m3: float = param(1000.0, "water density [kg/m^3]")
     gravity_m_s2: float = param(9.81, "gravitational acceleration [m/s^2]")
     buoyancy_coef: float = param(1.0, "B_coef: buoyancy = m g B_coef upward; < 1 sinks, > 1 rises [-]")
-    buoyancy_offset_m: float = param(0.02, "centre of buoyancy above the centre of mass (righting moment) [m]")
+    buoyancy_offset_m: float = param(0.005, "centre of buoyancy above the centre of mass: a weak righting "
+                                     "moment, so the robot can hold large pitch angles as Aqua does [m]")
     cd_x: float = param(0.85, "drag coefficient along body x (end-on box) [-]")
     cd_y: float = param(1.05, "drag coefficient along body y [-]")
     cd_z: float = param(1.15, "drag coefficient along body z (broadside flat box) [-]")

@@ -1,0 +1,1 @@
+"""The centralized two-head double DQN controller (yaw rate and pitch rate)."""

@@ -1,0 +1,101 @@
+"""Writes an MP4 or GIF of the camera from an lcm-log, with the tracked target box (green), the other
+tracks (yellow) and the detections (thin blue) drawn on each frame.
+
+    python -m services.tools.record_video LOG.lcmlog --out run.mp4 [--max-frames N] [--fps 25]
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import cv2
+import lcm
+import numpy as np
+
+import aquatrack
+from services.runtime import channels as ch
+
+
+def decode_image(msg: aquatrack.image_t) -> np.ndarray | None:
+    if msg.encoding == aquatrack.image_t.ENCODING_JPEG:
+        bgr = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_COLOR)
+        return None if bgr is None else cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    if len(msg.data) != msg.width * msg.height * 3:
+        return None
+    return np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.width, 3)
+
+
+def draw(rgb: np.ndarray, tracks: aquatrack.track_list_t | None, dets: aquatrack.detection_list_t | None) -> np.ndarray:
+    bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+    if dets is not None:
+        for d in dets.detections:
+            cv2.rectangle(bgr, (int(d.x1), int(d.y1)), (int(d.x2), int(d.y2)), (255, 120, 0), 1)
+    if tracks is not None:
+        w, h = tracks.image_width, tracks.image_height
+        for t in tracks.tracks:
+            xc, yc, area, ratio = t.state[:4]
+            bw = np.sqrt(max(area, 0.0) * w * h * max(ratio, 1e-6))
+            bh = bw / max(ratio, 1e-6)
+            cx, cy = (xc + 1) * w / 2, (yc + 1) * h / 2
+            colour = (0, 255, 0) if t.id == tracks.target_id else (0, 220, 255)
+            cv2.rectangle(bgr, (int(cx - bw / 2), int(cy - bh / 2)), (int(cx + bw / 2), int(cy + bh / 2)), colour, 2)
+            cv2.putText(bgr, str(t.id), (int(cx - bw / 2), max(10, int(cy - bh / 2) - 3)), cv2.FONT_HERSHEY_SIMPLEX,
+                        0.4, colour, 1)
+        if tracks.target_lost:
+            cv2.putText(bgr, "LOST", (5, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 255), 1)
+    return bgr
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m services.tools.record_video", description=__doc__.split("\n")[0])
+    parser.add_argument("log", type=Path, help="lcm-log file")
+    parser.add_argument("--out", type=Path, required=True, help="output .mp4 or .gif")
+    parser.add_argument("--max-frames", type=int, default=0, help="stop after N frames (0: all)")
+    parser.add_argument("--fps", type=float, default=25.0, help="video frame rate [Hz]")
+    ns = parser.parse_args(argv)
+    if ns.out.suffix.lower() not in (".mp4", ".gif"):
+        parser.error("--out must end in .mp4 or .gif")
+    tracks: dict[int, aquatrack.track_list_t] = {}
+    dets: dict[int, aquatrack.detection_list_t] = {}
+    images: list[aquatrack.image_t] = []
+    for event in lcm.EventLog(str(ns.log), "r"):
+        try:
+            if event.channel == ch.CAMERA_IMAGE:
+                images.append(aquatrack.image_t.decode(event.data))
+            elif event.channel == ch.TRACKS:
+                msg = aquatrack.track_list_t.decode(event.data)
+                tracks[msg.frame_seq] = msg
+            elif event.channel == ch.DETECTIONS:
+                msg = aquatrack.detection_list_t.decode(event.data)
+                dets[msg.frame_seq] = msg
+        except ValueError:
+            continue  # a packet of another type on the channel: skip it
+        if ns.max_frames and len(images) >= ns.max_frames:
+            break
+    frames = []
+    for img in images:
+        rgb = decode_image(img)
+        if rgb is not None:
+            frames.append(draw(rgb, tracks.get(img.frame_seq), dets.get(img.frame_seq)))
+    if not frames:
+        print("no decodable CAMERA_IMAGE frames in the log", file=sys.stderr)
+        return 1
+    ns.out.parent.mkdir(parents=True, exist_ok=True)
+    if ns.out.suffix.lower() == ".mp4":
+        h, w = frames[0].shape[:2]
+        writer = cv2.VideoWriter(str(ns.out), cv2.VideoWriter_fourcc(*"mp4v"), ns.fps, (w, h))
+        for f in frames:
+            writer.write(f)
+        writer.release()
+    else:
+        from PIL import Image
+
+        pil = [Image.fromarray(cv2.cvtColor(f, cv2.COLOR_BGR2RGB)) for f in frames]
+        pil[0].save(ns.out, save_all=True, append_images=pil[1:], duration=int(1000 / ns.fps), loop=0)
+    print(f"wrote {len(frames)} frames to {ns.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,50 @@
+"""sim.step_response writes its CSV/JSON/PNG; the gymnasium env passes gymnasium's checker."""
+import csv
+import json
+import subprocess
+import sys
+
+import gymnasium
+import numpy as np
+from gymnasium.utils.env_checker import check_env
+
+from tests.conftest import ROOT
+
+
+def test_step_response_tool_writes_trajectory_params_and_plot(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "sim.step_response", "--yaw-rate-rad-s", "0.3", "--duration-s", "3",
+                          "--transport-delay-s", "0.4", "--out", str(tmp_path)], cwd=ROOT, capture_output=True,
+                         text=True, check=True)
+    summary = json.loads(out.stdout.strip().splitlines()[-1])
+    assert abs(summary["onset_s"] - 0.4) <= 0.01
+    rows = list(csv.DictReader(open(tmp_path / "trajectory.csv")))
+    assert len(rows) == 300 and float(rows[-1]["t_s"]) == 3.0
+    assert float(rows[-1]["wz_rad_s"]) < -0.2  # turning right
+    params = json.loads((tmp_path / "params.json").read_text())
+    assert params["swimmer"]["transport_delay_s"] == 0.4 and params["swimmer"]["rho_kg_m3"] == 1000.0
+    assert (tmp_path / "step_response.png").stat().st_size > 10_000
+
+
+def test_gym_env_checks_and_is_seeded():
+    import sim.gym_env  # noqa: F401  registers AquaTrack-v0
+
+    env = gymnasium.make("AquaTrack-v0")
+    check_env(env.unwrapped)
+    rewards = []
+    for _ in range(2):
+        obs, _ = env.reset(seed=4)
+        env.action_space.seed(4)
+        total = 0.0
+        for _ in range(100):
+            obs, r, term, trunc, info = env.step(env.action_space.sample())
+            total += r
+            assert set(info) == {"reward_yaw", "reward_pitch"}
+            if term or trunc:
+                break
+        rewards.append(total)
+    assert rewards[0] == rewards[1]
+    cont = gymnasium.make("AquaTrack-v0", action_type="continuous")
+    obs, _ = cont.reset(seed=0)
+    assert cont.observation_space.contains(obs)
+    obs, *_ = cont.step(np.array([0.1, -0.1], np.float32))
+    assert cont.observation_space.contains(obs)
