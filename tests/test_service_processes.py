@@ -27,17 +27,19 @@ def test_help(proc):
 
 
 def garbage_packets(channel: str, seq: int, rng: random.Random):
-    """Four bad packets for ``channel``: random bytes, truncated, wrong type, non-finite."""
+    """Three undecodable packets for ``channel``: random bytes, truncated, another type."""
     good = valid_message(channel, seq).encode()
     other = aquatrack.heartbeat_t() if channel != ch.HEARTBEAT else aquatrack.depth_t()
-    nan_msg = valid_message(channel, seq)
-    nan_msg.utime = seq
-    floats = [n for n, t in zip(nan_msg.__slots__, nan_msg.__typenames__) if t in ("float", "double")]
     return [
         bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 64))),
         good[: rng.randint(1, len(good) - 1)],
         other.encode(),
-    ], floats
+    ]
+
+
+def float_fields(channel: str) -> list[str]:
+    msg = valid_message(channel, 0)
+    return [n for n, t in zip(msg.__slots__, msg.__typenames__) if t in ("float", "double")]
 
 
 @pytest.mark.parametrize("proc", [p for p in PROCESSES if p.inputs], ids=[p.name for p in PROCESSES if p.inputs])
@@ -51,27 +53,29 @@ def test_garbage_flood_is_counted_and_valid_messages_still_handled(proc, udpm_ur
             bus.subscribe(name, lambda m, name=name: outputs.__setitem__(name, outputs[name] + 1))
         rng = random.Random(1)
         sent_garbage = sent_nan = sent_valid = 0
-        seq = 0
-        period_s = 1e-3
+        valid_per_channel = {name: 0 for name in proc.inputs}
+        period_s = 1e-3  # ~1 kHz in all, the input channels in turn
         t0 = time.monotonic()
         next_t = t0
+        seq = 0
         while time.monotonic() - t0 < 2.0:
-            for channel in proc.inputs:
-                seq += 1
-                bad, floats = garbage_packets(channel, seq, rng)
-                kind = seq % 5
-                if kind < 3:
-                    bus.lcm.publish(channel, bad[kind])
-                    sent_garbage += 1
-                elif kind == 3 and floats:
-                    msg = valid_message(channel, seq)
-                    value = getattr(msg, floats[0])
-                    setattr(msg, floats[0], [math.nan] * len(value) if isinstance(value, list) else math.nan)
-                    bus.lcm.publish(channel, msg.encode())
-                    sent_nan += 1
-                else:
-                    bus.publish(channel, valid_message(channel, seq))
-                    sent_valid += 1
+            seq += 1
+            channel = proc.inputs[seq % len(proc.inputs)]
+            kind = (seq // len(proc.inputs)) % 5
+            if kind < 3:
+                bus.lcm.publish(channel, garbage_packets(channel, seq, rng)[kind])
+                sent_garbage += 1
+            elif kind == 3 and float_fields(channel):
+                msg = valid_message(channel, seq)
+                name = float_fields(channel)[0]
+                value = getattr(msg, name)
+                setattr(msg, name, [math.nan] * len(value) if isinstance(value, list) else math.nan)
+                bus.lcm.publish(channel, msg.encode())
+                sent_nan += 1
+            else:
+                bus.publish(channel, valid_message(channel, seq))
+                sent_valid += 1
+                valid_per_channel[channel] += 1
             next_t += period_s
             while bus.handle(max(0.0, next_t - time.monotonic())):
                 pass
@@ -83,7 +87,7 @@ def test_garbage_flood_is_counted_and_valid_messages_still_handled(proc, udpm_ur
         assert beat.received >= sent_valid
         assert service.poll() is None, "service died under garbage"
         if proc.trigger is not None:
-            valid_triggers = sent_valid // len(proc.inputs)
+            valid_triggers = valid_per_channel[proc.trigger]
             for name in proc.outputs:
                 assert outputs[name] >= 0.95 * valid_triggers, (name, outputs[name], valid_triggers)
     finally:

@@ -29,6 +29,12 @@ PROCESSES: tuple[Process, ...] = (
     Process("sim", "services.sim", inputs=(ch.ROBOT_CMD, ch.SIM_CONTROL),
             outputs=(ch.ORACLE_DETECTIONS, ch.ROBOT_STATE, ch.DEPTH, ch.SIM_TICK), robot=False),
     Process("pid", "services.pid", inputs=(ch.TRACKS,), outputs=(ch.PID_RATE, ch.PID_SPEED), trigger=ch.TRACKS),
+    Process("dqn", "services.dqn", inputs=(ch.TRACKS, ch.PID_SPEED, ch.ROBOT_CMD),
+            outputs=(ch.DQN_RATE, ch.LEARNER_STATS), trigger=ch.TRACKS),
+    Process("spiral", "services.spiral", inputs=(ch.TRACKS,), outputs=(ch.SPIRAL_RATE,), trigger=ch.TRACKS),
+    Process("mux", "services.mux",
+            inputs=(ch.TRACKS, ch.DQN_RATE, ch.PID_RATE, ch.PID_SPEED, ch.SPIRAL_RATE, ch.DEPTH),
+            outputs=(ch.ROBOT_CMD, ch.MUX_STATUS), trigger=ch.TRACKS),
 )
 
 

@@ -1,0 +1,1 @@
+"""Detector + SORT tracker: camera frames (or oracle detections) to one filtered target box."""

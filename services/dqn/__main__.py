@@ -1,0 +1,82 @@
+"""Bus shell of the DQN controller: TRACKS, PID_SPEED and ROBOT_CMD in; DQN_RATE and LEARNER_STATS out.
+
+Checkpoints (atomic) every --save-every-steps learning steps and at shutdown when --save-path is set;
+--checkpoint loads a policy at start (a missing or corrupt file is a clear error, not a silent fresh
+start).
+"""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import torch
+
+from services.dqn.agent import DqnConfig
+from services.dqn.core import ControllerConfig, DqnCore
+from services.dqn.reward import RewardConfig
+from services.runtime import channels as ch
+from services.runtime.bus import Bus
+from services.runtime.config import add_config_args, config_from_args, config_to_json
+from services.runtime.service import ServiceRunner, service_parser, setup_logging
+
+NAME = "dqn"
+log = logging.getLogger("aquatrack.dqn")
+CONTROLLER_DQN_DEFAULTS = dict(epsilon_start=0.2, epsilon_end=0.02, epsilon_decay_steps=20000)
+"""On the robot the shield explores in the outer region; the agent's own epsilon starts low."""
+
+
+def build(bus: Bus, core: DqnCore, save_path: Path | None, save_every_steps: int, save_replay: bool) -> ServiceRunner:
+    runner = ServiceRunner(NAME, bus)
+    last_saved = [core.agent.steps]
+
+    def save() -> None:
+        if save_path is not None:
+            core.agent.save(save_path, include_replay=save_replay, meta=core.meta)
+            last_saved[0] = core.agent.steps
+            log.info("checkpoint %s at %d steps", save_path, core.agent.steps)
+
+    def on_tracks(msg) -> None:
+        rate_cmd, stats = core.step(msg)
+        bus.publish(ch.DQN_RATE, rate_cmd)
+        bus.publish(ch.LEARNER_STATS, stats)
+        if save_every_steps and core.agent.steps - last_saved[0] >= save_every_steps:
+            save()
+
+    bus.subscribe(ch.TRACKS, on_tracks)
+    bus.subscribe(ch.PID_SPEED, core.on_speed)
+    bus.subscribe(ch.ROBOT_CMD, core.on_executed)
+    runner.save = save
+    return runner
+
+
+def main(argv=None) -> int:
+    parser = service_parser(NAME, "Centralized two-head double DQN for yaw and pitch rates.")
+    parser.add_argument("--checkpoint", type=Path, default=None, help="policy to load at start")
+    parser.add_argument("--save-path", type=Path, default=None, help="where to write checkpoints")
+    parser.add_argument("--save-every-steps", type=int, default=5000, help="checkpoint period [steps]; 0: only at exit")
+    parser.add_argument("--save-replay", action="store_true", help="store the replay memory in checkpoints")
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    add_config_args(parser, ControllerConfig)
+    add_config_args(parser, DqnConfig)
+    add_config_args(parser, RewardConfig)
+    parser.set_defaults(**CONTROLLER_DQN_DEFAULTS)
+    ns = parser.parse_args(argv)
+    setup_logging(ns.log_level)
+    torch.set_num_threads(ns.threads)
+    configs = [config_from_args(cls, ns) for cls in (ControllerConfig, DqnConfig, RewardConfig)]
+    for cfg in configs:
+        log.info("config %s %s", type(cfg).__name__, config_to_json(cfg))
+    core = DqnCore(*configs)
+    if ns.checkpoint is not None:
+        meta = core.agent.load(ns.checkpoint, expected_meta=core.meta)  # raises a clear error on mismatch
+        log.info("loaded %s (%d steps, meta %s)", ns.checkpoint, core.agent.steps, meta)
+    runner = build(Bus(ns.lcm_url), core, ns.save_path, ns.save_every_steps, ns.save_replay)
+    try:
+        return runner.run(ns.duration_s)
+    finally:
+        if configs[0].training:
+            runner.save()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,254 @@
+"""Double DQN with action branching: one shared MLP trunk, one Q head per action dimension.
+
+Each head d has its own discrete action set (yaw-rate levels, pitch-rate levels); the heads share the
+trunk and the reward, which makes the controller centralised (the paper's two-head network) without
+the product of the action sets. Pure torch, no LCM; the same class trains on gymnasium envs
+(services.dqn.gymcheck) and drives the robot (services.dqn.core).
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from services.runtime.config import param
+
+CHECKPOINT_FORMAT = "aquatrack-dqn-v1"
+
+
+@dataclass(frozen=True)
+class DqnConfig:
+    learning_rate: float = param(1e-5, "Adam step size eta [-] (paper: 1e-5)")
+    gamma: float = param(0.99, "discount gamma [-] (paper: 0.99)")
+    tau: float = param(0.001, "soft target update theta_T <- tau theta_C + (1 - tau) theta_T [-] (paper: 0.001)")
+    target_update_every: int = param(1, "learning steps between target updates [steps] (1 with the paper's tau)")
+    batch_size: int = param(50, "minibatch size [transitions] (paper: 50)")
+    replay_size: int = param(2000, "replay memory capacity [transitions] (paper: 2,000)")
+    hidden_sizes: tuple[int, ...] = param((256, 256), "widths of the shared trunk layers [-]")
+    learning_starts: int = param(200, "transitions stored before learning begins [steps]")
+    train_every: int = param(1, "environment steps between learning phases [steps]")
+    gradient_steps: int = param(1, "gradient steps per learning phase [-]")
+    epsilon_start: float = param(1.0, "initial exploration probability [-]")
+    epsilon_end: float = param(0.05, "final exploration probability [-]")
+    epsilon_decay_steps: int = param(20000, "steps of linear epsilon decay [steps]")
+    max_grad_norm: float = param(10.0, "gradient norm clip [-]; 0 disables")
+    lr_decay_steps: int = param(0, "environment steps over which the step size falls linearly to 0; 0 keeps it [steps]")
+    seed: int = param(0, "seed of torch, exploration and replay sampling [-]")
+
+
+class QNetwork(nn.Module):
+    """state -> [Q_head_0(state, .), Q_head_1(state, .), ...] through a shared ReLU trunk."""
+
+    def __init__(self, state_dim: int, n_actions: tuple[int, ...], hidden_sizes: tuple[int, ...]):
+        super().__init__()
+        layers, width = [], state_dim
+        for h in hidden_sizes:
+            layers += [nn.Linear(width, h), nn.ReLU()]
+            width = h
+        self.trunk = nn.Sequential(*layers)
+        self.heads = nn.ModuleList(nn.Linear(width, n) for n in n_actions)
+
+    def forward(self, state: torch.Tensor) -> list[torch.Tensor]:
+        z = self.trunk(state)
+        return [head(z) for head in self.heads]
+
+
+class ReplayMemory:
+    """Uniform experience replay (ring buffer) of (s, a per head, r, s', done)."""
+
+    def __init__(self, capacity: int, state_dim: int, n_heads: int, seed: int):
+        self.capacity = capacity
+        self.states = np.zeros((capacity, state_dim), np.float32)
+        self.actions = np.zeros((capacity, n_heads), np.int64)
+        self.rewards = np.zeros(capacity, np.float32)
+        self.next_states = np.zeros((capacity, state_dim), np.float32)
+        self.dones = np.zeros(capacity, np.float32)
+        self.size = 0
+        self.position = 0
+        self.rng = np.random.default_rng(seed)
+
+    def add(self, state, actions, reward: float, next_state, done: bool) -> None:
+        i = self.position
+        self.states[i], self.actions[i], self.rewards[i] = state, actions, reward
+        self.next_states[i], self.dones[i] = next_state, float(done)
+        self.position = (i + 1) % self.capacity
+        self.size = min(self.size + 1, self.capacity)
+
+    def sample(self, batch_size: int) -> tuple[torch.Tensor, ...]:
+        idx = self.rng.integers(0, self.size, size=batch_size)
+        return (torch.from_numpy(self.states[idx]), torch.from_numpy(self.actions[idx]),
+                torch.from_numpy(self.rewards[idx]), torch.from_numpy(self.next_states[idx]),
+                torch.from_numpy(self.dones[idx]))
+
+    def to_dict(self) -> dict:
+        n = self.size
+        order = (np.arange(n) + (self.position if n == self.capacity else 0)) % self.capacity
+        return {k: torch.from_numpy(getattr(self, k)[order].copy())
+                for k in ("states", "actions", "rewards", "next_states", "dones")}
+
+    def load_dict(self, data: dict) -> None:
+        n = min(len(data["rewards"]), self.capacity)
+        for k in ("states", "actions", "rewards", "next_states", "dones"):
+            getattr(self, k)[:n] = data[k][-n:].numpy()
+        self.size, self.position = n, n % self.capacity
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be loaded: corrupt, another format, or made for another network."""
+
+
+class DoubleDqnAgent:
+    def __init__(self, state_dim: int, n_actions: tuple[int, ...], config: DqnConfig = DqnConfig()):
+        self.state_dim, self.n_actions, self.config = state_dim, tuple(n_actions), config
+        torch.manual_seed(config.seed)
+        self.q_current = QNetwork(state_dim, self.n_actions, config.hidden_sizes)
+        self.q_target = QNetwork(state_dim, self.n_actions, config.hidden_sizes)
+        self.q_target.load_state_dict(self.q_current.state_dict())
+        self.optimizer = torch.optim.Adam(self.q_current.parameters(), lr=config.learning_rate)
+        self.memory = ReplayMemory(config.replay_size, state_dim, len(self.n_actions), config.seed)
+        self.rng = np.random.default_rng(config.seed + 1)
+        self.steps = 0
+        self.updates = 0
+        self.last_loss = float("nan")
+
+    # -- acting ---------------------------------------------------------------------------------------
+    def epsilon(self) -> float:
+        c = self.config
+        frac = min(1.0, self.steps / max(1, c.epsilon_decay_steps))
+        return c.epsilon_start + frac * (c.epsilon_end - c.epsilon_start)
+
+    @torch.no_grad()
+    def q_values(self, state: np.ndarray) -> list[np.ndarray]:
+        qs = self.q_current(torch.as_tensor(state, dtype=torch.float32).unsqueeze(0))
+        return [q[0].numpy() for q in qs]
+
+    def act(self, state: np.ndarray, epsilon: float) -> tuple[np.ndarray, list[np.ndarray]]:
+        """Epsilon-greedy per head: (action index per head, Q values per head)."""
+        qs = self.q_values(state)
+        actions = np.array([int(np.argmax(q)) for q in qs])
+        for d, n in enumerate(self.n_actions):
+            if self.rng.random() < epsilon:
+                actions[d] = self.rng.integers(n)
+        return actions, qs
+
+    # -- learning -------------------------------------------------------------------------------------
+    def td_targets(self, rewards: torch.Tensor, next_states: torch.Tensor, dones: torch.Tensor) -> list[torch.Tensor]:
+        """Double DQN target per head d (van Hasselt et al. 2016; the paper's update equation):
+        y_d = r + gamma (1 - done) Q_T^d(s', argmax_a Q_C^d(s', a))."""
+        with torch.no_grad():
+            next_q_current = self.q_current(next_states)   # the current net chooses the next action ...
+            next_q_target = self.q_target(next_states)     # ... and the target net values it
+            targets = []
+            for q_c, q_t in zip(next_q_current, next_q_target):
+                best_next = q_c.argmax(dim=1, keepdim=True)
+                targets.append(rewards + self.config.gamma * (1.0 - dones) * q_t.gather(1, best_next).squeeze(1))
+        return targets
+
+    def soft_update(self) -> None:
+        """theta_T <- tau theta_C + (1 - tau) theta_T (the paper's target update)."""
+        tau = self.config.tau
+        with torch.no_grad():
+            for p_t, p_c in zip(self.q_target.parameters(), self.q_current.parameters()):
+                p_t.mul_(1.0 - tau).add_(p_c, alpha=tau)
+
+    def learn_step(self) -> float:
+        """One gradient step on a replay minibatch; returns the Huber loss summed over the heads."""
+        states, actions, rewards, next_states, dones = self.memory.sample(self.config.batch_size)
+        targets = self.td_targets(rewards, next_states, dones)
+        q_all = self.q_current(states)
+        loss = sum(F.smooth_l1_loss(q.gather(1, actions[:, d:d + 1]).squeeze(1), targets[d])  # Huber
+                   for d, q in enumerate(q_all))
+        if self.config.lr_decay_steps > 0:
+            frac = max(0.0, 1.0 - self.steps / self.config.lr_decay_steps)
+            for group in self.optimizer.param_groups:
+                group["lr"] = self.config.learning_rate * frac
+        self.optimizer.zero_grad()
+        loss.backward()
+        if self.config.max_grad_norm > 0:
+            nn.utils.clip_grad_norm_(self.q_current.parameters(), self.config.max_grad_norm)
+        self.optimizer.step()
+        self.updates += 1
+        if self.updates % self.config.target_update_every == 0:
+            self.soft_update()
+        self.last_loss = loss.item()
+        return self.last_loss
+
+    def observe(self, state, actions, reward: float, next_state, done: bool, learn: bool = True) -> None:
+        """Stores one transition and learns on schedule."""
+        self.memory.add(state, actions, reward, next_state, done)
+        self.steps += 1
+        c = self.config
+        if learn and self.memory.size >= max(c.learning_starts, c.batch_size) and self.steps % c.train_every == 0:
+            for _ in range(c.gradient_steps):
+                self.learn_step()
+
+    # -- checkpoints ----------------------------------------------------------------------------------
+    def save(self, path: str | Path, include_replay: bool = False, meta: dict | None = None) -> None:
+        """Writes atomically: a temporary file in the same folder, then rename over the target."""
+        path = Path(path)
+        payload = {
+            "format": CHECKPOINT_FORMAT,
+            "state_dim": self.state_dim,
+            "n_actions": list(self.n_actions),
+            "config": {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self.config).items()},
+            "meta": meta or {},
+            "q_current": self.q_current.state_dict(),
+            "q_target": self.q_target.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "steps": self.steps,
+            "updates": self.updates,
+            "replay": self.memory.to_dict() if include_replay else None,
+        }
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                torch.save(payload, f)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+
+    @staticmethod
+    def read_checkpoint(path: str | Path) -> dict:
+        try:
+            payload = torch.load(Path(path), map_location="cpu", weights_only=True)
+        except FileNotFoundError:
+            raise
+        except Exception as exc:
+            raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from exc
+        if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+            raise CheckpointError(f"{path}: not an {CHECKPOINT_FORMAT} checkpoint")
+        return payload
+
+    def load(self, path: str | Path, expected_meta: dict | None = None, load_optimizer: bool = True) -> dict:
+        """Loads weights (and replay, if saved); a clear CheckpointError names any mismatch."""
+        payload = self.read_checkpoint(path)
+        if payload["state_dim"] != self.state_dim or tuple(payload["n_actions"]) != self.n_actions:
+            raise CheckpointError(
+                f"{path}: made for state_dim {payload['state_dim']} and actions {payload['n_actions']}, "
+                f"this agent has state_dim {self.state_dim} and actions {list(self.n_actions)}")
+        for key, value in (expected_meta or {}).items():
+            if payload["meta"].get(key) != value:
+                raise CheckpointError(f"{path}: {key} is {payload['meta'].get(key)!r}, expected {value!r}")
+        if list(payload["config"]["hidden_sizes"]) != list(self.config.hidden_sizes):
+            raise CheckpointError(f"{path}: hidden_sizes {payload['config']['hidden_sizes']}, "
+                                  f"this agent has {list(self.config.hidden_sizes)}")
+        self.q_current.load_state_dict(payload["q_current"])
+        self.q_target.load_state_dict(payload["q_target"])
+        if load_optimizer:
+            self.optimizer.load_state_dict(payload["optimizer"])
+        self.steps, self.updates = int(payload["steps"]), int(payload["updates"])
+        if payload.get("replay") is not None:
+            self.memory.load_dict(payload["replay"])
+        return payload["meta"]

@@ -1,0 +1,121 @@
+"""Pure core of the DQN controller (no LCM): tracks in, yaw/pitch rate proposal out, learning online.
+
+Per frame k with a visible target: build the history state s_k, score the previous transition with
+the paper's reward r_k = mu/(|x_c|+mu) + lambda/(|y_c|+lambda), store (s_{k-1}, a_{k-1}, r_k, s_k)
+and learn, then pick a_k epsilon-greedily per head. a_{k-1} is the action the robot really executed
+(the mux's ROBOT_CMD of frame k-1, mapped to the nearest level), so PID and random actions from the
+shield train the agent off-policy. Losing the target ends the chain with the lost penalty (done).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+import aquatrack
+from services.dqn.agent import DoubleDqnAgent, DqnConfig
+from services.dqn.reward import RewardConfig, reward_terms
+from services.dqn.state import HistoryState
+from services.runtime.config import param
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    history: int = param(20, "stacked steps H of (state, action) [steps] (paper compares 5, 10, 20, 30)")
+    n_yaw_levels: int = param(9, "discrete yaw-rate actions [count]")
+    n_pitch_levels: int = param(9, "discrete pitch-rate actions [count]")
+    yaw_rate_max_rad_s: float = param(0.5, "yaw levels span [-max, max] [rad/s]")
+    pitch_rate_max_rad_s: float = param(0.5, "pitch levels span [-max, max] [rad/s]")
+    area_scale: float = param(0.1, "area feature = box area fraction / this [-]")
+    speed_scale_m_s: float = param(1.0, "speed feature = PID speed command / this [m/s]")
+    training: bool = param(True, "learn online while controlling (False: greedy evaluation)")
+    stage: int = param(2, "curriculum stage reported in LEARNER_STATS (1 PID, 2 shared, 3 RL alone) [-]")
+
+
+def levels(n: int, max_abs: float) -> np.ndarray:
+    return np.linspace(-max_abs, max_abs, n)
+
+
+class DqnCore:
+    def __init__(self, config: ControllerConfig, dqn: DqnConfig, reward: RewardConfig, agent: DoubleDqnAgent | None = None):
+        self.config, self.reward_cfg = config, reward
+        self.yaw_levels = levels(config.n_yaw_levels, config.yaw_rate_max_rad_s)
+        self.pitch_levels = levels(config.n_pitch_levels, config.pitch_rate_max_rad_s)
+        self.state = HistoryState(config.history, config.area_scale, config.speed_scale_m_s,
+                                  max(config.yaw_rate_max_rad_s, config.pitch_rate_max_rad_s))
+        self.agent = agent or DoubleDqnAgent(self.state.dim, (config.n_yaw_levels, config.n_pitch_levels), dqn)
+        self.meta = {"history": config.history, "n_yaw_levels": config.n_yaw_levels,
+                     "n_pitch_levels": config.n_pitch_levels, "yaw_rate_max_rad_s": config.yaw_rate_max_rad_s,
+                     "pitch_rate_max_rad_s": config.pitch_rate_max_rad_s, "area_scale": config.area_scale}
+        self._speeds: dict[int, float] = {}
+        self._executed: dict[int, tuple[float, float]] = {}
+        self._prev: tuple[np.ndarray, np.ndarray, int] | None = None  # (state, action indices, frame_seq)
+
+    # -- inputs ---------------------------------------------------------------------------------------
+    def on_speed(self, msg: aquatrack.speed_cmd_t) -> None:
+        if msg.valid:
+            self._speeds[msg.frame_seq] = msg.speed_m_s
+            self._trim(self._speeds, msg.frame_seq)
+
+    def on_executed(self, msg: aquatrack.robot_cmd_t) -> None:
+        self._executed[msg.frame_seq] = (msg.yaw_rate_rad_s, msg.pitch_rate_rad_s)
+        self._trim(self._executed, msg.frame_seq)
+
+    @staticmethod
+    def _trim(table: dict, newest: int, keep: int = 8) -> None:
+        for k in [k for k in table if k < newest - keep]:
+            del table[k]
+
+    def _speed_before(self, frame_seq: int) -> float:
+        earlier = [k for k in self._speeds if k < frame_seq]
+        return self._speeds[max(earlier)] if earlier else 0.0
+
+    def _executed_action(self) -> tuple[np.ndarray, float, float]:
+        """Indices and rates of the action executed at the previous frame (own choice if unknown)."""
+        state, actions, seq = self._prev
+        if seq in self._executed:
+            yaw, pitch = self._executed[seq]
+            return (np.array([int(np.abs(self.yaw_levels - yaw).argmin()), int(np.abs(self.pitch_levels - pitch).argmin())]),
+                    yaw, pitch)
+        return actions, float(self.yaw_levels[actions[0]]), float(self.pitch_levels[actions[1]])
+
+    # -- step -----------------------------------------------------------------------------------------
+    def step(self, tracks: aquatrack.track_list_t):
+        """Returns (rate_cmd_t, learner_stats_t) for this frame."""
+        cfg, agent = self.config, self.agent
+        cmd = aquatrack.rate_cmd_t()
+        cmd.utime, cmd.frame_seq, cmd.source = tracks.utime, tracks.frame_seq, aquatrack.rate_cmd_t.SOURCE_DQN
+        cmd.yaw_action = cmd.pitch_action = -1
+        stats = aquatrack.learner_stats_t()
+        stats.utime, stats.frame_seq, stats.stage, stats.training = tracks.utime, tracks.frame_seq, cfg.stage, cfg.training
+        xc, yc, area, _ratio, confidence = tracks.target_state
+        r_yaw, r_pitch = reward_terms(xc, yc, confidence, tracks.target_lost, self.reward_cfg)
+        stats.reward_yaw, stats.reward_pitch = r_yaw, r_pitch
+        if tracks.target_lost:
+            if self._prev is not None and cfg.training:
+                actions, _, _ = self._executed_action()
+                agent.observe(self._prev[0], actions, r_yaw + r_pitch, np.zeros_like(self._prev[0]), True)
+            self._prev = None
+            self.state.reset()
+            cmd.valid = False
+        else:
+            if self._prev is None:
+                prev_yaw = prev_pitch = 0.0
+            else:
+                actions, prev_yaw, prev_pitch = self._executed_action()
+            state = self.state.push(xc, yc, area, self._speed_before(tracks.frame_seq), prev_yaw, prev_pitch)
+            if self._prev is not None and cfg.training:
+                agent.observe(self._prev[0], actions, r_yaw + r_pitch, state, False)
+            epsilon = agent.epsilon() if cfg.training else 0.0
+            chosen, qs = agent.act(state, epsilon)
+            self._prev = (state, chosen, tracks.frame_seq)
+            cmd.valid = True
+            cmd.yaw_action, cmd.pitch_action = int(chosen[0]), int(chosen[1])
+            cmd.yaw_rate_rad_s = float(self.yaw_levels[chosen[0]])
+            cmd.pitch_rate_rad_s = float(self.pitch_levels[chosen[1]])
+            cmd.q_yaw, cmd.q_pitch = qs[0].tolist(), qs[1].tolist()
+            cmd.num_q_yaw, cmd.num_q_pitch = len(cmd.q_yaw), len(cmd.q_pitch)
+        stats.loss = agent.last_loss if np.isfinite(agent.last_loss) else 0.0
+        stats.epsilon = agent.epsilon() if cfg.training else 0.0
+        stats.steps, stats.updates = agent.steps, agent.updates
+        return cmd, stats

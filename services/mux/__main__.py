@@ -1,0 +1,79 @@
+"""Bus shell of the shield/mux: the only publisher of ROBOT_CMD.
+
+On TRACKS of frame k it waits until every live input it may use has arrived for frame k, or
+--input-wait-s of wall time has passed, then decides and publishes ROBOT_CMD and MUX_STATUS. When no
+TRACKS come for longer than stale_s of wall time it publishes a stop at the frame rate: the robot
+never keeps an old command.
+"""
+from __future__ import annotations
+
+import time
+
+from services.mux.core import MuxConfig, MuxCore
+from services.runtime import channels as ch
+from services.runtime.bus import Bus
+from services.runtime.service import ServiceRunner, parse_config, service_parser
+
+NAME = "mux"
+
+
+class MuxShell:
+    def __init__(self, bus: Bus, config: MuxConfig, input_wait_s: float):
+        self.bus, self.core, self.input_wait_s = bus, MuxCore(config), input_wait_s
+        self.runner = ServiceRunner(NAME, bus)
+        self.pending = None
+        self.pending_since = 0.0
+        self.last_tracks_wall = time.monotonic()
+        self.last_stop_wall = 0.0
+        for name in MuxCore.INPUTS:
+            bus.subscribe(name, lambda msg, name=name: self.on_input(name, msg))
+        bus.subscribe(ch.TRACKS, self.on_tracks)
+        self.runner.set_poll(self.poll)
+
+    def on_input(self, name: str, msg) -> None:
+        self.core.submit(name, msg)
+        if self.pending is not None and self.core.ready(self.pending):
+            self.publish_decision()
+
+    def on_tracks(self, msg) -> None:
+        if self.pending is not None:
+            self.publish_decision()  # a new frame came before the old one completed: decide the old now
+        self.pending, self.pending_since = msg, time.monotonic()
+        self.last_tracks_wall = self.pending_since
+        if self.core.ready(msg):
+            self.publish_decision()
+
+    def publish_decision(self) -> None:
+        cmd, status = self.core.decide(self.pending)
+        self.pending = None
+        self.bus.publish(ch.ROBOT_CMD, cmd)
+        self.bus.publish(ch.MUX_STATUS, status)
+
+    def poll(self) -> float:
+        now = time.monotonic()
+        if self.pending is not None:
+            if now - self.pending_since >= self.input_wait_s:
+                self.publish_decision()
+                return 0.0
+            return self.pending_since + self.input_wait_s - now
+        period = 1.0 / ch.FRAME_RATE_HZ
+        if now - self.last_tracks_wall > self.core.config.stale_s and now - self.last_stop_wall >= period:
+            utime = (self.core.last_utime or 0) + int((now - self.last_stop_wall) * 1e6 if self.last_stop_wall else 0)
+            cmd, status = self.core.decide_without_tracks(utime)
+            self.bus.publish(ch.ROBOT_CMD, cmd)
+            self.bus.publish(ch.MUX_STATUS, status)
+            self.last_stop_wall = now
+        return period
+
+
+def main(argv=None) -> int:
+    parser = service_parser(NAME, "Shield/mux: DQN, PID or spiral drives; safety; the only ROBOT_CMD publisher.",
+                            MuxConfig)
+    parser.add_argument("--input-wait-s", type=float, default=0.03,
+                        help="wall time to wait for a frame's controller outputs before deciding without them [s]")
+    ns, config = parse_config(parser, MuxConfig, argv)
+    return MuxShell(Bus(ns.lcm_url), config, ns.input_wait_s).runner.run(ns.duration_s)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,209 @@
+"""Pure core of the shield/mux (no LCM).
+
+Policy per frame (the frame's TRACKS message triggers it):
+- target lost -> spiral search (stop if the spiral has no fresh output);
+- pid_only -> PID;
+- shared -> in the outer region (within margin m of the image border, m scheduled from 20% down to 0)
+  the PID drives, and there with probability 0.3 a uniformly random action explores; inside, the DQN;
+- rl_only -> DQN.
+Fallback when the chosen input is not fresh (not for this frame, invalid, or dead): DQN -> PID -> stop.
+Safety: box area over the maximum (too close) -> speed 0; depth over the maximum -> rise (heave up,
+speed 0, pitch 0). Every output is saturated and rate-limited; a non-finite value never leaves.
+Freshness is judged on message frame numbers and utime, never the wall clock, so replays repeat.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+import aquatrack
+from services.runtime import channels as ch
+from services.runtime.config import param
+
+S = aquatrack.mux_status_t
+MODES = {"pid_only": S.MODE_PID_ONLY, "shared": S.MODE_SHARED, "rl_only": S.MODE_RL_ONLY}
+
+
+@dataclass(frozen=True)
+class MuxConfig:
+    mode: str = param("shared", "who may drive: pid_only (baseline), shared (curriculum), rl_only")
+    outer_margin_start: float = param(0.2, "outer-region margin at the start, fraction of the image size [-]")
+    outer_margin_end: float = param(0.0, "outer-region margin at the end of the schedule [-]")
+    outer_margin_decay_frames: int = param(0, "frames over which the margin shrinks linearly; 0 keeps the start [frames]")
+    random_action_prob: float = param(0.3, "probability of a random action in the outer region (shared mode) [-]")
+    random_levels: int = param(9, "discrete levels of the random actions over [-max, max] [count]")
+    stale_s: float = param(0.2, "inputs older than this (message time) are stale [s]")
+    max_area: float = param(0.3, "box area fraction above which the target is too close: stop [-]")
+    max_depth_m: float = param(25.0, "depth above which the robot rises [m]")
+    rise_heave_m_s: float = param(0.3, "heave speed while too deep [m/s]")
+    search_speed_m_s: float = param(0.1, "forward speed during the spiral search [m/s]")
+    yaw_rate_max_rad_s: float = param(0.5, "yaw-rate saturation [rad/s]")
+    pitch_rate_max_rad_s: float = param(0.5, "pitch-rate saturation [rad/s]")
+    speed_max_m_s: float = param(1.0, "forward-speed saturation [m/s]")
+    rate_accel_max_rad_s2: float = param(6.0, "largest change of yaw or pitch rate per second [rad/s^2]")
+    speed_accel_max_m_s2: float = param(1.0, "largest change of forward speed per second [m/s^2]")
+    seed: int = param(0, "seed of the exploration draws [-]")
+
+
+@dataclass
+class Decision:
+    source: int
+    reason: str
+    speed: float = 0.0
+    yaw: float = 0.0
+    pitch: float = 0.0
+    heave: float = 0.0
+    flags: int = 0
+
+
+class MuxCore:
+    INPUTS = (ch.DQN_RATE, ch.PID_RATE, ch.PID_SPEED, ch.SPIRAL_RATE, ch.DEPTH)
+
+    def __init__(self, config: MuxConfig):
+        if config.mode not in MODES:
+            raise ValueError(f"unknown mux mode {config.mode!r}; valid: {', '.join(MODES)}")
+        self.config = config
+        self.latest: dict[str, object] = {}
+        self.rng = np.random.default_rng(config.seed)
+        self.random_levels = {
+            "yaw": np.linspace(-config.yaw_rate_max_rad_s, config.yaw_rate_max_rad_s, config.random_levels),
+            "pitch": np.linspace(-config.pitch_rate_max_rad_s, config.pitch_rate_max_rad_s, config.random_levels)}
+        self.frames_decided = 0
+        self.last_cmd = aquatrack.robot_cmd_t()
+        self.last_utime: int | None = None
+        self.misses = {name: 0 for name in self.INPUTS}
+
+    # -- inputs ---------------------------------------------------------------------------------------
+    def submit(self, channel: str, msg) -> None:
+        self.latest[channel] = msg
+
+    def fresh(self, channel: str, tracks: aquatrack.track_list_t) -> bool:
+        """Made for this very frame and valid (frame-driven inputs), or recent enough (depth)."""
+        msg = self.latest.get(channel)
+        if msg is None or not getattr(msg, "valid", True):
+            return False
+        if channel == ch.DEPTH:
+            return abs(tracks.utime - msg.utime) <= self.config.stale_s * 1e6
+        return msg.frame_seq == tracks.frame_seq
+
+    def expected(self, tracks: aquatrack.track_list_t) -> list[str]:
+        """Inputs worth waiting for at this frame: those the policy may use and that are alive
+        (missed fewer than 3 frames in a row)."""
+        if tracks.target_lost:
+            wanted = [ch.SPIRAL_RATE]
+        else:
+            wanted = [ch.PID_RATE, ch.PID_SPEED] + ([] if self.config.mode == "pid_only" else [ch.DQN_RATE])
+        return [name for name in wanted if self.misses[name] < 3]
+
+    def ready(self, tracks: aquatrack.track_list_t) -> bool:
+        return all(self.fresh(name, tracks) for name in self.expected(tracks))
+
+    # -- decision -------------------------------------------------------------------------------------
+    def outer_margin(self) -> float:
+        c = self.config
+        if c.outer_margin_decay_frames <= 0:
+            return c.outer_margin_start
+        frac = min(1.0, self.frames_decided / c.outer_margin_decay_frames)
+        return c.outer_margin_start + frac * (c.outer_margin_end - c.outer_margin_start)
+
+    def _rates_from(self, channel: str, source: int, reason: str) -> Decision:
+        msg = self.latest[channel]
+        return Decision(source, reason, yaw=msg.yaw_rate_rad_s, pitch=msg.pitch_rate_rad_s)
+
+    def _controller(self, tracks, order: list[tuple[str, int]], reason: str) -> Decision:
+        for channel, source in order:
+            if self.fresh(channel, tracks):
+                return self._rates_from(channel, source, reason)
+            reason += f"; {channel} not fresh"
+        return Decision(S.SOURCE_STOP, reason + ": no fresh controller", flags=S.SAFETY_STALE_CONTROLLER)
+
+    def _policy(self, tracks: aquatrack.track_list_t, margin: float) -> Decision:
+        c = self.config
+        dqn, pid = (ch.DQN_RATE, S.SOURCE_DQN), (ch.PID_RATE, S.SOURCE_PID)
+        if tracks.target_lost:
+            if self.fresh(ch.SPIRAL_RATE, tracks):
+                d = self._rates_from(ch.SPIRAL_RATE, S.SOURCE_SPIRAL, "target lost: spiral search")
+                d.speed = c.search_speed_m_s
+                return d
+            return Decision(S.SOURCE_STOP, "target lost, spiral not fresh", flags=S.SAFETY_STALE_CONTROLLER)
+        if c.mode == "pid_only":
+            d = self._controller(tracks, [pid], "pid_only")
+        elif c.mode == "rl_only":
+            d = self._controller(tracks, [dqn, pid], "rl_only")
+        else:
+            xc, yc = tracks.target_state[0], tracks.target_state[1]
+            outer = max(abs(xc), abs(yc)) > 1.0 - 2.0 * margin
+            if outer and self.rng.random() < c.random_action_prob:
+                d = Decision(S.SOURCE_RANDOM, "outer region: random exploration",
+                             yaw=float(self.rng.choice(self.random_levels["yaw"])),
+                             pitch=float(self.rng.choice(self.random_levels["pitch"])))
+            elif outer:
+                d = self._controller(tracks, [pid, dqn], "outer region")
+            else:
+                d = self._controller(tracks, [dqn, pid], "inner region")
+        if d.source != S.SOURCE_STOP and self.fresh(ch.PID_SPEED, tracks):
+            d.speed = self.latest[ch.PID_SPEED].speed_m_s
+        return d
+
+    def _safety(self, d: Decision, tracks: aquatrack.track_list_t) -> Decision:
+        c = self.config
+        if not tracks.target_lost and tracks.target_state[2] > c.max_area:
+            d.speed = 0.0
+            d.flags |= S.SAFETY_TOO_CLOSE
+            d.reason += "; too close: stop"
+        if self.fresh(ch.DEPTH, tracks) and self.latest[ch.DEPTH].depth_m > c.max_depth_m:
+            d.speed, d.pitch, d.heave = 0.0, 0.0, c.rise_heave_m_s
+            d.flags |= S.SAFETY_TOO_DEEP
+            d.reason += "; too deep: rise"
+        return d
+
+    def _limit(self, d: Decision, utime: int) -> tuple[float, float, float, float]:
+        c = self.config
+        dt = 0.04 if self.last_utime is None else min(0.2, max(0.0, (utime - self.last_utime) * 1e-6))
+        last = self.last_cmd
+
+        def limited(target, previous, max_abs, accel):
+            target = min(max_abs, max(-max_abs, target))
+            step = accel * dt
+            return min(previous + step, max(previous - step, target))
+
+        yaw = limited(d.yaw, last.yaw_rate_rad_s, c.yaw_rate_max_rad_s, c.rate_accel_max_rad_s2)
+        pitch = limited(d.pitch, last.pitch_rate_rad_s, c.pitch_rate_max_rad_s, c.rate_accel_max_rad_s2)
+        speed = limited(d.speed, last.speed_m_s, c.speed_max_m_s, c.speed_accel_max_m_s2)
+        speed = max(0.0, speed)
+        return speed, yaw, pitch, d.heave
+
+    def decide(self, tracks: aquatrack.track_list_t):
+        """Returns (robot_cmd_t, mux_status_t) for the frame of ``tracks``."""
+        for name in self.expected(tracks) + [n for n in self.INPUTS if self.misses[n] >= 3]:
+            self.misses[name] = 0 if self.fresh(name, tracks) else self.misses[name] + 1
+        margin = self.outer_margin()
+        decision = self._safety(self._policy(tracks, margin), tracks)
+        speed, yaw, pitch, heave = self._limit(decision, tracks.utime)
+        if not all(math.isfinite(v) for v in (speed, yaw, pitch, heave)):
+            decision = Decision(S.SOURCE_STOP, "non-finite output", flags=decision.flags | S.SAFETY_NON_FINITE)
+            speed = yaw = pitch = heave = 0.0
+        self.frames_decided += 1
+        return self._emit(tracks.utime, tracks.frame_seq, decision, speed, yaw, pitch, heave, margin,
+                          {name: self.fresh(name, tracks) for name in self.INPUTS}, tracks_fresh=True)
+
+    def decide_without_tracks(self, utime: int):
+        """No TRACKS for longer than stale_s: stop (rate-limited), flagged; frame_seq -1."""
+        d = Decision(S.SOURCE_STOP, "tracks stale: stop", flags=S.SAFETY_STALE_TRACKS)
+        speed, yaw, pitch, heave = self._limit(d, utime)
+        return self._emit(utime, -1, d, speed, yaw, pitch, heave, self.outer_margin(),
+                          {name: False for name in self.INPUTS}, tracks_fresh=False)
+
+    def _emit(self, utime, frame_seq, d: Decision, speed, yaw, pitch, heave, margin, fresh, tracks_fresh):
+        cmd = aquatrack.robot_cmd_t()
+        cmd.utime, cmd.frame_seq, cmd.source = utime, frame_seq, d.source
+        cmd.speed_m_s, cmd.yaw_rate_rad_s, cmd.pitch_rate_rad_s, cmd.heave_m_s = speed, yaw, pitch, heave
+        self.last_cmd, self.last_utime = cmd, utime
+        status = aquatrack.mux_status_t()
+        status.utime, status.frame_seq, status.mode, status.source = utime, frame_seq, MODES[self.config.mode], d.source
+        status.reason, status.safety_flags, status.outer_margin = d.reason, d.flags, margin
+        status.dqn_fresh, status.pid_fresh, status.spiral_fresh = fresh[ch.DQN_RATE], fresh[ch.PID_RATE], fresh[ch.SPIRAL_RATE]
+        status.tracks_fresh = tracks_fresh
+        return cmd, status

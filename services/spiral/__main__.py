@@ -1,0 +1,27 @@
+"""Bus shell of the spiral search: TRACKS in, SPIRAL_RATE out (valid only while the target is lost)."""
+from __future__ import annotations
+
+from services.runtime import channels as ch
+from services.runtime.bus import Bus
+from services.runtime.service import ServiceRunner, parse_config, service_parser
+from services.spiral.core import SpiralConfig, SpiralCore
+
+NAME = "spiral"
+
+
+def build(bus: Bus, config: SpiralConfig) -> ServiceRunner:
+    core = SpiralCore(config)
+    runner = ServiceRunner(NAME, bus)
+    bus.subscribe(ch.TRACKS, lambda msg: bus.publish(ch.SPIRAL_RATE, core.step(msg, msg.utime * 1e-6)))
+    return runner
+
+
+def main(argv=None) -> int:
+    parser = service_parser(NAME, "Spiral search toward the last-seen side, with doubling segment durations.",
+                            SpiralConfig)
+    ns, config = parse_config(parser, SpiralConfig, argv)
+    return build(Bus(ns.lcm_url), config).run(ns.duration_s)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,132 @@
+"""Double DQN: targets and soft update by hand, history stacking, checkpoints, the core's transitions."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from services.dqn.agent import CheckpointError, DoubleDqnAgent, DqnConfig
+from services.dqn.core import ControllerConfig, DqnCore
+from services.dqn.reward import RewardConfig, reward_terms
+from services.dqn.state import HistoryState
+from tests.helpers import tracks_msg
+
+
+def tiny_agent(**kw):
+    return DoubleDqnAgent(2, (3, 2), DqnConfig(hidden_sizes=(4,), **kw))
+
+
+def set_heads(agent, net, yaw_q, pitch_q):
+    """Makes a network output fixed Q values per next state: trunk zero, head biases per state is not
+    possible, so give the heads state-dependent weights through an identity-like trunk."""
+    with torch.no_grad():
+        for p in net.parameters():
+            p.zero_()
+        net.trunk[0].weight[:2, :2] = torch.eye(2)  # z = relu(s) on the first two units
+        net.heads[0].weight[:, :2] = torch.tensor(yaw_q, dtype=torch.float32).T
+        net.heads[1].weight[:, :2] = torch.tensor(pitch_q, dtype=torch.float32).T
+
+
+def test_double_dqn_target_by_hand():
+    agent = tiny_agent(gamma=0.9)
+    # next states are one-hot, so Q(s'_i, a) = column i of the tables below
+    set_heads(agent, agent.q_current, yaw_q=[[1.0, 5.0, 2.0], [3.0, 0.0, 4.0]], pitch_q=[[0.0, 1.0], [2.0, 1.0]])
+    set_heads(agent, agent.q_target, yaw_q=[[10.0, 20.0, 30.0], [40.0, 50.0, 60.0]], pitch_q=[[7.0, 8.0], [9.0, 6.0]])
+    next_states = torch.tensor([[1.0, 0.0], [0.0, 1.0]])
+    rewards = torch.tensor([1.0, 2.0])
+    dones = torch.tensor([0.0, 1.0])
+    yaw_t, pitch_t = agent.td_targets(rewards, next_states, dones)
+    # s'_0: current argmax yaw = 1 (5.0) -> target 20; pitch argmax = 1 (1.0) -> target 8
+    # s'_1 is terminal: target = reward
+    assert yaw_t.tolist() == pytest.approx([1.0 + 0.9 * 20.0, 2.0])
+    assert pitch_t.tolist() == pytest.approx([1.0 + 0.9 * 8.0, 2.0])
+    # plain DQN would have taken max of the target net (30 and 8): double DQN differs on yaw
+    assert yaw_t[0] != pytest.approx(1.0 + 0.9 * 30.0)
+
+
+def test_soft_update_by_hand():
+    agent = tiny_agent(tau=0.25)
+    with torch.no_grad():
+        for p in agent.q_current.parameters():
+            p.fill_(2.0)
+        for p in agent.q_target.parameters():
+            p.fill_(-2.0)
+    agent.soft_update()
+    for p in agent.q_target.parameters():
+        assert torch.allclose(p, torch.full_like(p, 0.25 * 2.0 + 0.75 * -2.0))
+
+
+def test_learn_step_moves_q_toward_target():
+    agent = DoubleDqnAgent(2, (2,), DqnConfig(hidden_sizes=(8,), learning_rate=1e-2, batch_size=4, gamma=0.0,
+                                              learning_starts=4))
+    for _ in range(8):
+        agent.observe(np.array([1.0, 0.0]), np.array([1]), 1.0, np.array([0.0, 1.0]), False, learn=False)
+    before = agent.q_values(np.array([1.0, 0.0], np.float32))[0][1]
+    for _ in range(200):
+        agent.learn_step()
+    after = agent.q_values(np.array([1.0, 0.0], np.float32))[0][1]
+    assert abs(after - 1.0) < 0.05 < abs(before - 1.0)
+
+
+def test_history_stacking_shifts_states_and_actions():
+    h = HistoryState(history=3, area_scale=0.1, speed_scale_m_s=1.0, rate_scale_rad_s=0.5)
+    first = h.push(0.1, 0.2, 0.05, 0.4, 0.25, -0.5)
+    step = [0.1, 0.2, 0.5, 0.4, 0.5, -1.0]  # area / 0.1, rates / 0.5
+    assert first.tolist() == pytest.approx(step * 3)
+    h.push(0.3, 0.0, 0.02, 0.6, 0.0, 0.5)
+    third = h.push(-0.2, -0.1, 0.01, 0.2, -0.5, 0.0)
+    np.testing.assert_allclose(third.reshape(3, 6), [step, [0.3, 0.0, 0.2, 0.6, 0.0, 1.0],
+                                                     [-0.2, -0.1, 0.1, 0.2, -1.0, 0.0]], rtol=1e-6)
+    h.reset()
+    assert h.push(0.0, 0.0, 0.0, 0.0, 0.0, 0.0).tolist() == [0.0] * 18
+
+
+def test_reward_is_the_papers_formula():
+    ry, rp = reward_terms(0.1, -0.3, 0.9, False, RewardConfig())
+    assert ry == pytest.approx(0.1 / (0.1 + 0.1)) and rp == pytest.approx(0.1 / (0.3 + 0.1))
+    ry, rp = reward_terms(0.0, 0.0, 0.8, False, RewardConfig(confidence_weight=1.0))
+    assert ry + rp == pytest.approx(2.0 + 0.8)
+    assert sum(reward_terms(0.0, 0.0, 1.0, True, RewardConfig(lost_penalty=-2.0))) == -2.0
+
+
+def test_checkpoint_round_trip_corrupt_and_mismatch(tmp_path):
+    agent = tiny_agent()
+    for i in range(10):
+        agent.observe(np.array([i, 0.0]), np.array([1, 0]), float(i), np.array([0.0, i]), False, learn=False)
+    path = tmp_path / "policy.pt"
+    agent.save(path, include_replay=True, meta={"history": 5})
+    assert [p.name for p in tmp_path.iterdir()] == ["policy.pt"]  # no temp file left behind
+    other = tiny_agent()
+    assert other.load(path, expected_meta={"history": 5}) == {"history": 5}
+    for a, b in zip(agent.q_current.parameters(), other.q_current.parameters()):
+        assert torch.equal(a, b)
+    assert other.memory.size == 10 and other.memory.rewards[:10].tolist() == list(range(10))
+    with pytest.raises(CheckpointError, match="history is 5, expected 20"):
+        tiny_agent().load(path, expected_meta={"history": 20})
+    with pytest.raises(CheckpointError, match="actions \\[3, 2\\].*actions \\[5, 2\\]"):
+        DoubleDqnAgent(2, (5, 2), DqnConfig(hidden_sizes=(4,))).load(path)
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        tiny_agent().load(corrupt)
+
+
+def test_core_learns_from_the_executed_action_and_ends_on_loss():
+    import aquatrack
+
+    core = DqnCore(ControllerConfig(history=2, n_yaw_levels=5, n_pitch_levels=5), DqnConfig(hidden_sizes=(8,)),
+                   RewardConfig())
+    cmd0, _ = core.step(tracks_msg(0, xc=0.2, yc=0.1))
+    executed = aquatrack.robot_cmd_t()
+    executed.frame_seq, executed.yaw_rate_rad_s, executed.pitch_rate_rad_s = 0, -0.26, 0.5  # PID drove, not DQN
+    core.on_executed(executed)
+    core.step(tracks_msg(1, xc=0.1, yc=0.0))
+    mem = core.agent.memory
+    assert mem.size == 1
+    assert mem.actions[0].tolist() == [1, 4]  # nearest levels of (-0.26, 0.5) in linspace(-0.5, 0.5, 5)
+    assert mem.rewards[0] == pytest.approx(sum(reward_terms(0.1, 0.0, 0.9, False, RewardConfig())))
+    assert mem.states[0].reshape(2, 6)[1, :2].tolist() == pytest.approx([0.2, 0.1])
+    assert mem.next_states[0].reshape(2, 6)[1].tolist()[4:] == pytest.approx([-0.26 / 0.5, 1.0])
+    lost, _ = core.step(tracks_msg(2, lost=True))
+    assert not lost.valid and mem.size == 2 and mem.dones[1] == 1.0 and mem.rewards[1] == -1.0
+    assert cmd0.num_q_yaw == 5 and math.isfinite(cmd0.q_yaw[0])

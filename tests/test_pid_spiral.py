@@ -1,0 +1,95 @@
+"""PID and spiral search against hand-worked values."""
+import pytest
+
+from services.pid.core import Pid, PidConfig, PidCore, PidGains
+from services.spiral.core import SpiralConfig, SpiralCore
+from tests.helpers import tracks_msg
+
+
+def test_pid_proportional_integral_derivative_by_hand():
+    pid = Pid(PidGains(kp=2.0, ki=0.5, kd=0.0, out_min=-10, out_max=10, derivative_tau_s=0.1))
+    assert pid.update(1.0, 0.0) == pytest.approx(2.0)            # P only at the first sample
+    assert pid.update(1.0, 0.1) == pytest.approx(2.0 + 0.5 * 0.1)  # integral 0.1
+    assert pid.update(-1.0, 0.3) == pytest.approx(-2.0 + 0.5 * (0.1 - 0.2))
+
+
+def test_pid_derivative_acts_on_low_passed_error():
+    pid = Pid(PidGains(kp=0.0, ki=0.0, kd=1.0, out_min=-100, out_max=100, derivative_tau_s=0.1))
+    pid.update(0.0, 0.0)
+    # alpha = dt / (tau + dt) = 0.1 / 0.2: filtered error 0.5, derivative 0.5 / 0.1 = 5
+    assert pid.update(1.0, 0.1) == pytest.approx(5.0)
+    # next: filtered 0.5 + 0.5 * 0.5 = 0.75, derivative 2.5
+    assert pid.update(1.0, 0.2) == pytest.approx(2.5)
+
+
+def test_pid_saturation_and_anti_windup():
+    pid = Pid(PidGains(kp=1.0, ki=1.0, kd=0.0, out_min=-1, out_max=1, derivative_tau_s=0.1))
+    pid.update(5.0, 0.0)
+    for k in range(1, 50):
+        assert pid.update(5.0, k * 0.1) == 1.0
+    assert pid.integral == 0.0  # saturated in the error's direction: no wind-up
+    # the error reverses: the output leaves saturation at once
+    assert pid.update(-0.5, 5.0) == pytest.approx(-0.5 + 1.0 * (-0.5 * 0.1))
+
+
+def test_pid_core_signs_and_lost_target():
+    core = PidCore(PidConfig())
+    speed, rate = core.step(tracks_msg(0, xc=0.4, yc=-0.2, area=0.01), 0.0)
+    assert rate.valid and rate.yaw_rate_rad_s > 0 and rate.pitch_rate_rad_s < 0  # right -> turn right; above -> nose up
+    assert speed.speed_m_s > PidConfig().speed_base_m_s  # small target: speed up
+    speed, rate = core.step(tracks_msg(1, lost=True), 0.04)
+    assert not rate.valid and not speed.valid and core.yaw.integral == 0.0
+
+
+def test_random_setpoints_move_on_their_period_and_repeat_under_seed():
+    cfg = PidConfig(random_setpoints=True, random_setpoint_period_s=2.0, seed=3)
+    a, b = PidCore(cfg), PidCore(cfg)
+    seen = []
+    for k in range(150):
+        t = k * 0.04
+        a.step(tracks_msg(k), t)
+        b.step(tracks_msg(k), t)
+        seen.append(a.setpoint)
+        assert a.setpoint == b.setpoint
+        assert max(abs(v) for v in a.setpoint) <= cfg.random_setpoint_max
+    assert len(set(seen)) == 3  # 6 s / 2 s period
+
+
+def run_spiral(core, first_frame, frames, lost_from):
+    out = []
+    for k in range(first_frame, first_frame + frames):
+        lost = k >= lost_from
+        msg = tracks_msg(k, xc=-0.7, yc=0.3, lost=lost)
+        out.append(core.step(msg, msg.utime * 1e-6))
+    return out
+
+
+def segments_of(cmds):
+    """(axis, sign, frames) runs of the valid commands."""
+    runs = []
+    for c in cmds:
+        if not c.valid:
+            continue
+        key = ("yaw", 1 if c.yaw_rate_rad_s > 0 else -1) if c.yaw_rate_rad_s else ("pitch", 1 if c.pitch_rate_rad_s > 0 else -1)
+        if runs and runs[-1][:2] == key:
+            runs[-1] = (*key, runs[-1][2] + 1)
+        else:
+            runs.append((*key, 1))
+    return runs
+
+
+def test_spiral_turns_first_toward_last_seen_side_and_doubles():
+    core = SpiralCore(SpiralConfig(first_duration_s=0.4))
+    cmds = run_spiral(core, 0, 10 + 25 * 7, lost_from=10)
+    runs = segments_of(cmds)
+    # last seen left (x_c < 0) and below (y_c > 0): yaw left (-), pitch down (+), then the other way, doubled
+    assert runs[:6] == [("yaw", -1, 10), ("pitch", 1, 10), ("yaw", 1, 20), ("pitch", -1, 20), ("yaw", -1, 40),
+                        ("pitch", 1, 40)]
+    assert all(not c.valid for c in cmds[:10])
+
+
+def test_spiral_resets_when_reacquired():
+    core = SpiralCore(SpiralConfig(first_duration_s=0.4))
+    run_spiral(core, 0, 40, lost_from=5)   # searching, well into the second segment
+    again = run_spiral(core, 40, 30, lost_from=45)  # seen at frames 40-44, lost again
+    assert segments_of(again)[0] == ("yaw", -1, 10)

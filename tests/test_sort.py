@@ -1,0 +1,108 @@
+"""SORT: a hand-worked classic example, a detection gap in the paper's mode, filterpy equivalence."""
+import numpy as np
+import pytest
+from filterpy.kalman import predict as kf_predict
+from filterpy.kalman import update as kf_update
+
+from services.detector.sort import Sort, SortConfig, box_of
+
+CLASSIC = SortConfig(classic=True, max_age=1, min_hits=3, iou_threshold=0.3)
+
+
+def scalar_cv_filter(z_seq, p0_pos, p0_vel, q_pos, q_vel, r):
+    """Hand-worked 1-D constant-velocity Kalman filter (position, velocity), started at z_seq[0]
+    with zero velocity: returns the posterior position after each later measurement."""
+    x, v = z_seq[0], 0.0
+    p00, p01, p11 = p0_pos, 0.0, p0_vel
+    out = []
+    for z in z_seq[1:]:
+        # predict: x += v; P = F P F' + Q with F = [[1, 1], [0, 1]]
+        x = x + v
+        p00, p01, p11 = p00 + 2 * p01 + p11 + q_pos, p01 + p11, p11 + q_vel
+        # update with H = [1, 0]
+        s = p00 + r
+        k0, k1 = p00 / s, p01 / s
+        resid = z - x
+        x, v = x + k0 * resid, v + k1 * resid
+        p00, p01, p11 = (1 - k0) * p00, (1 - k0) * p01, p11 - k1 * p01
+        out.append(x)
+    return out
+
+
+def test_classic_three_frame_example_by_hand():
+    tracker = Sort(CLASSIC)
+    a1, b1 = [100, 100, 140, 180, 0.9], [300, 50, 320, 90, 0.8]
+    f1 = tracker.update(np.array([a1, b1]))
+    assert [(t.id, tuple(np.round(box_of(t.x), 9))) for t in f1] == [(1, (100, 100, 140, 180)), (2, (300, 50, 320, 90))]
+    # frame 2: A moved 4 px right; B missing (not reported: not matched this frame, but kept: max_age 1)
+    f2 = tracker.update(np.array([[104, 100, 144, 180, 0.9]]))
+    u2 = scalar_cv_filter([120, 124], 10, 1e4, 1, 0.01, 1)[-1]
+    assert u2 == pytest.approx(120 + 4 * 10011 / 10012)
+    assert [t.id for t in f2] == [1]
+    np.testing.assert_allclose(box_of(f2[0].x), [u2 - 20, 100, u2 + 20, 180], atol=1e-9)
+    # frame 3: A again 4 px right; B still missing -> its track dies; C is new -> id 3 (frame 3 <= min_hits)
+    f3 = tracker.update(np.array([[108, 100, 148, 180, 0.9], [10, 10, 30, 40, 0.7]]))
+    u3 = scalar_cv_filter([120, 124, 128], 10, 1e4, 1, 0.01, 1)[-1]
+    assert [t.id for t in f3] == [1, 3]
+    np.testing.assert_allclose(box_of(f3[0].x), [u3 - 20, 100, u3 + 20, 180], atol=1e-9)
+    np.testing.assert_allclose(box_of(f3[1].x), [10, 10, 30, 40], atol=1e-9)
+    assert sorted(tracker.ids.tolist()) == [1, 3]
+    # frame 4: C's hit streak is 2 < min_hits and the frame is past min_hits: only A is reported
+    f4 = tracker.update(np.array([[112, 100, 152, 180, 0.9], [10, 10, 30, 40, 0.7]]))
+    assert [t.id for t in f4] == [1]
+
+
+def test_paper_mode_holds_one_id_through_a_ten_frame_gap():
+    tracker = Sort(SortConfig())
+    rng = np.random.default_rng(0)
+    ids, errors = set(), {}
+    for k in range(70):
+        u, v = 60 + 2.5 * k, 100 + 0.8 * k
+        truth = np.array([u - 20, v - 15, u + 20, v + 15])
+        gap = 30 <= k < 40
+        dets = np.empty((0, 5)) if gap else np.array([[*(truth + rng.normal(0, 0.7, 4)), 0.9]])
+        reported = tracker.update(dets)
+        if k >= 3:
+            assert len(reported) == 1
+            ids.add(reported[0].id)
+            errors[k] = np.abs(box_of(reported[0].x)[:2] + box_of(reported[0].x)[2:] - truth[:2] - truth[2:]).max() / 2
+        if gap and k > 30:
+            assert reported[0].time_since_update == k - 29
+    assert ids == {1}
+    assert max(errors[k] for k in range(42, 70)) < 3.0  # back within 3 px of the truth after the gap
+    assert errors[39] < 6.0  # the prediction alone carried it through the gap
+
+
+def test_batched_kalman_equals_filterpy():
+    rng = np.random.default_rng(1)
+    tracker = Sort(SortConfig())
+    m = tracker.model
+    n = 4
+    a = rng.normal(size=(n, m.dim_x, m.dim_x))
+    tracker.P = a @ a.transpose(0, 2, 1) + np.eye(m.dim_x)
+    tracker.x = rng.normal(size=(n, m.dim_x)) + np.array([100, 100, 400, 1, 0.5] + [0] * 5)
+    for name in ("ids", "age", "hits", "hit_streak", "time_since_update"):
+        setattr(tracker, name, np.zeros(n, int))
+    x0, p0 = tracker.x.copy(), tracker.P.copy()
+    tracker.predict()
+    z = rng.normal(size=(2, m.dim_z)) + np.array([100, 100, 400, 1, 0.5])
+    tracker.update_tracks(np.array([1, 3]), z)
+    for i in range(n):
+        x, p = kf_predict(x0[i], p0[i], m.F, m.Q)
+        if i in (1, 3):
+            x, p = kf_update(x, p, z[[1, 3].index(i)], m.R, m.H)
+        np.testing.assert_allclose(tracker.x[i], x, rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(tracker.P[i], p, rtol=1e-9, atol=1e-9)
+
+
+def test_mot_tool_prints_motchallenge_lines(tmp_path):
+    import subprocess
+    import sys
+
+    from tests.conftest import ROOT
+    det = tmp_path / "det.txt"
+    det.write_text("1,-1,10,20,30,40,0.9,-1,-1,-1\n2,-1,12,20,30,40,0.9,-1,-1,-1\n")
+    out = subprocess.run([sys.executable, "-m", "services.detector.mot", str(det), "--classic"], cwd=ROOT,
+                         capture_output=True, text=True, check=True).stdout.splitlines()
+    assert out[0] == "1,1,10.00,20.00,30.00,40.00,1,-1,-1,-1"
+    assert out[1].startswith("2,1,12.00,20.00,30.00,40.00") and len(out) == 2
