@@ -69,6 +69,13 @@ def valid_message(channel: str, seq: int):
         msg.frame_seq = seq
     if "valid" in msg.__slots__:
         msg.valid = True
+    if channel in (ch.ORACLE_DETECTIONS, ch.DETECTIONS):
+        import aquatrack
+
+        msg.image_width, msg.image_height = 320, 240
+        d = aquatrack.detection_t()
+        d.x1, d.y1, d.x2, d.y2, d.confidence = 150.0 + seq % 7, 100.0, 190.0 + seq % 7, 130.0, 0.9
+        msg.detections, msg.num_detections = [d], 1
     if channel == ch.ROBOT_CMD:
         msg.frame_seq = -1  # not frame-driven: a lockstep simulator applies it without stepping
     return msg

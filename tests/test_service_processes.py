@@ -44,7 +44,7 @@ def float_fields(channel: str) -> list[str]:
 
 @pytest.mark.parametrize("proc", [p for p in PROCESSES if p.inputs], ids=[p.name for p in PROCESSES if p.inputs])
 def test_garbage_flood_is_counted_and_valid_messages_still_handled(proc, udpm_url):
-    service = start_service(proc.module, udpm_url)
+    service = start_service(proc.module, udpm_url, *proc.args)
     bus = Bus(udpm_url)
     try:
         assert wait_heartbeat(bus, proc.name, 30) is not None, "service never beat"
@@ -98,7 +98,7 @@ def test_garbage_flood_is_counted_and_valid_messages_still_handled(proc, udpm_ur
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 @pytest.mark.parametrize("proc", PROCESSES, ids=NAMES)
 def test_signal_exits_within_one_second(proc, sig, udpm_url):
-    service = start_service(proc.module, udpm_url)
+    service = start_service(proc.module, udpm_url, *proc.args)
     bus = Bus(udpm_url)
     try:
         assert wait_heartbeat(bus, proc.name, 30) is not None

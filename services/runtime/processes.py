@@ -17,6 +17,8 @@ class Process:
     """Channels it subscribes to."""
     outputs: tuple[str, ...]
     """Channels it publishes (besides HEARTBEAT)."""
+    args: tuple[str, ...] = ()
+    """Default command-line arguments."""
     trigger: str | None = None
     """Input channel each message of which makes one message on every output (None: own clock)."""
     sim: bool = True
@@ -28,6 +30,8 @@ class Process:
 PROCESSES: tuple[Process, ...] = (
     Process("sim", "services.sim", inputs=(ch.ROBOT_CMD, ch.SIM_CONTROL),
             outputs=(ch.ORACLE_DETECTIONS, ch.ROBOT_STATE, ch.DEPTH, ch.SIM_TICK), robot=False),
+    Process("detector", "services.detector", inputs=(ch.ORACLE_DETECTIONS,), outputs=(ch.DETECTIONS, ch.TRACKS),
+            args=("--backend", "oracle"), trigger=ch.ORACLE_DETECTIONS),
     Process("pid", "services.pid", inputs=(ch.TRACKS,), outputs=(ch.PID_RATE, ch.PID_SPEED), trigger=ch.TRACKS),
     Process("dqn", "services.dqn", inputs=(ch.TRACKS, ch.PID_SPEED, ch.ROBOT_CMD),
             outputs=(ch.DQN_RATE, ch.LEARNER_STATS), trigger=ch.TRACKS),

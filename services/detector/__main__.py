@@ -1,0 +1,65 @@
+"""Bus shell of the detector + SORT service.
+
+oracle backend: ORACLE_DETECTIONS in (the simulator's noisy ground truth), tracking only.
+color / cnn / yolo: CAMERA_IMAGE in, the backend detects. Publishes DETECTIONS and TRACKS per frame.
+"""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+from services.detector.backends import ColorConfig, ColorDetector, OnnxYoloDetector, YoloConfig
+from services.detector.cnn import DEFAULT_WEIGHTS, CnnDetector
+from services.detector.core import DetectorConfig, DetectorCore
+from services.detector.sort import SortConfig
+from services.runtime import channels as ch
+from services.runtime.bus import Bus
+from services.runtime.config import add_config_args, config_from_args, config_to_json
+from services.runtime.service import ServiceRunner, service_parser, setup_logging
+
+NAME = "detector"
+log = logging.getLogger("aquatrack.detector")
+
+
+def make_detector(config: DetectorConfig, color: ColorConfig, yolo: YoloConfig, weights: Path):
+    if config.backend == "color":
+        return ColorDetector(color)
+    if config.backend == "cnn":
+        return CnnDetector(weights)
+    if config.backend == "yolo":
+        return OnnxYoloDetector(yolo)
+    return None
+
+
+def build(bus: Bus, core: DetectorCore) -> ServiceRunner:
+    runner = ServiceRunner(NAME, bus)
+
+    step = core.step_detections if core.config.backend == "oracle" else core.step_image
+
+    def on_frame(msg) -> None:
+        skipped_before = core.skipped_boxes
+        det_msg, tracks_msg = step(msg)
+        bus.publish(ch.DETECTIONS, det_msg)
+        bus.publish(ch.TRACKS, tracks_msg)
+        bus.counters.dropped += core.skipped_boxes - skipped_before  # bad boxes inside a good message
+
+    bus.subscribe(ch.ORACLE_DETECTIONS if core.config.backend == "oracle" else ch.CAMERA_IMAGE, on_frame)
+    return runner
+
+
+def main(argv=None) -> int:
+    parser = service_parser(NAME, "Detector (oracle, colour, CNN or ONNX YOLO) + SORT to one target box.")
+    parser.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="CNN weights (cnn backend)")
+    for cls in (DetectorConfig, SortConfig, ColorConfig, YoloConfig):
+        add_config_args(parser, cls)
+    ns = parser.parse_args(argv)
+    setup_logging(ns.log_level)
+    config, sort, color, yolo = (config_from_args(cls, ns) for cls in (DetectorConfig, SortConfig, ColorConfig, YoloConfig))
+    for cfg in (config, sort):
+        log.info("config %s %s", type(cfg).__name__, config_to_json(cfg))
+    core = DetectorCore(config, sort, make_detector(config, color, yolo, ns.weights))  # bad weights: clear error here
+    return build(Bus(ns.lcm_url), core).run(ns.duration_s)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,101 @@
+"""The project's own small CNN detector: a mask network, trained on simulator frames.
+
+The network predicts a diver-probability map at 1/4 resolution (a light encoder with dilated context
+and one skip connection). Boxes come from the map upsampled to full resolution, thresholded and split
+into connected components; a box's confidence is the mean probability inside it, so it falls where the
+diver is hard to see (fog, distance). Weights are committed (services/detector/weights/) with the
+command that made them (services.detector.train_cnn).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+WEIGHTS_FORMAT = "aquatrack-diver-cnn-v1"
+DEFAULT_WEIGHTS = Path(__file__).with_name("weights") / "diver_cnn.pt"
+
+
+def conv(cin: int, cout: int, stride: int = 1, dilation: int = 1) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, 3, stride, padding=dilation, dilation=dilation), nn.ReLU(inplace=True))
+
+
+class DiverNet(nn.Module):
+    def __init__(self, width: int = 16):
+        super().__init__()
+        w = width
+        self.enc1 = conv(3, w, stride=2)            # 1/2
+        self.enc2 = conv(w, 2 * w, stride=2)        # 1/4
+        self.enc3 = conv(2 * w, 3 * w, stride=2)    # 1/8
+        self.context = nn.Sequential(conv(3 * w, 3 * w, dilation=2), conv(3 * w, 3 * w, dilation=4))
+        self.fuse = conv(5 * w, 2 * w)
+        self.head = nn.Conv2d(2 * w, 1, 1)
+        self.width = width
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """x: (B, 3, H, W) in [0, 1]; returns mask logits (B, 1, H/4, W/4)."""
+        x = x - 0.5
+        e2 = self.enc2(self.enc1(x))
+        e3 = self.context(self.enc3(e2))
+        up = F.interpolate(e3, size=e2.shape[-2:], mode="bilinear", align_corners=False)
+        return self.head(self.fuse(torch.cat([up, e2], dim=1)))
+
+
+def to_tensor(rgb: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float().div_(255.0)
+
+
+def boxes_from_probability(prob: np.ndarray, threshold: float, min_area_px: int) -> np.ndarray:
+    """(N, 5) boxes x1, y1, x2, y2, mean probability, from a full-resolution probability map."""
+    mask = (prob >= threshold).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    out = []
+    for i in range(1, n):
+        x, y, w, h, area = stats[i]
+        if area >= min_area_px:
+            out.append((x, y, x + w, y + h, float(prob[labels == i].mean())))
+    return np.array(out, dtype=float).reshape(-1, 5)
+
+
+class CnnDetector:
+    def __init__(self, weights: str | Path = DEFAULT_WEIGHTS, threshold: float = 0.5, min_area_px: int = 12,
+                 threads: int = 1):
+        self.model = load_weights(weights)
+        self.threshold, self.min_area_px = threshold, min_area_px
+        torch.set_num_threads(threads)
+
+    @torch.inference_mode()
+    def probability(self, rgb: np.ndarray) -> np.ndarray:
+        logits = self.model(to_tensor(rgb).unsqueeze(0))[0, 0].numpy()
+        prob = 1.0 / (1.0 + np.exp(-logits))
+        return cv2.resize(prob, (rgb.shape[1], rgb.shape[0]), interpolation=cv2.INTER_LINEAR)
+
+    def detect(self, rgb: np.ndarray) -> np.ndarray:
+        return boxes_from_probability(self.probability(rgb), self.threshold, self.min_area_px)
+
+
+def save_weights(model: DiverNet, path: Path, meta: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    state = {k: v.half() for k, v in model.state_dict().items()}  # float16 on disk: half the size
+    tmp = path.with_suffix(".tmp")
+    torch.save({"format": WEIGHTS_FORMAT, "width": model.width, "state": state, "meta": meta}, tmp)
+    tmp.replace(path)
+
+
+def load_weights(path: str | Path) -> DiverNet:
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"CNN weights not found: {path} (train them: python -m services.detector.train_cnn)")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+        if payload.get("format") != WEIGHTS_FORMAT:
+            raise ValueError(f"format {payload.get('format')!r}, expected {WEIGHTS_FORMAT!r}")
+        model = DiverNet(int(payload["width"]))
+        model.load_state_dict({k: v.float() for k, v in payload["state"].items()})
+    except Exception as exc:
+        raise ValueError(f"{path}: corrupt or incompatible CNN weights ({type(exc).__name__}: {exc})") from exc
+    return model.eval()
