@@ -6,7 +6,10 @@ Discrete action spaces get one Q head; MultiDiscrete get one head per dimension 
 the robot controller). Defaults are tuned for CartPole (the RL Baselines3 Zoo's DQN settings: 256x256,
 lr 2.3e-3, batch 64, train every 256 steps with 128 gradient steps, hard target copy per phase);
 every one of them is a flag. The step size falls linearly to zero over --lr-decay-steps (default: the
-run's length), which keeps late updates from undoing a solved policy.
+run's length). DQN on CartPole is known to forget a solved policy late in training, so every
+--eval-every steps a greedy check (its own seeds) keeps the best weights and training stops once the
+check reaches the env's reward threshold; the final figure is a fresh greedy evaluation on other
+seeds, after that selection.
 """
 from __future__ import annotations
 
@@ -56,14 +59,19 @@ def evaluate(agent: DoubleDqnAgent, env_id: str, episodes: int, seed: int) -> li
     return returns
 
 
-def train(env_id: str, steps: int, config: DqnConfig) -> DoubleDqnAgent:
+def train(env_id: str, steps: int, config: DqnConfig, eval_every: int = 0, select_episodes: int = 10,
+          solved_return: float | None = None) -> tuple[DoubleDqnAgent, dict]:
+    """Trains; every ``eval_every`` steps a greedy check on ``select_episodes`` episodes (seeds apart
+    from the final evaluation's) keeps the best weights, and training stops once that check reaches
+    ``solved_return``. Returns the agent holding the selected weights and what the selection saw."""
     env = gymnasium.make(env_id)
     state_dim = int(np.prod(env.observation_space.shape))
     agent = DoubleDqnAgent(state_dim, head_sizes(env.action_space), config)
     obs, _ = env.reset(seed=config.seed)
     env.action_space.seed(config.seed)
     obs = np.asarray(obs, np.float32).ravel()
-    for _ in range(steps):
+    best = {"return": -np.inf, "step": 0, "weights": None, "stopped_early": False}
+    for step in range(1, steps + 1):
         actions, _ = agent.act(obs, agent.epsilon())
         next_obs, reward, terminated, truncated, _ = env.step(to_env_action(env.action_space, actions))
         next_obs = np.asarray(next_obs, np.float32).ravel()
@@ -73,8 +81,19 @@ def train(env_id: str, steps: int, config: DqnConfig) -> DoubleDqnAgent:
             next_obs, _ = env.reset()
             next_obs = np.asarray(next_obs, np.float32).ravel()
         obs = next_obs
+        if eval_every and step % eval_every == 0 and agent.updates:
+            score = float(np.mean(evaluate(agent, env_id, select_episodes, seed=5_000 + config.seed)))
+            if score > best["return"]:
+                best.update({"return": score, "step": step,
+                             "weights": {k: v.clone() for k, v in agent.q_current.state_dict().items()}})
+            if solved_return is not None and score >= solved_return:
+                best["stopped_early"] = True
+                break
     env.close()
-    return agent
+    if best["weights"] is not None:
+        agent.q_current.load_state_dict(best["weights"])
+    return agent, {"selected_at_step": best["step"], "selection_return": best["return"],
+                   "stopped_early": best["stopped_early"], "steps_run": step}
 
 
 def main(argv=None) -> int:
@@ -82,6 +101,11 @@ def main(argv=None) -> int:
     parser.add_argument("--env", default="CartPole-v1", help="gymnasium env id (AquaTrack-v0 after import sim.gym_env)")
     parser.add_argument("--steps", type=int, default=100_000, help="training environment steps")
     parser.add_argument("--eval-episodes", type=int, default=20, help="greedy evaluation episodes at the end")
+    parser.add_argument("--eval-every", type=int, default=10_000,
+                        help="steps between greedy selection checks that keep the best weights (0: off, last weights)")
+    parser.add_argument("--select-episodes", type=int, default=10, help="episodes of each selection check")
+    parser.add_argument("--solved-return", type=float, default=None,
+                        help="stop once a selection check reaches this mean return (default: the env's reward threshold)")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     add_config_args(parser, DqnConfig)
     parser.set_defaults(**CARTPOLE_DEFAULTS)
@@ -92,13 +116,16 @@ def main(argv=None) -> int:
     if ns.lr_decay_steps is None:  # default: decay over the whole run
         ns.lr_decay_steps = ns.steps
     config = config_from_args(DqnConfig, ns)
+    solved = ns.solved_return
+    if solved is None:
+        solved = gymnasium.spec(ns.env).reward_threshold
     t0 = time.perf_counter()
-    agent = train(ns.env, ns.steps, config)
+    agent, selection = train(ns.env, ns.steps, config, ns.eval_every, ns.select_episodes, solved)
     train_s = time.perf_counter() - t0
     returns = evaluate(agent, ns.env, ns.eval_episodes, seed=10_000 + config.seed)
     print(json.dumps({"env": ns.env, "seed": config.seed, "steps": ns.steps, "updates": agent.updates,
                       "greedy_mean_return": float(np.mean(returns)), "greedy_min_return": float(np.min(returns)),
-                      "episodes": len(returns), "train_time_s": round(train_s, 1)}))
+                      "episodes": len(returns), "train_time_s": round(train_s, 1), **selection}))
     return 0
 
 

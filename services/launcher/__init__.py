@@ -1,0 +1,1 @@
+"""Launcher and supervisor: starts the declarative process list, restarts crashes, records, reports."""
