@@ -19,6 +19,26 @@ from tests.helpers import start_service, valid_message, wait_heartbeat
 NAMES = [p.name for p in PROCESSES]
 
 
+@pytest.fixture(scope="module")
+def test_video(tmp_path_factory):
+    """A 2-second 320x240 video file, the camera service's source in these tests."""
+    import cv2
+    import numpy as np
+
+    path = tmp_path_factory.mktemp("video") / "clip.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 25, (320, 240))
+    for k in range(50):
+        frame = np.full((240, 320, 3), (110, 85, 20), np.uint8)
+        frame[100:140, 10 + 4 * k:60 + 4 * k] = (30, 140, 230)
+        writer.write(frame)
+    writer.release()
+    return path
+
+
+def process_args(proc, video) -> list[str]:
+    return [*proc.args, *(["--source", str(video), "--loop", "true"] if proc.name == "camera" else [])]
+
+
 @pytest.mark.parametrize("proc", PROCESSES, ids=NAMES)
 def test_help(proc):
     out = subprocess.run([sys.executable, "-m", proc.module, "--help"], cwd=ROOT, capture_output=True, text=True,
@@ -97,8 +117,8 @@ def test_garbage_flood_is_counted_and_valid_messages_still_handled(proc, udpm_ur
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 @pytest.mark.parametrize("proc", PROCESSES, ids=NAMES)
-def test_signal_exits_within_one_second(proc, sig, udpm_url):
-    service = start_service(proc.module, udpm_url, *proc.args)
+def test_signal_exits_within_one_second(proc, sig, udpm_url, test_video):
+    service = start_service(proc.module, udpm_url, *process_args(proc, test_video))
     bus = Bus(udpm_url)
     try:
         assert wait_heartbeat(bus, proc.name, 30) is not None

@@ -28,6 +28,7 @@ class Process:
 
 
 PROCESSES: tuple[Process, ...] = (
+    Process("camera", "services.camera", inputs=(), outputs=(ch.CAMERA_IMAGE,), sim=False),
     Process("sim", "services.sim", inputs=(ch.ROBOT_CMD, ch.SIM_CONTROL),
             outputs=(ch.ORACLE_DETECTIONS, ch.ROBOT_STATE, ch.DEPTH, ch.SIM_TICK), robot=False),
     Process("detector", "services.detector", inputs=(ch.ORACLE_DETECTIONS,), outputs=(ch.DETECTIONS, ch.TRACKS),

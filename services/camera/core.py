@@ -1,0 +1,48 @@
+"""Pure core of the camera service (no LCM): a BGR frame from OpenCV -> image_t (resized, RGB or JPEG)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+import aquatrack
+from services.runtime.config import param
+from services.runtime.errors import InputError
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    source: str = param("0", "OpenCV source: a device index (V4L2), a GStreamer pipeline or RTSP URL, or a video file")
+    rate_hz: float = param(25.0, "publish rate [Hz]")
+    width_px: int = param(320, "published width [px]")
+    height_px: int = param(240, "published height [px]")
+    encoding: str = param("rgb8", "published encoding: rgb8 or jpeg")
+    jpeg_quality: int = param(90, "JPEG quality [0..100]")
+    loop: bool = param(False, "restart a video file at its end (else the service stops there)")
+
+
+class CameraCore:
+    def __init__(self, config: CameraConfig):
+        if config.encoding not in ("rgb8", "jpeg"):
+            raise ValueError(f"unknown encoding {config.encoding!r}; valid: rgb8, jpeg")
+        self.config = config
+        self.frame_seq = 0
+
+    def step(self, bgr: np.ndarray | None, utime: int) -> aquatrack.image_t:
+        c = self.config
+        if bgr is None or bgr.ndim != 3 or bgr.shape[2] != 3 or bgr.size == 0:
+            raise InputError("camera returned no usable frame")
+        if bgr.shape[:2] != (c.height_px, c.width_px):
+            bgr = cv2.resize(bgr, (c.width_px, c.height_px), interpolation=cv2.INTER_AREA)
+        msg = aquatrack.image_t()
+        msg.utime, msg.frame_seq, msg.width, msg.height = utime, self.frame_seq, c.width_px, c.height_px
+        if c.encoding == "jpeg":
+            msg.encoding = aquatrack.image_t.ENCODING_JPEG
+            msg.data = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, c.jpeg_quality])[1].tobytes()
+        else:
+            msg.encoding = aquatrack.image_t.ENCODING_RGB8
+            msg.data = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB).tobytes()
+        msg.data_size = len(msg.data)
+        self.frame_seq += 1
+        return msg
