@@ -33,7 +33,7 @@ class SimConfig:
     mode: str = param("oracle", "oracle: publish noisy ground-truth detections, no images; render: images; both")
     physics_rate_hz: float = param(100.0, "physics rate; the camera rate must divide it [Hz]")
     start_depth_m: float = param(5.0, "robot depth at reset [m]")
-    command_timeout_s: float = param(0.5, "robot stops (zero command) when no command came for this long [s]")
+    command_timeout_s: float = param(0.2, "robot stops (zero command) when no command came for this long [s]")
     jpeg: bool = param(False, "publish images JPEG-encoded instead of rgb8")
     jpeg_quality: int = param(90, "JPEG quality [0..100]")
 
@@ -76,6 +76,7 @@ class SimCore:
         self._utime_base = self.utime if hasattr(self, "frame_seq") else 0
         self.frame_seq = getattr(self, "frame_seq", -1) + 1
         self.last_command_t_s = 0.0
+        self.command_timed_out = False
         self.last_view: TargetView | None = None
 
     def set_faults(self, faulty) -> None:
@@ -104,19 +105,26 @@ class SimCore:
                                       cmd.heave_m_s)
         if ok:
             self.last_command_t_s = self.swimmer.t_s
+            self.command_timed_out = False
         else:
             self.rejected_commands += 1
         return ok
 
     def advance(self) -> None:
         """One control period: the diver moves, physics runs substeps steps, the frame number grows."""
-        if self.swimmer.t_s - self.last_command_t_s > self.world.sim.command_timeout_s:
+        if self.command_age_s > self.world.sim.command_timeout_s and not self.command_timed_out:
             self.swimmer.set_command()  # like the robot's driver: no command for too long -> stop
+            self.command_timed_out = True
         self.diver.step(1.0 / self.swimmer.control_rate_hz)
         self.swimmer.step_control()
         self.frame_seq += 1
 
     # -- observation ---------------------------------------------------------------------------------
+    @property
+    def command_age_s(self) -> float:
+        """Simulated time since the last accepted command [s]."""
+        return self.swimmer.t_s - self.last_command_t_s
+
     @property
     def utime(self) -> int:
         return self._utime_base + int(round(self.swimmer.t_s * 1e6))
@@ -158,6 +166,7 @@ class SimCore:
         out[ch.DEPTH] = depth
         tick = aquatrack.sim_tick_t()
         tick.utime, tick.frame_seq = utime, seq
+        tick.command_age_s, tick.command_timed_out = self.command_age_s, self.command_timed_out
         out[ch.SIM_TICK] = tick
         return out
 

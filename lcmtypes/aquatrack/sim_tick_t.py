@@ -10,11 +10,11 @@ import struct
 class sim_tick_t(object):
     """ Simulator clock tick, one per control step (frame). """
 
-    __slots__ = ["utime", "frame_seq", "clock", "real_time_factor", "lockstep_timeouts", "rejected_commands"]
+    __slots__ = ["utime", "frame_seq", "clock", "real_time_factor", "lockstep_timeouts", "rejected_commands", "command_age_s", "command_timed_out"]
 
-    __typenames__ = ["int64_t", "int64_t", "int8_t", "double", "int64_t", "int64_t"]
+    __typenames__ = ["int64_t", "int64_t", "int8_t", "double", "int64_t", "int64_t", "double", "boolean"]
 
-    __dimensions__ = [None, None, None, None, None, None]
+    __dimensions__ = [None, None, None, None, None, None, None, None]
 
     CLOCK_REALTIME = 0
     CLOCK_LOCKSTEP = 1
@@ -56,6 +56,18 @@ class sim_tick_t(object):
         LCM Type: int64_t
         """
 
+        self.command_age_s = 0.0
+        """
+        age of the robot command in effect, simulated time [s]
+        LCM Type: double
+        """
+
+        self.command_timed_out = False
+        """
+        the command timed out and the robot was stopped [bool]
+        LCM Type: boolean
+        """
+
 
     def encode(self):
         buf = BytesIO()
@@ -64,7 +76,7 @@ class sim_tick_t(object):
         return buf.getvalue()
 
     def _encode_one(self, buf):
-        buf.write(struct.pack(">qqbdqq", self.utime, self.frame_seq, self.clock, self.real_time_factor, self.lockstep_timeouts, self.rejected_commands))
+        buf.write(struct.pack(">qqbdqqdb", self.utime, self.frame_seq, self.clock, self.real_time_factor, self.lockstep_timeouts, self.rejected_commands, self.command_age_s, self.command_timed_out))
 
     @staticmethod
     def decode(data: bytes):
@@ -79,13 +91,14 @@ class sim_tick_t(object):
     @staticmethod
     def _decode_one(buf):
         self = sim_tick_t()
-        self.utime, self.frame_seq, self.clock, self.real_time_factor, self.lockstep_timeouts, self.rejected_commands = struct.unpack(">qqbdqq", buf.read(41))
+        self.utime, self.frame_seq, self.clock, self.real_time_factor, self.lockstep_timeouts, self.rejected_commands, self.command_age_s = struct.unpack(">qqbdqqd", buf.read(49))
+        self.command_timed_out = bool(struct.unpack('b', buf.read(1))[0])
         return self
 
     @staticmethod
     def _get_hash_recursive(parents):
         if sim_tick_t in parents: return 0
-        tmphash = (0xd3fcdfad80c99888) & 0xffffffffffffffff
+        tmphash = (0xef6d460817b577e2) & 0xffffffffffffffff
         tmphash  = (((tmphash<<1)&0xffffffffffffffff) + (tmphash>>63)) & 0xffffffffffffffff
         return tmphash
     _packed_fingerprint = None

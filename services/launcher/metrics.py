@@ -48,7 +48,8 @@ class TrialMetrics:
             self.target_x.append(xc)
 
     def on_mux(self, msg: aquatrack.mux_status_t) -> None:
-        self.sources[SOURCE_NAMES.get(msg.source, str(msg.source))] += 1
+        if self.frames:  # the stops before the first frame (the stack starting up) are not the trial's
+            self.sources[SOURCE_NAMES.get(msg.source, str(msg.source))] += 1
 
     def summary(self) -> dict:
         visible = [i for i, x in enumerate(self.reward_yaw) if x > 0]

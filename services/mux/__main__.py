@@ -24,6 +24,7 @@ class MuxShell:
         self.pending = None
         self.pending_since = 0.0
         self.last_tracks_wall = time.monotonic()
+        self.last_tracks_utime = 0
         self.last_stop_wall = 0.0
         for name in MuxCore.INPUTS:
             bus.subscribe(name, lambda msg, name=name: self.on_input(name, msg))
@@ -39,7 +40,7 @@ class MuxShell:
         if self.pending is not None:
             self.publish_decision()  # a new frame came before the old one completed: decide the old now
         self.pending, self.pending_since = msg, time.monotonic()
-        self.last_tracks_wall = self.pending_since
+        self.last_tracks_wall, self.last_tracks_utime = self.pending_since, msg.utime
         if self.core.ready(msg):
             self.publish_decision()
 
@@ -57,9 +58,9 @@ class MuxShell:
                 return 0.0
             return self.pending_since + self.input_wait_s - now
         period = 1.0 / ch.FRAME_RATE_HZ
-        if now - self.last_tracks_wall > self.core.config.stale_s and now - self.last_stop_wall >= period:
-            utime = (self.core.last_utime or 0) + int((now - self.last_stop_wall) * 1e6 if self.last_stop_wall else 0)
-            cmd, status = self.core.decide_without_tracks(utime)
+        if now - self.last_tracks_wall > self.core.config.tracks_timeout_s and now - self.last_stop_wall >= period:
+            # message time carries on from the last frame at the wall clock's pace
+            cmd, status = self.core.decide_without_tracks(self.last_tracks_utime + int((now - self.last_tracks_wall) * 1e6))
             self.bus.publish(ch.ROBOT_CMD, cmd)
             self.bus.publish(ch.MUX_STATUS, status)
             self.last_stop_wall = now

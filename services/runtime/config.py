@@ -41,7 +41,7 @@ def add_config_args(parser: argparse.ArgumentParser, cls: type) -> None:
                                help=f"{doc} (default: {f.default})")
         elif origin is tuple:
             item = typing.get_args(kind)[0]
-            group.add_argument(flag, type=item, nargs="+", default=f.default,
+            group.add_argument(flag, type=_parse_bool if item is bool else item, nargs="+", default=f.default,
                                help=f"{doc} (default: {' '.join(map(str, f.default))})")
         else:
             group.add_argument(flag, type=kind, default=f.default, help=f"{doc} (default: {f.default})")

@@ -1,0 +1,82 @@
+"""The whole stack under the launcher: killing a service mid-run.
+
+Realtime clock, so that times are wall times. For each killed service: the supervisor restarts it (a
+new pid beats with restarts = 1, the report and the log show it), no robot command carries NaN, and the
+command in effect at the robot is never older than 200 ms (the mux keeps publishing, and where the mux
+itself is gone the robot's side stops on its 200 ms command timeout). Killing the DQN switches the
+robot command to PID within 200 ms.
+"""
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import lcm
+import pytest
+
+import aquatrack
+from services.runtime import channels as ch
+from services.runtime.bus import Bus
+from tests.conftest import ROOT
+
+S = aquatrack.mux_status_t
+
+
+def run_and_kill(udpm_url, tmp_path, victim: str, frames: int = 300, kill_after_s: float = 4.0):
+    report = tmp_path / "report"
+    launcher = subprocess.Popen([sys.executable, "-m", "services.launcher", "--lcm-url", udpm_url, "--clock", "realtime",
+                                 "--frames", str(frames), "--scenario", "straight", "--report-dir", str(report),
+                                 "--quiet", "--training", "false", "--outer-margin-start", "0.0"],
+                                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    bus = Bus(udpm_url)
+    beats, cmds, ticks = {}, [], []
+    bus.subscribe(ch.HEARTBEAT, lambda hb: beats.setdefault(hb.service, []).append((time.monotonic(), hb)))
+    bus.subscribe(ch.ROBOT_CMD, lambda m: cmds.append((time.monotonic(), m)))
+    bus.subscribe(ch.SIM_TICK, lambda m: ticks.append((time.monotonic(), m)))
+    killed_at, victim_pid = None, None
+    deadline = time.monotonic() + 120
+    while launcher.poll() is None and time.monotonic() < deadline:
+        bus.handle(0.01)
+        if killed_at is None and len(ticks) > 0 and time.monotonic() - ticks[0][0] > kill_after_s and victim in beats:
+            victim_pid = beats[victim][-1][1].pid
+            os.kill(victim_pid, signal.SIGKILL)
+            killed_at = time.monotonic()
+    out = launcher.communicate(timeout=30)[0]
+    assert launcher.returncode == 0, out
+    assert killed_at is not None, f"never saw {victim} beat"
+    return report, beats, cmds, ticks, killed_at, victim_pid
+
+
+@pytest.mark.parametrize("victim", ["dqn", "detector", "mux"])
+def test_killed_service_is_restarted_and_the_command_stays_fresh(udpm_url, tmp_path, victim):
+    report, beats, cmds, ticks, killed_at, old_pid = run_and_kill(udpm_url, tmp_path, victim)
+    # restarted: a new process of that service beats, counting one restart
+    after = [hb for t, hb in beats[victim] if t > killed_at]
+    assert after and after[-1].pid != old_pid and after[-1].restarts == 1
+    summary = json.loads((report / "summary.json").read_text())
+    assert summary["restarts"][victim] == 1
+    assert any(e["event"] == "exit" and e["service"] == victim for e in summary["events"])
+    logged = [aquatrack.heartbeat_t.decode(ev.data) for ev in lcm.EventLog(str(report / "run.lcmlog"), "r")
+              if ev.channel == ch.HEARTBEAT]
+    assert any(hb.service == victim and hb.restarts == 1 for hb in logged)  # the log shows the restart
+    # no NaN ever; the command in effect at the robot is never older than 200 ms
+    assert all(math.isfinite(v) for _, m in cmds for v in (m.speed_m_s, m.yaw_rate_rad_s, m.pitch_rate_rad_s, m.heave_m_s))
+    for _, tick in ticks[5:]:
+        assert tick.command_age_s <= 0.2 + 0.041 or tick.command_timed_out, tick.command_age_s
+    if victim != "mux":
+        times = [t for t, _ in cmds if t > ticks[5][0]]
+        assert max(b - a for a, b in zip(times, times[1:])) < 0.2
+
+
+def test_killing_the_dqn_switches_to_pid_within_200_ms(udpm_url, tmp_path):
+    _, beats, cmds, _, killed_at, _ = run_and_kill(udpm_url, tmp_path, "dqn")
+    before = [m.source for t, m in cmds if killed_at - 1.0 < t < killed_at]
+    assert before.count(S.SOURCE_DQN) > 0.8 * len(before)  # the DQN was driving
+    restarted_at = min(t for t, hb in beats["dqn"] if t > killed_at)
+    window = [(t, m.source) for t, m in cmds if killed_at < t < restarted_at]
+    first_pid = min(t for t, src in window if src == S.SOURCE_PID)
+    assert first_pid - killed_at < 0.2
+    assert all(src != S.SOURCE_DQN for t, src in window if t > killed_at + 0.2)
