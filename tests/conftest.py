@@ -20,3 +20,12 @@ def udpm_url():
 @pytest.fixture
 def python():
     return sys.executable
+
+
+def pytest_addoption(parser):
+    parser.addoption("--regen-replay", action="store_true", help="rewrite the replay tests' reference outputs")
+
+
+@pytest.fixture
+def regen_replay(request):
+    return request.config.getoption("--regen-replay") or os.environ.get("AQUATRACK_REGEN_REPLAY") == "1"

@@ -13,7 +13,7 @@ from services.camera.core import CameraConfig, CameraCore
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
 from services.runtime.errors import InputError
-from services.runtime.service import ServiceRunner, parse_config, service_parser
+from services.runtime.service import ServiceRunner, parse_config, run_service, service_parser
 
 NAME = "camera"
 
@@ -47,16 +47,16 @@ def build(bus: Bus, config: CameraConfig, cap: cv2.VideoCapture) -> ServiceRunne
     return runner
 
 
-def main(argv=None) -> int:
+def create(argv=None) -> ServiceRunner:
     parser = service_parser(NAME, "Camera frames from OpenCV (device, GStreamer/RTSP URL, file) to CAMERA_IMAGE.",
                             CameraConfig)
     ns, config = parse_config(parser, CameraConfig, argv)
     cap = open_source(config.source)
-    try:
-        return build(Bus(ns.lcm_url), config, cap).run(ns.duration_s)
-    finally:
-        cap.release()
+    runner = build(Bus(ns.lcm_url), config, cap)
+    runner.add_shutdown(cap.release)
+    runner.duration_s = ns.duration_s
+    return runner
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_service(create))

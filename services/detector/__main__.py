@@ -15,7 +15,7 @@ from services.detector.sort import SortConfig
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
 from services.runtime.config import add_config_args, config_from_args, config_to_json
-from services.runtime.service import ServiceRunner, service_parser, setup_logging
+from services.runtime.service import ServiceRunner, run_service, service_parser, setup_logging
 
 NAME = "detector"
 log = logging.getLogger("aquatrack.detector")
@@ -47,7 +47,7 @@ def build(bus: Bus, core: DetectorCore) -> ServiceRunner:
     return runner
 
 
-def main(argv=None) -> int:
+def create(argv=None) -> ServiceRunner:
     parser = service_parser(NAME, "Detector (oracle, colour, CNN or ONNX YOLO) + SORT to one target box.")
     parser.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="CNN weights (cnn backend)")
     for cls in (DetectorConfig, SortConfig, ColorConfig, YoloConfig):
@@ -58,8 +58,10 @@ def main(argv=None) -> int:
     for cfg in (config, sort):
         log.info("config %s %s", type(cfg).__name__, config_to_json(cfg))
     core = DetectorCore(config, sort, make_detector(config, color, yolo, ns.weights))  # bad weights: clear error here
-    return build(Bus(ns.lcm_url), core).run(ns.duration_s)
+    runner = build(Bus(ns.lcm_url), core)
+    runner.duration_s = ns.duration_s
+    return runner
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_service(create))

@@ -17,7 +17,7 @@ from services.dqn.reward import RewardConfig
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
 from services.runtime.config import add_config_args, config_from_args, config_to_json
-from services.runtime.service import ServiceRunner, service_parser, setup_logging
+from services.runtime.service import ServiceRunner, run_service, service_parser, setup_logging
 
 NAME = "dqn"
 log = logging.getLogger("aquatrack.dqn")
@@ -45,11 +45,12 @@ def build(bus: Bus, core: DqnCore, save_path: Path | None, save_every_steps: int
     bus.subscribe(ch.TRACKS, on_tracks)
     bus.subscribe(ch.PID_SPEED, core.on_speed)
     bus.subscribe(ch.ROBOT_CMD, core.on_executed)
-    runner.save = save
+    if core.config.training:
+        runner.add_shutdown(save)
     return runner
 
 
-def main(argv=None) -> int:
+def create(argv=None) -> ServiceRunner:
     parser = service_parser(NAME, "Centralized two-head double DQN for yaw and pitch rates.")
     parser.add_argument("--checkpoint", type=Path, default=None, help="policy to load at start")
     parser.add_argument("--save-path", type=Path, default=None, help="where to write checkpoints")
@@ -71,12 +72,9 @@ def main(argv=None) -> int:
         meta = core.agent.load(ns.checkpoint, expected_meta=core.meta)  # raises a clear error on mismatch
         log.info("loaded %s (%d steps, meta %s)", ns.checkpoint, core.agent.steps, meta)
     runner = build(Bus(ns.lcm_url), core, ns.save_path, ns.save_every_steps, ns.save_replay)
-    try:
-        return runner.run(ns.duration_s)
-    finally:
-        if configs[0].training:
-            runner.save()
+    runner.duration_s = ns.duration_s
+    return runner
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_service(create))

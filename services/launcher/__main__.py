@@ -28,7 +28,7 @@ from services.runtime.processes import PROCESSES, Process
 from services.runtime.service import setup_logging
 
 log = logging.getLogger("aquatrack.launcher")
-SHIPPED_POLICY = Path(__file__).resolve().parents[1] / "dqn" / "policies" / "dqn_h20.pt"
+SHIPPED_POLICIES = Path(__file__).resolve().parents[1] / "dqn" / "policies"
 FLIPPERS = ("left_front", "left_mid", "left_rear", "right_front", "right_mid", "right_rear")
 
 
@@ -124,7 +124,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", default="oracle", choices=("oracle", "cnn", "color", "yolo"), help="detector backend")
     p.add_argument("--mode", default="shared", choices=("pid_only", "shared", "rl_only"), help="controller mode")
     p.add_argument("--history", type=int, default=20, help="DQN history size H")
-    p.add_argument("--policy", type=Path, default=None, help="DQN checkpoint (default: the shipped policy if present)")
+    p.add_argument("--policy", type=Path, default=None,
+                   help="DQN checkpoint (default: the shipped policy for this history size if present; 'none': fresh)")
     p.add_argument("--training", default="true", choices=("true", "false"), help="DQN learns online")
     p.add_argument("--save-policy", type=Path, default=None, help="where the DQN writes checkpoints")
     p.add_argument("--clock", default="lockstep", choices=("lockstep", "realtime"), help="simulator clock")
@@ -148,7 +149,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def service_args(ns: argparse.Namespace) -> dict[str, list[str]]:
-    policy = ns.policy if ns.policy is not None else (SHIPPED_POLICY if SHIPPED_POLICY.is_file() and ns.history == 20 else None)
+    shipped = SHIPPED_POLICIES / f"dqn_h{ns.history}.pt"
+    if ns.policy is None:
+        policy = shipped if shipped.is_file() else None
+    else:
+        policy = None if str(ns.policy) == "none" else ns.policy
     faulty = ["true" if f in ns.faulty_flipper else "false" for f in FLIPPERS]
     args = {
         "sim": ["--clock", ns.clock, "--max-frames", str(ns.frames), "--scenario", ns.scenario, "--seed", str(ns.seed),

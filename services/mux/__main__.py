@@ -12,7 +12,7 @@ import time
 from services.mux.core import MuxConfig, MuxCore
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
-from services.runtime.service import ServiceRunner, parse_config, service_parser
+from services.runtime.service import ServiceRunner, parse_config, run_service, service_parser
 
 NAME = "mux"
 
@@ -67,14 +67,16 @@ class MuxShell:
         return period
 
 
-def main(argv=None) -> int:
+def create(argv=None) -> ServiceRunner:
     parser = service_parser(NAME, "Shield/mux: DQN, PID or spiral drives; safety; the only ROBOT_CMD publisher.",
                             MuxConfig)
     parser.add_argument("--input-wait-s", type=float, default=0.03,
                         help="wall time to wait for a frame's controller outputs before deciding without them [s]")
     ns, config = parse_config(parser, MuxConfig, argv)
-    return MuxShell(Bus(ns.lcm_url), config, ns.input_wait_s).runner.run(ns.duration_s)
+    runner = MuxShell(Bus(ns.lcm_url), config, ns.input_wait_s).runner
+    runner.duration_s = ns.duration_s
+    return runner
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_service(create))

@@ -4,7 +4,7 @@ from __future__ import annotations
 from services.pid.core import PidConfig, PidCore
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
-from services.runtime.service import ServiceRunner, parse_config, service_parser
+from services.runtime.service import ServiceRunner, parse_config, run_service, service_parser
 
 NAME = "pid"
 
@@ -22,12 +22,14 @@ def build(bus: Bus, config: PidConfig) -> ServiceRunner:
     return runner
 
 
-def main(argv=None) -> int:
+def create(argv=None) -> ServiceRunner:
     parser = service_parser(NAME, "Forward-speed PID on the target area and yaw/pitch PIDs on the box centre.",
                             PidConfig)
     ns, config = parse_config(parser, PidConfig, argv)
-    return build(Bus(ns.lcm_url), config).run(ns.duration_s)
+    runner = build(Bus(ns.lcm_url), config)
+    runner.duration_s = ns.duration_s
+    return runner
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_service(create))

@@ -59,6 +59,9 @@ class ServiceRunner:
         self._stop = False
         self._next_due = 0.0
         self._poll: Callable[[], float] | None = None
+        self._shutdown: list[Callable[[], None]] = []
+        self.duration_s: float | None = None
+        """Run length from --duration-s (None: until a signal), set by the service's create()."""
         self._started = time.monotonic()
         self.restarts = int(os.environ.get("AQUATRACK_RESTARTS", "0"))
         self.add_timer(heartbeat_period_s, self.beat)
@@ -70,6 +73,10 @@ class ServiceRunner:
     def set_poll(self, poll: Callable[[], float]) -> None:
         """``poll()`` runs after every bus wait and returns how long it may sleep before the next call [s]."""
         self._poll = poll
+
+    def add_shutdown(self, callback: Callable[[], None]) -> None:
+        """Runs ``callback`` once the loop has ended (checkpoints, closing devices)."""
+        self._shutdown.append(callback)
 
     def stop(self, *_args) -> None:
         self._stop = True
@@ -129,5 +136,13 @@ class ServiceRunner:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
             self.beat()
+            for callback in self._shutdown:
+                callback()
             self.log.info("%s stopped: %s", self.name, self.bus.counters)
         return 0
+
+
+def run_service(create: Callable[..., ServiceRunner], argv=None) -> int:
+    """``python -m services.<name>``: build the service from argv with its create(), run it."""
+    runner = create(argv)
+    return runner.run(runner.duration_s)

@@ -21,7 +21,7 @@ from services.runtime import channels as ch
 from services.runtime.bus import Bus
 from services.runtime.config import add_config_args, config_from_args, config_to_json
 from services.runtime.errors import InputError
-from services.runtime.service import ServiceRunner, service_parser, setup_logging
+from services.runtime.service import ServiceRunner, run_service, service_parser, setup_logging
 from sim.core import SimCore, WorldParams
 
 NAME = "sim"
@@ -140,18 +140,18 @@ def world_from_args(ns: argparse.Namespace) -> WorldParams:
     return WorldParams(**{g: config_from_args(type(getattr(defaults, g)), ns) for g in GROUPS})
 
 
-def main(argv=None) -> int:
+def create(argv=None) -> ServiceRunner:
     ns = build_parser().parse_args(argv)
     setup_logging(ns.log_level)
     world = world_from_args(ns)
     for group in GROUPS:
         log.info("config %s %s", group, config_to_json(getattr(world, group)))
     shell = SimShell(Bus(ns.lcm_url), world, ns.clock, ns.lockstep_timeout_s, ns.max_frames)
-    try:
-        return shell.runner.run(ns.duration_s)
-    finally:
-        shell.core.close()
+    shell.runner.add_shutdown(shell.core.close)
+    shell.runner.duration_s = ns.duration_s
+    shell.runner.shell = shell  # the replay harness drives the lockstep poll through it
+    return shell.runner
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_service(create))

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
-from services.runtime.service import ServiceRunner, parse_config, service_parser
+from services.runtime.service import ServiceRunner, parse_config, run_service, service_parser
 from services.spiral.core import SpiralConfig, SpiralCore
 
 NAME = "spiral"
@@ -16,12 +16,14 @@ def build(bus: Bus, config: SpiralConfig) -> ServiceRunner:
     return runner
 
 
-def main(argv=None) -> int:
+def create(argv=None) -> ServiceRunner:
     parser = service_parser(NAME, "Spiral search toward the last-seen side, with doubling segment durations.",
                             SpiralConfig)
     ns, config = parse_config(parser, SpiralConfig, argv)
-    return build(Bus(ns.lcm_url), config).run(ns.duration_s)
+    runner = build(Bus(ns.lcm_url), config)
+    runner.duration_s = ns.duration_s
+    return runner
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_service(create))

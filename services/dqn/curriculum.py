@@ -1,0 +1,81 @@
+"""The paper's three-stage training, one command, resumable:
+
+    deploy/isolated-bus.sh .venv/bin/python -m services.dqn.curriculum --out runs/curriculum-h20 --history 20
+
+1. PID with random setpoints drives the whole stack (services.launcher, pid_only), recorded by lcm-logger;
+2. offline pre-training of the DQN from that log (services.dqn.pretrain);
+3. stage 2: shared control, the DQN learning online, the outer region shrinking from 20% to 0 with
+   random actions (p = 0.3) in it;
+4. stage 3: the DQN alone (rl_only), still learning online.
+Each stage writes its report folder and checkpoint under --out and is skipped when its checkpoint
+exists (rerun the same command to resume after an interruption). The last checkpoint is the policy;
+--ship copies it to services/dqn/policies/.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+POLICIES = Path(__file__).with_name("policies")
+
+
+def run(cmd: list[str]) -> None:
+    print("$ " + " ".join(cmd), flush=True)
+    subprocess.run(cmd, check=True)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m services.dqn.curriculum", description=__doc__.split("\n")[0])
+    p.add_argument("--out", type=Path, required=True, help="folder for stage reports and checkpoints")
+    p.add_argument("--history", type=int, default=20, help="history size H")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--scenario", default="random")
+    p.add_argument("--stage1-frames", type=int, default=6000)
+    p.add_argument("--pretrain-steps", type=int, default=30000)
+    p.add_argument("--stage2-frames", type=int, default=15000)
+    p.add_argument("--stage3-frames", type=int, default=7500)
+    p.add_argument("--learning-rate", type=float, default=1e-4,
+                   help="DQN step size for every stage (the paper's 1e-5 needs far longer runs than these)")
+    p.add_argument("--ship", action="store_true", help="copy the final policy to services/dqn/policies/dqn_h<H>.pt")
+    ns = p.parse_args(argv)
+    ns.out.mkdir(parents=True, exist_ok=True)
+    py = sys.executable
+    launch = [py, "-m", "services.launcher", "--quiet", "--scenario", ns.scenario, "--history", str(ns.history),
+              "--extra", f"dqn:--learning-rate={ns.learning_rate}"]
+    t0 = time.perf_counter()
+    stage1, pre, stage2, stage3 = (ns.out / n for n in ("stage1", "pretrained.pt", "stage2.pt", "stage3.pt"))
+    if not (stage1 / "summary.json").is_file():
+        run(launch + ["--mode", "pid_only", "--random-setpoints", "--training", "false", "--policy", "none",
+                      "--frames", str(ns.stage1_frames), "--seed", str(ns.seed), "--report-dir", str(stage1)])
+    if not pre.is_file():
+        run([py, "-m", "services.dqn.pretrain", str(stage1 / "run.lcmlog"), "--out", str(pre), "--history",
+             str(ns.history), "--steps", str(ns.pretrain_steps), "--learning-rate", str(ns.learning_rate),
+             "--seed", str(ns.seed)])
+    if not stage2.is_file():
+        run(launch + ["--mode", "shared", "--policy", str(pre), "--save-policy", str(stage2), "--frames",
+                      str(ns.stage2_frames), "--outer-margin-decay-frames", str(ns.stage2_frames), "--seed",
+                      str(ns.seed + 1), "--report-dir", str(ns.out / "stage2"), "--no-record"])
+    if not stage3.is_file():
+        run(launch + ["--mode", "rl_only", "--policy", str(stage2), "--save-policy", str(stage3), "--frames",
+                      str(ns.stage3_frames), "--seed", str(ns.seed + 2), "--report-dir", str(ns.out / "stage3"),
+                      "--no-record"])
+    summary = {stage: json.loads((ns.out / stage / "summary.json").read_text())["metrics"]
+               for stage in ("stage1", "stage2", "stage3")}
+    (ns.out / "curriculum.json").write_text(json.dumps({"argv": argv if argv is not None else sys.argv[1:],
+                                                        "wall_s": time.perf_counter() - t0, "stages": summary}, indent=2))
+    if ns.ship:
+        POLICIES.mkdir(exist_ok=True)
+        shutil.copy(stage3, POLICIES / f"dqn_h{ns.history}.pt")
+        print(f"shipped {POLICIES / f'dqn_h{ns.history}.pt'}")
+    print(json.dumps({k: {m: v[m] for m in ("tracking_length", "immediate_reward_yaw", "immediate_reward_pitch")}
+                      for k, v in summary.items()}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
