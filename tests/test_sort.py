@@ -106,3 +106,22 @@ def test_mot_tool_prints_motchallenge_lines(tmp_path):
                          capture_output=True, text=True, check=True).stdout.splitlines()
     assert out[0] == "1,1,10.00,20.00,30.00,40.00,1,-1,-1,-1"
     assert out[1].startswith("2,1,12.00,20.00,30.00,40.00") and len(out) == 2
+
+
+def test_batched_classic_sort_matches_per_track_filterpy_on_mot15():
+    from services.detector.mot import CLASSIC_DEFAULTS, load_detections
+    from tests.benchmarks.reference_sort import PerTrackSort
+    from tests.conftest import ROOT
+
+    path = ROOT.parent / "shared" / "data" / "mot15-det" / "TUD-Campus.txt"
+    if not path.is_file():
+        pytest.skip("shared MOT15 detections not present")
+    dets = load_detections(path)
+    cfg = SortConfig(classic=True, **CLASSIC_DEFAULTS)
+    ours, ref = Sort(cfg), PerTrackSort(cfg)
+    for frame in range(1, max(dets) + 1):
+        d = dets.get(frame, np.empty((0, 5)))
+        a = sorted((t.id, tuple(box_of(t.x))) for t in ours.update(d))
+        b = sorted((i, tuple(box)) for i, box in ref.update(d))
+        assert [i for i, _ in a] == [i for i, _ in b], frame
+        np.testing.assert_allclose([bx for _, bx in a], [bx for _, bx in b], rtol=1e-9, atol=1e-7)

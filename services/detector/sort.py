@@ -124,12 +124,13 @@ class Sort:
         self.score = np.zeros(0)
         self.frame_count = 0
         self.next_id = 1
-        self._eye = np.eye(m.dim_x)
 
     def __len__(self) -> int:
         return len(self.ids)
 
     def _keep(self, mask: np.ndarray) -> None:
+        if mask.all():
+            return
         for name in ("x", "P", "ids", "age", "hits", "hit_streak", "time_since_update", "score"):
             setattr(self, name, getattr(self, name)[mask])
 
@@ -149,12 +150,14 @@ class Sort:
         """Kalman update of tracks ``idx`` with measurements ``z`` (k, dim_z)."""
         m, dz = self.model, self.model.dim_z
         x, P = self.x[idx], self.P[idx]
-        y = z - x[:, :dz]                                  # residual z - H x  (H = [I 0])
+        y = z - x[:, :dz]                                  # residual z - H x  (H = [I 0] selects)
         S = P[:, :dz, :dz] + m.R                           # H P H' + R
-        K = P[:, :, :dz] @ np.linalg.inv(S)                # P H' S^-1
-        x = x + (K @ y[:, :, None])[:, :, 0]
-        I_KH = self._eye - K @ m.H
-        P = I_KH @ P @ I_KH.transpose(0, 2, 1) + K @ m.R @ K.transpose(0, 2, 1)  # Joseph form
+        PHt = P[:, :, :dz]                                 # P H'
+        K = np.linalg.solve(S, PHt.transpose(0, 2, 1)).transpose(0, 2, 1)  # P H' S^-1 (S symmetric)
+        x = x + np.einsum("kij,kj->ki", K, y)
+        # (I - K H) P (I - K H)' + K R K' (filterpy's Joseph form), with H P = P[:dz] and P H' = PHt
+        KHP = K @ P[:, :dz, :]
+        P = P - KHP - KHP.transpose(0, 2, 1) + K @ (S) @ K.transpose(0, 2, 1)
         self.x[idx], self.P[idx] = x, P
         self.time_since_update[idx] = 0
         self.hits[idx] += 1

@@ -21,6 +21,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import aquatrack
 from services.launcher.metrics import TrialMetrics
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
@@ -139,11 +140,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--outer-margin-start", type=float, default=0.2, help="mux outer margin at the start")
     p.add_argument("--outer-margin-decay-frames", type=int, default=0, help="frames to shrink the margin to 0")
     p.add_argument("--lost-limit-frames", type=int, default=250, help="lost this long = lost beyond recovery")
+    p.add_argument("--on-lost", default="reset", choices=("reset", "stop", "continue"),
+                   help="sim: when the target is lost beyond recovery, reset the scenario (a new trial), end the "
+                        "run, or carry on searching")
     p.add_argument("--report-dir", type=Path, default=None, help="report folder (default: runs/<time>)")
     p.add_argument("--no-record", action="store_true", help="do not run lcm-logger")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--extra", action="append", default=[], metavar="SERVICE:ARG",
                    help="pass an argument to one service, e.g. --extra mux:--max-area=0.2 (repeat)")
+    p.add_argument("--camera-source", default="0", help="robot: OpenCV camera source (device index, URL, file)")
+    p.add_argument("--replay", type=Path, default=None,
+                   help="robot dry run: play this lcm-log's CAMERA_IMAGE and DEPTH instead of the camera; ends with it")
     p.add_argument("--log-level", default="INFO")
     return p
 
@@ -167,6 +174,7 @@ def service_args(ns: argparse.Namespace) -> dict[str, list[str]]:
                + (["--checkpoint", str(policy)] if policy else [])
                + (["--save-path", str(ns.save_policy)] if ns.save_policy else []),
         "spiral": ["--log-level", "WARNING"],
+        "camera": ["--source", ns.camera_source, "--log-level", "WARNING"],
         "mux": ["--mode", ns.mode, "--seed", str(ns.seed), "--outer-margin-start", str(ns.outer_margin_start),
                 "--outer-margin-decay-frames", str(ns.outer_margin_decay_frames), "--log-level", "WARNING",
                 # lockstep: wait for every live controller (a dead one is skipped after 3 misses), so a
@@ -223,6 +231,10 @@ def main(argv=None) -> int:
     bus = Bus(ns.lcm_url)
     args = service_args(ns)
     wanted = [p for p in PROCESSES if (p.sim if ns.target == "sim" else p.robot)]
+    if ns.replay is not None:
+        if ns.target != "robot":
+            raise SystemExit("--replay is a dry run of the robot stack: use it with --target robot")
+        wanted = [p for p in wanted if p.name != "camera"]
     children = [Child(p, [a for a in (list(p.args) if p.name != "detector" else []) + args.get(p.name, [])]) for p in wanted]
     supervisor = Supervisor(children, bus.url, report_dir)
     logger = None
@@ -230,21 +242,42 @@ def main(argv=None) -> int:
         logger = subprocess.Popen([str(Path(sys.executable).parent / "lcm-logger"), "-q", "-f", "-l", bus.url,
                                    str(report_dir / "run.lcmlog")])
     metrics = TrialMetrics(lost_limit_frames=ns.lost_limit_frames)
+    stopping: list[bool] = []
     bus.subscribe(ch.TRACKS, metrics.on_tracks)
     bus.subscribe(ch.MUX_STATUS, metrics.on_mux)
     ticks = []
     bus.subscribe(ch.SIM_TICK, ticks.append)
-    stopping = []
+    resets = []
+
+    def after_tracks(msg) -> None:
+        if ns.target == "sim" and metrics.lost_run == ns.lost_limit_frames + 1 and ns.on_lost != "continue":
+            if ns.on_lost == "stop":
+                stopping.append(True)
+                return
+            reset = aquatrack.sim_control_t()
+            reset.utime, reset.command = msg.utime, aquatrack.sim_control_t.COMMAND_RESET
+            reset.seed = ns.seed + 1000 * (len(resets) + 1)
+            bus.publish(ch.SIM_CONTROL, reset)
+            resets.append(msg.frame_seq)
+            log.info("target lost beyond recovery at frame %d: scenario reset", msg.frame_seq)
+
+    bus.subscribe(ch.TRACKS, after_tracks)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stopping.append(True))
     t0 = time.monotonic()
     last_progress = t0
     log.info("report folder %s; services %s", report_dir, [c.proc.name for c in children])
-    supervisor.start_all(bus)
+    if ns.replay is not None:  # the log stands in for the camera (and the robot's depth sensor)
+        supervisor.start_all(bus, last="")
+        player = subprocess.Popen([str(Path(sys.executable).parent / "lcm-logplayer"), "-l", bus.url,
+                                   "-e", f"^({ch.CAMERA_IMAGE}|{ch.ORACLE_DETECTIONS}|{ch.DEPTH})$", str(ns.replay)])
+    else:
+        player = None
+        supervisor.start_all(bus, last="sim" if ns.target == "sim" else "camera")
     try:
         while not stopping:
             bus.handle(0.05)
-            if supervisor.poll(finished={"sim"}):
+            if supervisor.poll(finished={"sim", "camera"}) or (player is not None and player.poll() is not None):
                 break
             now = time.monotonic()
             if not ns.quiet and now - last_progress >= 2.0:
@@ -266,6 +299,7 @@ def main(argv=None) -> int:
     summary = {"command": " ".join(["python -m services.launcher", *(argv if argv is not None else sys.argv[1:])]),
                "wall_s": time.monotonic() - t0, "metrics": metrics.summary(),
                "restarts": {c.proc.name: c.restarts for c in children}, "events": supervisor.events,
+               "scenario_resets_at_frames": resets,
                "lockstep_timeouts": ticks[-1].lockstep_timeouts if ticks else None,
                "frames_per_s": (ticks[-1].frame_seq + 1) / (time.monotonic() - t0) if ticks else 0.0}
     write_report(report_dir, summary, metrics)
