@@ -11,9 +11,13 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass, field
 
+import numpy as np
+
 import aquatrack
 from services.dqn.reward import RewardConfig, reward_terms
 
+HIST_BINS = 40
+"""Bins of the target x_c histogram over [-1, 1]."""
 SOURCE_NAMES = {aquatrack.mux_status_t.SOURCE_STOP: "stop", aquatrack.mux_status_t.SOURCE_DQN: "dqn",
                 aquatrack.mux_status_t.SOURCE_PID: "pid", aquatrack.mux_status_t.SOURCE_SPIRAL: "spiral",
                 aquatrack.mux_status_t.SOURCE_RANDOM: "random"}
@@ -65,4 +69,5 @@ class TrialMetrics:
             "immediate_reward_yaw": float(sum(self.reward_yaw[i] for i in visible) / n_vis),
             "immediate_reward_pitch": float(sum(self.reward_pitch[i] for i in visible) / n_vis),
             "mux_share": {k: v / total_src for k, v in sorted(self.sources.items())},
+            "target_x_hist": np.histogram(self.target_x, bins=HIST_BINS, range=(-1.0, 1.0))[0].tolist(),
         }

@@ -1,0 +1,199 @@
+"""The paper's experiments, each one command, writing a Markdown report with tables and PNG plots.
+
+    deploy/isolated-bus.sh .venv/bin/python -m services.launcher.experiments table  --trials 3 --frames 45000 --workers 2
+    ... experiments study2 --trials 4 --frames 4500
+    ... experiments study3 --trials 2 --frames 4500
+    ... experiments all --quick        # every experiment, small: what CI runs
+
+Every trial is a whole stack (services.launcher: every service its own process) on a bus of its own
+(a private network namespace per trial), so --workers trials run side by side without crosstalk.
+A trial ends at --frames or when the target is lost beyond recovery (the tracking length). Metrics, as
+in the paper: cumulative reward per axis, tracking length, immediate reward average per axis, mean +-
+std over trials.
+- table: DQN with history 5, 10, 20, 30 (the shipped policy for each, learning online) vs separate PIDs,
+  random-diver scenario;
+- study2: increased angular damping with negative buoyancy, and a failed right-rear flipper: the DQN
+  learning online across sequential trials (each starts from the previous one's weights) vs PID; reward
+  per trial plotted;
+- study3: the left third of the image fogged; the DQN with the detection confidence in its reward vs
+  without; the histogram of the target's x position for both.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+POLICIES = ROOT / "services" / "dqn" / "policies"
+AXES = ("cumulative_reward_yaw", "cumulative_reward_pitch", "tracking_length", "immediate_reward_yaw",
+        "immediate_reward_pitch")
+LABELS = {"cumulative_reward_yaw": "Yaw cumulative reward", "cumulative_reward_pitch": "Pitch cumulative reward",
+          "tracking_length": "Tracking length [frames]", "immediate_reward_yaw": "Yaw immediate reward average",
+          "immediate_reward_pitch": "Pitch immediate reward average"}
+
+
+def run_trial(out: Path, args: list[str]) -> dict:
+    """One whole stack in a private network namespace of its own; returns its summary."""
+    out.mkdir(parents=True, exist_ok=True)
+    if not (out / "summary.json").is_file():
+        env = {k: v for k, v in os.environ.items() if k != "AQUATRACK_ISOLATED"}  # force a new namespace
+        cmd = [str(ROOT / "deploy" / "isolated-bus.sh"), sys.executable, "-m", "services.launcher", "--quiet",
+               "--no-record", "--on-lost", "stop", "--report-dir", str(out), *args]
+        with open(out / "launcher.log", "w") as log:
+            subprocess.run(cmd, check=True, env=env, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
+    return json.loads((out / "summary.json").read_text())
+
+
+def stats(summaries: list[dict]) -> dict:
+    return {k: (float(np.mean([s["metrics"][k] for s in summaries])), float(np.std([s["metrics"][k] for s in summaries])))
+            for k in AXES}
+
+
+def fmt(mean_std: tuple[float, float], key: str) -> str:
+    m, s = mean_std
+    return f"{m:.3f} ± {s:.3f}" if key.startswith("immediate") else f"{m:.0f} ± {s:.0f}"
+
+
+def policy_args(history: int) -> list[str]:
+    path = POLICIES / f"dqn_h{history}.pt"
+    return ["--history", str(history), "--policy", str(path) if path.is_file() else "none"]
+
+
+def table(ns, out: Path, pool: ThreadPoolExecutor) -> str:
+    configs = {f"DQN H={h}": ["--mode", "rl_only", *policy_args(h)] for h in (5, 10, 20, 30)}
+    configs["PID"] = ["--mode", "pid_only", "--policy", "none"]
+    jobs = {(name, t): pool.submit(run_trial, out / name.replace(" ", "_").replace("=", "") / f"trial{t}",
+                                   [*args, "--frames", str(ns.frames), "--seed", str(100 + t), "--scenario", "random"])
+            for name, args in configs.items() for t in range(ns.trials)}
+    results = {name: stats([jobs[(name, t)].result() for t in range(ns.trials)]) for name in configs}
+    lines = ["| metric | " + " | ".join(configs) + " |", "|---" * (len(configs) + 1) + "|"]
+    for key in AXES:
+        lines.append(f"| {LABELS[key]} | " + " | ".join(fmt(results[n][key], key) for n in configs) + " |")
+    missing = [h for h in (5, 10, 20, 30) if not (POLICIES / f"dqn_h{h}.pt").is_file()]
+    note = (f"\nNo shipped policy for H = {missing}: those columns start from fresh weights.\n" if missing else "")
+    (out / "table.json").write_text(json.dumps(results, indent=2))
+    return "## History size vs separate PIDs (random diver)\n\n" + "\n".join(lines) + "\n" + note
+
+
+def sequential(out: Path, base: list[str], trials: int, frames: int, rl: bool) -> list[dict]:
+    """Trials one after another; the DQN carries its weights from each trial to the next."""
+    summaries, policy = [], POLICIES / "dqn_h20.pt"
+    for t in range(trials):
+        trial_dir = out / f"trial{t}"
+        if rl:
+            args = ["--mode", "rl_only", "--history", "20", "--policy", str(policy) if policy.is_file() else "none",
+                    "--save-policy", str(trial_dir / "policy.pt")]
+        else:
+            args = ["--mode", "pid_only", "--policy", "none"]
+        summaries.append(run_trial(trial_dir, [*base, *args, "--frames", str(frames), "--seed", str(200 + t)]))
+        policy = trial_dir / "policy.pt"
+    return summaries
+
+
+def study2(ns, out: Path, pool: ThreadPoolExecutor) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    conditions = {"damping_x3_negative_buoyancy": ["--angular-damping-scale", "3.0", "--buoyancy-coef", "0.97"],
+                  "right_rear_flipper_failed": ["--faulty-flipper", "right_rear"]}
+    jobs = {(c, ctl): pool.submit(sequential, out / c / ctl, base, ns.trials, ns.frames, ctl == "dqn")
+            for c, base in conditions.items() for ctl in ("dqn", "pid")}
+    text = ["## Study 2: model changes (sequential trials, the DQN learning online)", ""]
+    fig, axes = plt.subplots(len(conditions), 2, figsize=(10, 3.2 * len(conditions)), squeeze=False)
+    for row, c in enumerate(conditions):
+        text += [f"### {c}", "", "| trial | " + " | ".join(f"{ctl} yaw | {ctl} pitch" for ctl in ("dqn", "pid")) + " |",
+                 "|---" * 5 + "|"]
+        per = {ctl: jobs[(c, ctl)].result() for ctl in ("dqn", "pid")}
+        for t in range(ns.trials):
+            text.append(f"| {t + 1} | " + " | ".join(
+                f"{per[ctl][t]['metrics']['immediate_reward_yaw']:.3f} | {per[ctl][t]['metrics']['immediate_reward_pitch']:.3f}"
+                for ctl in ("dqn", "pid")) + " |")
+        for col, axis in enumerate(("yaw", "pitch")):
+            for ctl in ("dqn", "pid"):
+                axes[row][col].plot(range(1, ns.trials + 1), [s["metrics"][f"immediate_reward_{axis}"] for s in per[ctl]],
+                                    marker="o", label=ctl)
+            axes[row][col].set(title=f"{c}: {axis}", xlabel="trial", ylabel="immediate reward average")
+            axes[row][col].legend()
+        text.append("")
+    fig.tight_layout()
+    fig.savefig(out / "study2.png", dpi=100)
+    plt.close(fig)
+    return "\n".join(text) + "\n![study 2](study2.png)\n"
+
+
+def study3(ns, out: Path, pool: ThreadPoolExecutor) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    base = ["--mode", "rl_only", *policy_args(20), "--fog-region", "left", "--backend", ns.study3_backend]
+    configs = {"with_confidence": ["--confidence-weight", "1.0"], "without_confidence": ["--confidence-weight", "0.0"]}
+    jobs = {(name, t): pool.submit(run_trial, out / name / f"trial{t}",
+                                   [*base, *args, "--frames", str(ns.frames), "--seed", str(300 + t)])
+            for name, args in configs.items() for t in range(ns.trials)}
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    edges = np.linspace(-1, 1, 41)
+    text = ["## Study 3: detection confidence in the reward, left third fogged", "",
+            "| reward | mean target x_c | tracking length | yaw immediate | pitch immediate |", "|---|---|---|---|---|"]
+    for name in configs:
+        summaries = [jobs[(name, t)].result() for t in range(ns.trials)]
+        hist = np.sum([s["metrics"]["target_x_hist"] for s in summaries], axis=0)
+        centres = (edges[:-1] + edges[1:]) / 2
+        mean_x = float((hist * centres).sum() / max(1, hist.sum()))
+        ax.step(centres, hist / max(1, hist.sum()), where="mid", label=name.replace("_", " "))
+        st = stats(summaries)
+        text.append(f"| {name.replace('_', ' ')} | {mean_x:+.3f} | {fmt(st['tracking_length'], 'tracking_length')} | "
+                    f"{fmt(st['immediate_reward_yaw'], 'immediate')} | {fmt(st['immediate_reward_pitch'], 'immediate')} |")
+    ax.axvspan(-1, -1 / 3, color="grey", alpha=0.2, label="fog region")
+    ax.set(xlabel="target x_c", ylabel="share of frames", title="target x position")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "study3.png", dpi=100)
+    plt.close(fig)
+    return "\n".join(text) + "\n\n![study 3](study3.png)\n"
+
+
+EXPERIMENTS = {"table": table, "study2": study2, "study3": study3}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m services.launcher.experiments", description=__doc__.split("\n")[0])
+    p.add_argument("experiment", choices=(*EXPERIMENTS, "all"))
+    p.add_argument("--trials", type=int, default=3, help="trials per configuration (study2: sequential trials)")
+    p.add_argument("--frames", type=int, default=45000, help="frame limit per trial (the paper: 45,000)")
+    p.add_argument("--workers", type=int, default=2, help="trials run side by side, each on its own bus")
+    p.add_argument("--study3-backend", default="oracle", choices=("oracle", "cnn"), help="detector of study 3")
+    p.add_argument("--quick", action="store_true", help="CI size: 1 trial (study2: 2) of 300 frames")
+    p.add_argument("--out", type=Path, default=ROOT / "results")
+    ns = p.parse_args(argv)
+    if ns.quick:
+        ns.trials, ns.frames = 1, 300
+    names = list(EXPERIMENTS) if ns.experiment == "all" else [ns.experiment]
+    with ThreadPoolExecutor(max_workers=ns.workers) as pool:
+        for name in names:
+            t0 = time.perf_counter()
+            out = ns.out / name
+            out.mkdir(parents=True, exist_ok=True)
+            trials = max(2, ns.trials) if (name == "study2" and ns.quick) else ns.trials
+            body = EXPERIMENTS[name](argparse.Namespace(**{**vars(ns), "trials": trials}), out, pool)
+            wall = time.perf_counter() - t0
+            cmd = f"python -m services.launcher.experiments {name} --trials {trials} --frames {ns.frames} --workers {ns.workers}"
+            (out / "report.md").write_text(f"# {name}\n\n- command: `{cmd}`\n- wall time: {wall:.0f} s "
+                                           f"({ns.workers} workers)\n\n{body}")
+            print(f"{name}: {out / 'report.md'} ({wall:.0f} s)", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
