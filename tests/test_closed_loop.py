@@ -25,11 +25,13 @@ from tests.conftest import ROOT
 S = aquatrack.mux_status_t
 
 
-def run_and_kill(udpm_url, tmp_path, victim: str, frames: int = 300, kill_after_s: float = 4.0):
+def run_and_kill(udpm_url, tmp_path, victim: str, frames: int = 300, kill_after_s: float = 4.0, mode: str = "shared"):
     report = tmp_path / "report"
+    # fresh seeded weights, no learning: the run does not depend on how good a shipped policy is
     launcher = subprocess.Popen([sys.executable, "-m", "services.launcher", "--lcm-url", udpm_url, "--clock", "realtime",
-                                 "--frames", str(frames), "--scenario", "straight", "--report-dir", str(report),
-                                 "--quiet", "--training", "false", "--outer-margin-start", "0.0"],
+                                 "--frames", str(frames), "--scenario", "static", "--report-dir", str(report),
+                                 "--quiet", "--training", "false", "--policy", "none", "--mode", mode,
+                                 "--on-lost", "continue"],
                                 cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     bus = Bus(udpm_url)
     beats, cmds, ticks = {}, [], []
@@ -72,8 +74,8 @@ def test_killed_service_is_restarted_and_the_command_stays_fresh(udpm_url, tmp_p
 
 
 def test_killing_the_dqn_switches_to_pid_within_200_ms(udpm_url, tmp_path):
-    _, beats, cmds, _, killed_at, _ = run_and_kill(udpm_url, tmp_path, "dqn")
-    before = [m.source for t, m in cmds if killed_at - 1.0 < t < killed_at]
+    _, beats, cmds, _, killed_at, _ = run_and_kill(udpm_url, tmp_path, "dqn", kill_after_s=1.5, mode="rl_only")
+    before = [m.source for t, m in cmds if killed_at - 0.5 < t < killed_at]
     assert before.count(S.SOURCE_DQN) > 0.8 * len(before)  # the DQN was driving
     restarted_at = min(t for t, hb in beats["dqn"] if t > killed_at)
     window = [(t, m.source) for t, m in cmds if killed_at < t < restarted_at]

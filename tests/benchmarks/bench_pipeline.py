@@ -1,0 +1,98 @@
+"""Benchmark: the whole pipeline on the bus (every service its own process).
+
+    deploy/isolated-bus.sh .venv/bin/python -m tests.benchmarks.bench_pipeline [--frames 3000]
+
+1. lockstep, oracle detections, DQN learning online: frames/s, beside the same cores in one process
+   (services.launcher.inprocess, no bus) measured in the same run;
+2. lockstep, rendering 320x240 and the CNN detector: frames/s;
+3. realtime: latency from the simulator publishing a frame's detections or image to the robot command
+   of that frame arriving (median, p99), measured by a listener on the bus;
+4. resident memory of the whole stack (sum over the services' processes, from their heartbeat pids).
+Targets: >= 300 frames/s; >= 40 frames/s with rendering and CNN; latency median <= 15 ms, p99 <= 40 ms;
+memory < 2 GB.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from services.launcher.inprocess import InProcessStack, StackConfig
+from services.mux.core import MuxConfig
+from services.runtime import channels as ch
+from services.runtime.bus import Bus
+
+
+def launcher(frames: int, *extra: str) -> dict:
+    out = Path(tempfile.mkdtemp()) / "run"
+    subprocess.run([sys.executable, "-m", "services.launcher", "--quiet", "--no-record", "--on-lost", "reset",
+                    "--frames", str(frames), "--report-dir", str(out), *extra], check=True, stdout=subprocess.DEVNULL)
+    return json.loads((out / "summary.json").read_text())
+
+
+def rss_mb(pid: int) -> float:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return 0.0
+
+
+def realtime_latency(seconds: float, backend: str) -> dict:
+    bus = Bus(None)
+    sent, latencies, pids, memory = {}, [], {}, []
+    frame_channel = ch.ORACLE_DETECTIONS if backend == "oracle" else ch.CAMERA_IMAGE
+    bus.subscribe(frame_channel, lambda m: sent.setdefault(m.frame_seq, time.monotonic()))
+    bus.subscribe(ch.ROBOT_CMD, lambda m: latencies.append(time.monotonic() - sent[m.frame_seq])
+                  if m.frame_seq in sent else None)
+    bus.subscribe(ch.HEARTBEAT, lambda hb: pids.__setitem__(hb.service, hb.pid))
+    proc = subprocess.Popen([sys.executable, "-m", "services.launcher", "--quiet", "--no-record", "--clock", "realtime",
+                             "--frames", str(int(seconds * 25)), "--backend", backend,
+                             "--report-dir", tempfile.mkdtemp()], stdout=subprocess.DEVNULL)
+    last_mem = 0.0
+    while proc.poll() is None:
+        bus.handle(0.01)
+        if time.monotonic() - last_mem > 1.0 and len(pids) >= 6:
+            memory.append(sum(rss_mb(pid) for pid in pids.values()))
+            last_mem = time.monotonic()
+    lat_ms = np.array(latencies[25:]) * 1000  # skip the start-up second
+    return {"median_ms": float(np.median(lat_ms)), "p99_ms": float(np.percentile(lat_ms, 99)), "samples": len(lat_ms),
+            "stack_rss_mb": max(memory) if memory else float("nan")}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--frames", type=int, default=3000)
+    ns = parser.parse_args()
+    bus_oracle = launcher(ns.frames, "--mode", "shared", "--training", "true")
+    stack = InProcessStack(StackConfig(mux=MuxConfig(mode="shared")))
+    t0 = time.perf_counter()
+    for _ in range(ns.frames):
+        stack.step()
+    inproc = ns.frames / (time.perf_counter() - t0)
+    stack.close()
+    render = launcher(max(300, ns.frames // 6), "--mode", "shared", "--backend", "cnn")
+    latency = realtime_latency(20.0, "oracle")
+    latency_cnn = realtime_latency(20.0, "cnn")
+    print(f"lockstep oracle + online learning, bus:  {bus_oracle['frames_per_s']:6.0f} frames/s (target >= 300)")
+    print(f"same cores in one process (baseline):    {inproc:6.0f} frames/s   bus/in-process {bus_oracle['frames_per_s'] / inproc:.2f}")
+    print(f"lockstep render 320x240 + CNN, bus:      {render['frames_per_s']:6.0f} frames/s (target >= 40)")
+    print(f"realtime frame -> ROBOT_CMD (oracle):    median {latency['median_ms']:.1f} ms  p99 {latency['p99_ms']:.1f} ms")
+    print(f"realtime frame -> ROBOT_CMD (CNN):       median {latency_cnn['median_ms']:.1f} ms  p99 {latency_cnn['p99_ms']:.1f} ms"
+          "  (target median <= 15, p99 <= 40)")
+    print(f"stack resident memory (CNN run):         {latency_cnn['stack_rss_mb']:.0f} MB (target < 2048)")
+    print(json.dumps({"bus_oracle_fps": bus_oracle["frames_per_s"], "inprocess_fps": inproc,
+                      "render_cnn_fps": render["frames_per_s"], "latency_oracle": latency, "latency_cnn": latency_cnn}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
