@@ -1,8 +1,6 @@
 """SORT: a hand-worked classic example, a detection gap in the paper's mode, filterpy equivalence."""
 import numpy as np
 import pytest
-from filterpy.kalman import predict as kf_predict
-from filterpy.kalman import update as kf_update
 
 from services.detector.sort import Sort, SortConfig, box_of
 
@@ -46,7 +44,7 @@ def test_classic_three_frame_example_by_hand():
     assert [t.id for t in f3] == [1, 3]
     np.testing.assert_allclose(box_of(f3[0].x), [u3 - 20, 100, u3 + 20, 180], atol=1e-9)
     np.testing.assert_allclose(box_of(f3[1].x), [10, 10, 30, 40], atol=1e-9)
-    assert sorted(tracker.ids.tolist()) == [1, 3]
+    assert sorted(t.id for t in tracker.tracks) == [1, 3]
     # frame 4: C's hit streak is 2 < min_hits and the frame is past min_hits: only A is reported
     f4 = tracker.update(np.array([[112, 100, 152, 180, 0.9], [10, 10, 30, 40, 0.7]]))
     assert [t.id for t in f4] == [1]
@@ -73,26 +71,38 @@ def test_paper_mode_holds_one_id_through_a_ten_frame_gap():
     assert errors[39] < 6.0  # the prediction alone carried it through the gap
 
 
-def test_batched_kalman_equals_filterpy():
+@pytest.mark.parametrize("classic", [False, True])
+def test_block_filter_equals_filterpy_kalman_filter(classic):
+    """The per-quantity 2-state filters give filterpy's KalmanFilter state and covariance exactly."""
+    from filterpy.kalman import KalmanFilter
+
+    from services.detector.sort import BoxModel, KalmanTrack
+
+    m = BoxModel(classic)
     rng = np.random.default_rng(1)
-    tracker = Sort(SortConfig())
-    m = tracker.model
-    n = 4
-    a = rng.normal(size=(n, m.dim_x, m.dim_x))
-    tracker.P = a @ a.transpose(0, 2, 1) + np.eye(m.dim_x)
-    tracker.x = rng.normal(size=(n, m.dim_x)) + np.array([100, 100, 400, 1, 0.5] + [0] * 5)
-    for name in ("ids", "age", "hits", "hit_streak", "time_since_update"):
-        setattr(tracker, name, np.zeros(n, int))
-    x0, p0 = tracker.x.copy(), tracker.P.copy()
-    tracker.predict()
-    z = rng.normal(size=(2, m.dim_z)) + np.array([100, 100, 400, 1, 0.5])
-    tracker.update_tracks(np.array([1, 3]), z)
-    for i in range(n):
-        x, p = kf_predict(x0[i], p0[i], m.F, m.Q)
-        if i in (1, 3):
-            x, p = kf_update(x, p, z[[1, 3].index(i)], m.R, m.H)
-        np.testing.assert_allclose(tracker.x[i], x, rtol=1e-10, atol=1e-10)
-        np.testing.assert_allclose(tracker.P[i], p, rtol=1e-9, atol=1e-9)
+    z0 = rng.normal(size=m.dim_z) + np.array([100, 100, 400, 1, 0.5][:m.dim_z])
+    trk = KalmanTrack(1, z0.tolist(), m, 0.9)
+    kf = KalmanFilter(dim_x=m.dim_x, dim_z=m.dim_z)
+    kf.F, kf.H, kf.R, kf.Q, kf.P = m.F, m.H, m.R, m.Q, m.P0.copy()
+    kf.x[:m.dim_z, 0] = z0
+    for step in range(30):
+        trk.predict(m)
+        kf.predict()
+        if step % 4 != 3:  # some frames without a measurement
+            z = kf.x[:m.dim_z, 0] + rng.normal(size=m.dim_z)
+            trk.update(z.tolist(), m, 0.9)
+            kf.update(z)
+        np.testing.assert_allclose(trk.state, kf.x[:, 0], rtol=1e-10, atol=1e-9)
+        n, r = m.dim_z, m.n_rate
+        np.testing.assert_allclose(trk.p00, np.diag(kf.P)[:n], rtol=1e-9)
+        np.testing.assert_allclose(trk.p01, [kf.P[i, n + i] for i in range(r)], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(trk.p11, np.diag(kf.P)[n:], rtol=1e-9)
+        off_block = kf.P.copy()
+        for i in range(n):
+            off_block[i, i] = 0
+        for i in range(r):
+            off_block[i, n + i] = off_block[n + i, i] = off_block[n + i, n + i] = 0
+        assert np.abs(off_block).max() < 1e-12  # the covariance really stays block-diagonal
 
 
 def test_mot_tool_prints_motchallenge_lines(tmp_path):
