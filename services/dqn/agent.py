@@ -111,7 +111,8 @@ class DoubleDqnAgent:
         self.q_current = QNetwork(state_dim, self.n_actions, config.hidden_sizes)
         self.q_target = QNetwork(state_dim, self.n_actions, config.hidden_sizes)
         self.q_target.load_state_dict(self.q_current.state_dict())
-        self.optimizer = torch.optim.Adam(self.q_current.parameters(), lr=config.learning_rate)
+        # fused: one kernel over all parameters, the cheapest Adam step on the CPU
+        self.optimizer = torch.optim.Adam(self.q_current.parameters(), lr=config.learning_rate, fused=True)
         self.memory = ReplayMemory(config.replay_size, state_dim, len(self.n_actions), config.seed)
         self.rng = np.random.default_rng(config.seed + 1)
         self.steps = 0
@@ -139,12 +140,15 @@ class DoubleDqnAgent:
         return actions, qs
 
     # -- learning -------------------------------------------------------------------------------------
-    def td_targets(self, rewards: torch.Tensor, next_states: torch.Tensor, dones: torch.Tensor) -> list[torch.Tensor]:
+    def td_targets(self, rewards: torch.Tensor, next_states: torch.Tensor, dones: torch.Tensor,
+                   next_q_current: list[torch.Tensor] | None = None) -> list[torch.Tensor]:
         """Double DQN target per head d (van Hasselt et al. 2016; the paper's update equation):
-        y_d = r + gamma (1 - done) Q_T^d(s', argmax_a Q_C^d(s', a))."""
+        y_d = r + gamma (1 - done) Q_T^d(s', argmax_a Q_C^d(s', a)).
+        ``next_q_current``: Q_C(s', .) per head when the caller has it already."""
         with torch.no_grad():
-            next_q_current = self.q_current(next_states)   # the current net chooses the next action ...
-            next_q_target = self.q_target(next_states)     # ... and the target net values it
+            if next_q_current is None:
+                next_q_current = self.q_current(next_states)  # the current net chooses the next action ...
+            next_q_target = self.q_target(next_states)          # ... and the target net values it
             targets = []
             for q_c, q_t in zip(next_q_current, next_q_target):
                 best_next = q_c.argmax(dim=1, keepdim=True)
@@ -161,8 +165,10 @@ class DoubleDqnAgent:
     def learn_step(self) -> float:
         """One gradient step on a replay minibatch; returns the Huber loss summed over the heads."""
         states, actions, rewards, next_states, dones = self.memory.sample(self.config.batch_size)
-        targets = self.td_targets(rewards, next_states, dones)
-        q_all = self.q_current(states)
+        n = len(states)
+        q_both = self.q_current(torch.cat([states, next_states]))  # Q_C(s) and Q_C(s') in one pass
+        q_all = [q[:n] for q in q_both]
+        targets = self.td_targets(rewards, next_states, dones, [q[n:].detach() for q in q_both])
         loss = sum(F.smooth_l1_loss(q.gather(1, actions[:, d:d + 1]).squeeze(1), targets[d])  # Huber
                    for d, q in enumerate(q_all))
         if self.config.lr_decay_steps > 0:
