@@ -46,7 +46,7 @@ class DiverNet(nn.Module):
 
 
 def to_tensor(rgb: np.ndarray) -> torch.Tensor:
-    return torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float().div_(255.0)
+    return torch.from_numpy(np.array(rgb, copy=True)).permute(2, 0, 1).float().div_(255.0)  # frames may be read-only
 
 
 def boxes_from_probability(prob: np.ndarray, threshold: float, min_area_px: int) -> np.ndarray:
