@@ -67,13 +67,15 @@ class SimCore:
             raise KeyError(f"unknown scenario {scenario!r}; valid: {', '.join(sorted(SCENARIOS))}")
         self.world = w = dataclasses.replace(w, sim=replace(w.sim, seed=seed, scenario=scenario))
         self.seed, self.scenario = seed, scenario
+        # frame numbers and time keep growing across resets, so logs stay traceable and monotonic:
+        # the next frame after a reset comes one control period after the last one
+        self._utime_base = (self.utime + int(round(1e6 / self.swimmer.control_rate_hz))
+                            if hasattr(self, "frame_seq") else 0)
         self.swimmer.reset(position_m=(0.0, 0.0, -w.sim.start_depth_m), seed=seed)
         self.camera = Camera(w.camera, self.swimmer.client)
         self.diver = Diver(scenario, seed, w.diver, start_m=(w.diver.start_distance_m, 0.0, -w.sim.start_depth_m))
         self.oracle = OracleDetector(w.oracle, w.camera.width_px, w.camera.height_px, seed + 1)
         self.render_rng = np.random.default_rng(seed + 2)
-        # frame numbers and time keep growing across resets, so logs stay traceable and monotonic
-        self._utime_base = self.utime if hasattr(self, "frame_seq") else 0
         self.frame_seq = getattr(self, "frame_seq", -1) + 1
         self.last_command_t_s = 0.0
         self.command_timed_out = False

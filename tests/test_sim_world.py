@@ -138,3 +138,16 @@ def test_oracle_confidence_falls_with_distance_and_fog():
     far = det.true_confidence(TargetView(box, 9.0, math.exp(-0.12 * 9), False))
     fog = det.true_confidence(TargetView(box, 3.0, math.exp(-0.5 * 3), True))
     assert near > far and near > fog > 0
+
+
+def test_reset_keeps_frame_numbers_and_time_growing():
+    core = SimCore()
+    for _ in range(10):
+        core.outputs()
+        core.advance()
+    before = core.outputs()[ch.SIM_TICK]
+    core.reset(seed=5, scenario="circle")
+    after = core.outputs()[ch.SIM_TICK]
+    assert after.frame_seq == before.frame_seq + 1
+    assert after.utime == before.utime + 40_000
+    assert core.scenario == "circle" and core.seed == 5
