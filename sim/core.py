@@ -8,7 +8,6 @@ clock (lockstep or realtime).
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 
 import cv2

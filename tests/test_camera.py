@@ -1,5 +1,4 @@
 """The camera service publishes a video file's frames at the set size, rate and encoding."""
-import signal
 import time
 
 import cv2

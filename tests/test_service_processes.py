@@ -1,6 +1,5 @@
 """Every service process: --help, garbage flood on every input at ~1 kHz, clean SIGTERM exit."""
 import math
-import os
 import random
 import signal
 import subprocess

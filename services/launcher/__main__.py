@@ -235,7 +235,7 @@ def main(argv=None) -> int:
         if ns.target != "robot":
             raise SystemExit("--replay is a dry run of the robot stack: use it with --target robot")
         wanted = [p for p in wanted if p.name != "camera"]
-    children = [Child(p, [a for a in (list(p.args) if p.name != "detector" else []) + args.get(p.name, [])]) for p in wanted]
+    children = [Child(p, args[p.name]) for p in wanted]  # the launcher sets every service's arguments
     supervisor = Supervisor(children, bus.url, report_dir)
     logger = None
     if not ns.no_record:

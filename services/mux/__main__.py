@@ -30,6 +30,7 @@ class MuxShell:
             bus.subscribe(name, lambda msg, name=name: self.on_input(name, msg))
         bus.subscribe(ch.TRACKS, self.on_tracks)
         self.runner.set_poll(self.poll)
+        self.runner.shell = self  # the replay harness decides the log's last frame through it
 
     def on_input(self, name: str, msg) -> None:
         self.core.submit(name, msg)

@@ -18,7 +18,7 @@ class Process:
     outputs: tuple[str, ...]
     """Channels it publishes (besides HEARTBEAT)."""
     args: tuple[str, ...] = ()
-    """Default command-line arguments."""
+    """Arguments for running it alone (tests, one-service debugging); the launcher sets its own."""
     trigger: str | None = None
     """Input channel each message of which makes one message on every output (None: own clock)."""
     sim: bool = True

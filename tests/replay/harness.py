@@ -77,11 +77,20 @@ def compare(actual, expected, rtol: float, atol: float, path: str = "") -> list[
     return [] if actual == expected else [f"{path}: {actual!r} != {expected!r}"]
 
 
+def strip_ignored(value):
+    """The plain value without timestamps and wall-clock figures (kept out of the references)."""
+    if isinstance(value, dict):
+        return {k: strip_ignored(v) for k, v in value.items() if k not in IGNORED_FIELDS}
+    if isinstance(value, list):
+        return [strip_ignored(v) for v in value]
+    return value
+
+
 def check(name: str, outputs: list[tuple[str, dict]], regenerate: bool, rtol: float = 1e-5, atol: float = 1e-6) -> None:
     ref_path = REFS / f"{name}.json"
     if regenerate or not ref_path.is_file():
         ref_path.parent.mkdir(parents=True, exist_ok=True)
-        ref_path.write_text(json.dumps(outputs, indent=0))
+        ref_path.write_text(json.dumps([[c, strip_ignored(m)] for c, m in outputs], indent=0))
         if not regenerate:
             raise AssertionError(f"no reference {ref_path.name}: written now; check it in and rerun")
         return
