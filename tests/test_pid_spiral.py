@@ -93,3 +93,21 @@ def test_spiral_resets_when_reacquired():
     run_spiral(core, 0, 40, lost_from=5)   # searching, well into the second segment
     again = run_spiral(core, 40, 30, lost_from=45)  # seen at frames 40-44, lost again
     assert segments_of(again)[0] == ("yaw", -1, 10)
+
+
+def test_inprocess_stack_tracks_with_pid_and_repeats():
+    from services.launcher.inprocess import InProcessStack, StackConfig
+    from services.mux.core import MuxConfig
+    from sim.core import SimConfig, WorldParams
+
+    def run():
+        stack = InProcessStack(StackConfig(world=WorldParams(sim=SimConfig(scenario="circle", seed=2)),
+                                           mux=MuxConfig(mode="pid_only")))
+        summary = stack.run(400)
+        stack.close()
+        return summary
+
+    a, b = run(), run()
+    assert a == b
+    assert a["frames"] == 400 and a["visible_frames"] >= 380 and a["mux_share"] == {"pid": 1.0}
+    assert a["immediate_reward_yaw"] > 0.3 and a["immediate_reward_pitch"] > 0.3

@@ -1,5 +1,5 @@
-"""The same cores as the services, wired in one process in lockstep: for the curriculum, the
-experiments and tuning, where a trial of 45,000 frames must take minutes.
+"""The same cores as the services, wired in one process in lockstep, without a bus: the baseline the
+pipeline benchmark measures the bus stack against, and a quick loop for tuning gains.
 
 Per frame k the order is the one the bus gives in lockstep: the simulator's frame k goes to the
 detector; its TRACKS k go to the PID, the spiral search and the DQN (which already holds PID_SPEED and

@@ -56,7 +56,6 @@ class Bus:
         self.lcm = lcm.LCM(self.url)
         self.counters = Counters()
         self._ratelog = RateLimitedLog(log)
-        self._subscriptions = []
         self._publish_types: dict[str, type] = {}
 
     def subscribe(self, name: str, handler: Callable[[object], None], validate: bool = True):
@@ -86,15 +85,11 @@ class Bus:
                 return
             counters.received += 1
 
-        sub = self.lcm.subscribe(name, on_packet)
-        self._subscriptions.append(sub)
-        return sub
+        return self.lcm.subscribe(name, on_packet)
 
     def subscribe_raw(self, pattern: str, handler: Callable[[str, bytes], None]):
         """Raw packets on every channel matching the regex ``pattern`` (for tools like hz)."""
-        sub = self.lcm.subscribe(pattern, handler)
-        self._subscriptions.append(sub)
-        return sub
+        return self.lcm.subscribe(pattern, handler)
 
     def publish(self, name: str, msg) -> None:
         expected = self._publish_types.get(name)
@@ -108,8 +103,3 @@ class Bus:
     def handle(self, timeout_s: float) -> bool:
         """Handles at most one packet, waiting up to ``timeout_s``; True when one was handled."""
         return self.lcm.handle_timeout(max(0, int(timeout_s * 1000))) > 0
-
-    def close(self) -> None:
-        for sub in self._subscriptions:
-            self.lcm.unsubscribe(sub)
-        self._subscriptions.clear()
