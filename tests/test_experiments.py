@@ -26,3 +26,14 @@ def test_all_experiments_quick(tmp_path):
     # every trial was a whole supervised stack that ran its frames or stopped when the target was lost
     summary = json.loads((tmp_path / "table" / "PID" / "trial0" / "summary.json").read_text())
     assert summary["metrics"]["frames"] >= 1 and set(summary["restarts"]) >= {"sim", "detector", "pid", "mux"}
+
+
+def test_trial_stops_when_the_target_is_lost_beyond_recovery(udpm_url, tmp_path):
+    out = subprocess.run([sys.executable, "-m", "services.launcher", "--lcm-url", udpm_url, "--mode", "rl_only",
+                          "--policy", "none", "--training", "false", "--frames", "3000", "--on-lost", "stop",
+                          "--lost-limit-frames", "25", "--no-record", "--quiet", "--report-dir", str(tmp_path)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr
+    m = json.loads((tmp_path / "summary.json").read_text())["metrics"]
+    assert m["lost_beyond_recovery"]  # fresh weights alone lose the diver
+    assert m["frames"] == m["tracking_length"] + 26  # the trial ended right there

@@ -288,8 +288,12 @@ def main(argv=None) -> int:
                       f"x{rtf:.1f} real time  visible {s['visible_frames']}  reward yaw {s['immediate_reward_yaw']:.2f} "
                       f"pitch {s['immediate_reward_pitch']:.2f}  mux {dict((k, round(v, 2)) for k, v in s['mux_share'].items())}",
                       flush=True)
-        while bus.handle(0.05):
-            pass
+        if stopping:  # the trial ended here (signal or target lost): count nothing the stack does after
+            metrics.closed = True
+        else:  # the simulator finished: take in what is still on its way (bounded)
+            deadline = time.monotonic() + 2.0
+            while bus.handle(0.05) and time.monotonic() < deadline:
+                pass
     finally:
         supervisor.stop_all()
         if logger is not None:

@@ -35,8 +35,12 @@ class TrialMetrics:
     reward_pitch: list[float] = field(default_factory=list)
     target_x: list[float] = field(default_factory=list)
     sources: Counter = field(default_factory=Counter)
+    closed: bool = False
+    """Set when the trial has ended: later messages (the stack winding down) are not counted."""
 
     def on_tracks(self, msg: aquatrack.track_list_t) -> None:
+        if self.closed:
+            return
         self.frames += 1
         xc, yc, _area, _ratio, conf = msg.target_state
         ry, rp = reward_terms(xc, yc, conf, msg.target_lost, self.reward)
@@ -52,7 +56,7 @@ class TrialMetrics:
             self.target_x.append(xc)
 
     def on_mux(self, msg: aquatrack.mux_status_t) -> None:
-        if self.frames:  # the stops before the first frame (the stack starting up) are not the trial's
+        if self.frames and not self.closed:  # the stops before the first frame (the stack starting up) are not the trial's
             self.sources[SOURCE_NAMES.get(msg.source, str(msg.source))] += 1
 
     def summary(self) -> dict:
