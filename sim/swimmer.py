@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet
 
+from services.runtime.config import replace
 from sim.params import SwimmerParams, WaterParams
 
 FLIPPERS = ("left_front", "left_mid", "left_rear", "right_front", "right_mid", "right_rear")
@@ -199,8 +200,6 @@ class SwimmerSim:
         self.clamped_commands = 0
 
     def set_faults(self, faulty) -> None:
-        from services.runtime.config import replace
-
         self.configure(replace(self.params, flipper_faulty=tuple(bool(f) for f in faulty)))
 
     # -- commands ------------------------------------------------------------------------------------

@@ -47,7 +47,6 @@ def render_samples(n: int, seed: int, vary_water: bool = True, fog: str | None =
     sim = SwimmerSim()
     half_hfov = math.atan(base.width_px / 2 / base.fx_px)
     half_vfov = math.radians(base.vfov_deg) / 2
-    camera_cache: dict = {}
     for _ in range(n):
         depth = rng.uniform(2.0, 15.0)
         roll, pitch = rng.uniform(-0.15, 0.15), rng.uniform(-0.35, 0.35)
@@ -75,5 +74,4 @@ def render_samples(n: int, seed: int, vary_water: bool = True, fog: str | None =
         if view.box is None:
             mask = np.zeros_like(mask)
         yield Sample(rgb, mask, view.box, view.in_fog)
-        camera_cache.clear()
     sim.close()
