@@ -130,3 +130,22 @@ def test_core_learns_from_the_executed_action_and_ends_on_loss():
     lost, _ = core.step(tracks_msg(2, lost=True))
     assert not lost.valid and mem.size == 2 and mem.dones[1] == 1.0 and mem.rewards[1] == -1.0
     assert cmd0.num_q_yaw == 5 and math.isfinite(cmd0.q_yaw[0])
+
+
+def test_core_learns_after_the_command_not_before():
+    """step() only stores; learn() takes the due gradient step once, so the published command of a frame
+    never waits for learning; evaluation (training False) never learns."""
+    core = DqnCore(ControllerConfig(history=2), DqnConfig(hidden_sizes=(8,), learning_starts=1, batch_size=1),
+                   RewardConfig())
+    core.step(tracks_msg(0, xc=0.2))
+    core.step(tracks_msg(1, xc=0.1))
+    before = [p.clone() for p in core.agent.current_params]
+    assert core.agent.memory.size == 1 and core.agent.updates == 0
+    assert core.learn() == 1 and core.agent.updates == 1
+    assert any(not torch.equal(a, b) for a, b in zip(before, core.agent.current_params))
+    assert core.learn() == 0  # due once per stored step
+    greedy = DqnCore(ControllerConfig(history=2, training=False),
+                     DqnConfig(hidden_sizes=(8,), learning_starts=1, batch_size=1), RewardConfig())
+    greedy.step(tracks_msg(0, xc=0.2))
+    greedy.step(tracks_msg(1, xc=0.1))
+    assert greedy.agent.memory.size == 0 and greedy.learn() == 0

@@ -39,6 +39,7 @@ def build(bus: Bus, core: DqnCore, save_path: Path | None, save_every_steps: int
         rate_cmd, stats = core.step(msg)
         bus.publish(ch.DQN_RATE, rate_cmd)
         bus.publish(ch.LEARNER_STATS, stats)
+        core.learn()
         if save_every_steps and core.agent.steps - last_saved[0] >= save_every_steps:
             save()
 

@@ -31,7 +31,7 @@ class DqnConfig:
     target_update_every: int = param(1, "learning steps between target updates [steps] (1 with the paper's tau)")
     batch_size: int = param(50, "minibatch size [transitions] (paper: 50)")
     replay_size: int = param(2000, "replay memory capacity [transitions] (paper: 2,000)")
-    hidden_sizes: tuple[int, ...] = param((256, 256), "widths of the shared trunk layers [-]")
+    hidden_sizes: tuple[int, ...] = param((128, 128), "widths of the shared trunk layers [-] (the paper gives none; 128 x 128 for the 6 H inputs keeps the per-frame learning step cheap on a CPU)")
     learning_starts: int = param(200, "transitions stored before learning begins [steps]")
     train_every: int = param(1, "environment steps between learning phases [steps]")
     gradient_steps: int = param(1, "gradient steps per learning phase [-]")
@@ -111,12 +111,16 @@ class DoubleDqnAgent:
         self.q_current = QNetwork(state_dim, self.n_actions, config.hidden_sizes)
         self.q_target = QNetwork(state_dim, self.n_actions, config.hidden_sizes)
         self.q_target.load_state_dict(self.q_current.state_dict())
-        # fused: one kernel over all parameters, the cheapest Adam step on the CPU
-        self.optimizer = torch.optim.Adam(self.q_current.parameters(), lr=config.learning_rate, fused=True)
+        # parameter lists taken once: every per-step op below works on whole lists (foreach / fused kernels),
+        # since on a CPU the cost per op, not the arithmetic, dominates a network this small
+        self.current_params = list(self.q_current.parameters())
+        self.target_params = list(self.q_target.parameters())
+        self.optimizer = torch.optim.Adam(self.current_params, lr=config.learning_rate, fused=True)
         self.memory = ReplayMemory(config.replay_size, state_dim, len(self.n_actions), config.seed)
         self.rng = np.random.default_rng(config.seed + 1)
         self.steps = 0
         self.updates = 0
+        self._learning_due = False
         self.last_loss = float("nan")
 
     # -- acting ---------------------------------------------------------------------------------------
@@ -140,15 +144,12 @@ class DoubleDqnAgent:
         return actions, qs
 
     # -- learning -------------------------------------------------------------------------------------
-    def td_targets(self, rewards: torch.Tensor, next_states: torch.Tensor, dones: torch.Tensor,
-                   next_q_current: list[torch.Tensor] | None = None) -> list[torch.Tensor]:
+    def td_targets(self, rewards: torch.Tensor, next_states: torch.Tensor, dones: torch.Tensor) -> list[torch.Tensor]:
         """Double DQN target per head d (van Hasselt et al. 2016; the paper's update equation):
-        y_d = r + gamma (1 - done) Q_T^d(s', argmax_a Q_C^d(s', a)).
-        ``next_q_current``: Q_C(s', .) per head when the caller has it already."""
+        y_d = r + gamma (1 - done) Q_T^d(s', argmax_a Q_C^d(s', a))."""
         with torch.no_grad():
-            if next_q_current is None:
-                next_q_current = self.q_current(next_states)  # the current net chooses the next action ...
-            next_q_target = self.q_target(next_states)          # ... and the target net values it
+            next_q_current = self.q_current(next_states)  # the current net chooses the next action ...
+            next_q_target = self.q_target(next_states)    # ... and the target net values it
             targets = []
             for q_c, q_t in zip(next_q_current, next_q_target):
                 best_next = q_c.argmax(dim=1, keepdim=True)
@@ -157,18 +158,15 @@ class DoubleDqnAgent:
 
     def soft_update(self) -> None:
         """theta_T <- tau theta_C + (1 - tau) theta_T (the paper's target update)."""
-        tau = self.config.tau
         with torch.no_grad():
-            for p_t, p_c in zip(self.q_target.parameters(), self.q_current.parameters()):
-                p_t.mul_(1.0 - tau).add_(p_c, alpha=tau)
+            # lerp: theta_T + tau (theta_C - theta_T), one kernel over every parameter
+            torch._foreach_lerp_(self.target_params, self.current_params, self.config.tau)
 
     def learn_step(self) -> float:
         """One gradient step on a replay minibatch; returns the Huber loss summed over the heads."""
         states, actions, rewards, next_states, dones = self.memory.sample(self.config.batch_size)
-        n = len(states)
-        q_both = self.q_current(torch.cat([states, next_states]))  # Q_C(s) and Q_C(s') in one pass
-        q_all = [q[:n] for q in q_both]
-        targets = self.td_targets(rewards, next_states, dones, [q[n:].detach() for q in q_both])
+        targets = self.td_targets(rewards, next_states, dones)
+        q_all = self.q_current(states)  # Q_C(s_t, .) per head; the gradient flows through this pass only
         loss = sum(F.smooth_l1_loss(q.gather(1, actions[:, d:d + 1]).squeeze(1), targets[d])  # Huber
                    for d, q in enumerate(q_all))
         if self.config.lr_decay_steps > 0:
@@ -178,7 +176,7 @@ class DoubleDqnAgent:
         self.optimizer.zero_grad()
         loss.backward()
         if self.config.max_grad_norm > 0:
-            nn.utils.clip_grad_norm_(self.q_current.parameters(), self.config.max_grad_norm)
+            nn.utils.clip_grad_norm_(self.current_params, self.config.max_grad_norm, foreach=True)
         self.optimizer.step()
         self.updates += 1
         if self.updates % self.config.target_update_every == 0:
@@ -186,14 +184,29 @@ class DoubleDqnAgent:
         self.last_loss = loss.item()
         return self.last_loss
 
-    def observe(self, state, actions, reward: float, next_state, done: bool, learn: bool = True) -> None:
-        """Stores one transition and learns on schedule."""
+    def store(self, state, actions, reward: float, next_state, done: bool) -> None:
+        """Stores one transition (one environment step)."""
         self.memory.add(state, actions, reward, next_state, done)
         self.steps += 1
         c = self.config
-        if learn and self.memory.size >= max(c.learning_starts, c.batch_size) and self.steps % c.train_every == 0:
-            for _ in range(c.gradient_steps):
-                self.learn_step()
+        self._learning_due = self.memory.size >= max(c.learning_starts, c.batch_size) and self.steps % c.train_every == 0
+
+    def learn_if_due(self) -> int:
+        """The learning phase the schedule asks for after the last stored step (at most once); returns
+        the gradient steps taken. Split from ``store`` so that a controller can act, publish, and
+        learn while the robot executes."""
+        if not self._learning_due:
+            return 0
+        self._learning_due = False
+        for _ in range(self.config.gradient_steps):
+            self.learn_step()
+        return self.config.gradient_steps
+
+    def observe(self, state, actions, reward: float, next_state, done: bool, learn: bool = True) -> None:
+        """Stores one transition and learns on schedule."""
+        self.store(state, actions, reward, next_state, done)
+        if learn:
+            self.learn_if_due()
 
     # -- checkpoints ----------------------------------------------------------------------------------
     def save(self, path: str | Path, include_replay: bool = False, meta: dict | None = None) -> None:

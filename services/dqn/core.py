@@ -1,8 +1,8 @@
 """Pure core of the DQN controller (no LCM): tracks in, yaw/pitch rate proposal out, learning online.
 
 Per frame k with a visible target: build the history state s_k, score the previous transition with
-the paper's reward r_k = mu/(|x_c|+mu) + lambda/(|y_c|+lambda), store (s_{k-1}, a_{k-1}, r_k, s_k)
-and learn, then pick a_k epsilon-greedily per head. a_{k-1} is the action the robot really executed
+the paper's reward r_k = mu/(|x_c|+mu) + lambda/(|y_c|+lambda), store (s_{k-1}, a_{k-1}, r_k, s_k),
+pick a_k epsilon-greedily per head, and (in ``learn``, after a_k is published) learn. a_{k-1} is the action the robot really executed
 (the mux's ROBOT_CMD of frame k-1, mapped to the nearest level), so PID and random actions from the
 shield train the agent off-policy. Losing the target ends the chain with the lost penalty (done).
 """
@@ -81,7 +81,8 @@ class DqnCore:
 
     # -- step -----------------------------------------------------------------------------------------
     def step(self, tracks: aquatrack.track_list_t):
-        """Returns (rate_cmd_t, learner_stats_t) for this frame."""
+        """Returns (rate_cmd_t, learner_stats_t) for this frame. Stores the transition that the frame
+        completes; the learning it makes due runs in ``learn``, after the command is out."""
         cfg, agent = self.config, self.agent
         cmd = aquatrack.rate_cmd_t()
         cmd.utime, cmd.frame_seq, cmd.source = tracks.utime, tracks.frame_seq, aquatrack.rate_cmd_t.SOURCE_DQN
@@ -94,7 +95,7 @@ class DqnCore:
         if tracks.target_lost:
             if self._prev is not None and cfg.training:
                 actions, _, _ = self._executed_action()
-                agent.observe(self._prev[0], actions, r_yaw + r_pitch, np.zeros_like(self._prev[0]), True)
+                agent.store(self._prev[0], actions, r_yaw + r_pitch, np.zeros_like(self._prev[0]), True)
             self._prev = None
             self.state.reset()
             cmd.valid = False
@@ -105,7 +106,7 @@ class DqnCore:
                 actions, prev_yaw, prev_pitch = self._executed_action()
             state = self.state.push(xc, yc, area, self._speed_before(tracks.frame_seq), prev_yaw, prev_pitch)
             if self._prev is not None and cfg.training:
-                agent.observe(self._prev[0], actions, r_yaw + r_pitch, state, False)
+                agent.store(self._prev[0], actions, r_yaw + r_pitch, state, False)
             epsilon = agent.epsilon() if cfg.training else 0.0
             chosen, qs = agent.act(state, epsilon)
             self._prev = (state, chosen, tracks.frame_seq)
@@ -119,3 +120,9 @@ class DqnCore:
         stats.epsilon = agent.epsilon() if cfg.training else 0.0
         stats.steps, stats.updates = agent.steps, agent.updates
         return cmd, stats
+
+    def learn(self) -> int:
+        """The gradient steps due after the last ``step`` (none when not training). Called once the
+        frame's command is published, so learning overlaps the robot executing it instead of delaying
+        it; the next frame's action then uses the updated weights, in replay as on the bus."""
+        return self.agent.learn_if_due() if self.config.training else 0

@@ -74,6 +74,7 @@ class InProcessStack:
         self.sim.advance()
         if self.dqn is not None:
             self.dqn.on_executed(cmd)
+            self.dqn.learn()
         self.metrics.on_tracks(tracks)
         self.metrics.on_mux(status)
         return tracks, cmd, status
