@@ -108,3 +108,24 @@ def test_spy_jar_builds_when_a_jdk_is_present(tmp_path):
     jar = Path(out.stdout.strip().splitlines()[-1])
     listing = subprocess.run(["jar", "tf", str(jar)], capture_output=True, text=True, check=True).stdout
     assert "aquatrack/track_list_t.class" in listing
+
+
+def test_launcher_stops_the_logger_with_the_last_packet_on_disk(udpm_url, tmp_path):
+    """lcm-logger 1.5.3 ignores SIGINT while no packet arrives; the launcher's stop must still end it by
+    itself (exit 0, not killed), at once, with the run's last message in the log."""
+    from services.launcher.__main__ import stop_logger
+
+    log_path = tmp_path / "run.lcmlog"
+    logger = subprocess.Popen([str(BIN / "lcm-logger"), "-q", "-f", "-l", udpm_url, str(log_path)])
+    time.sleep(0.5)
+    bus = Bus(udpm_url)
+    sent = [tracks_msg(i, xc=i / 10.0) for i in range(5)]
+    for msg in sent:
+        bus.publish(ch.TRACKS, msg)
+    t0 = time.monotonic()
+    stop_logger(logger, bus, restarts=2, started=t0)
+    assert time.monotonic() - t0 < 2.0 and logger.returncode == 0
+    events = list(lcm.EventLog(str(log_path), "r"))
+    assert [ev.data for ev in events if ev.channel == ch.TRACKS] == [m.encode() for m in sent]
+    beats = [aquatrack.heartbeat_t.decode(ev.data) for ev in events if ev.channel == ch.HEARTBEAT]
+    assert all(b.service == "launcher" and b.restarts == 2 for b in beats)

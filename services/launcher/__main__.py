@@ -223,6 +223,35 @@ def write_report(report_dir: Path, summary: dict, metrics: TrialMetrics) -> None
     (report_dir / "summary.md").write_text("\n".join(lines))
 
 
+def launcher_heartbeat(bus: Bus, restarts: int, started: float) -> aquatrack.heartbeat_t:
+    msg = aquatrack.heartbeat_t()
+    msg.utime, msg.service, msg.pid = time.time_ns() // 1000, "launcher", os.getpid()
+    c = bus.counters
+    msg.received, msg.published, msg.decode_errors, msg.dropped = c.received, c.published + 1, c.decode_errors, c.dropped
+    msg.restarts, msg.uptime_s = restarts, time.monotonic() - started
+    return msg
+
+
+def stop_logger(logger: subprocess.Popen, bus: Bus, restarts: int, started: float, timeout_s: float = 5.0) -> None:
+    """Stops lcm-logger with every packet of the run on disk. lcm-logger 1.5.3 acts on SIGINT, and
+    writes a packet, only when a later packet arrives; with the stack stopped none would, so the
+    launcher's own heartbeat (total restarts) follows the signal until the logger has exited. A logger
+    that still does not stop is killed with a warning: the run's report is never lost to it."""
+    time.sleep(0.3)  # packets still in flight reach the logger first
+    logger.send_signal(signal.SIGINT)
+    deadline = time.monotonic() + timeout_s
+    while logger.poll() is None and time.monotonic() < deadline:
+        bus.publish(ch.HEARTBEAT, launcher_heartbeat(bus, restarts, started))
+        try:
+            logger.wait(timeout=0.1)
+        except subprocess.TimeoutExpired:
+            pass
+    if logger.poll() is None:
+        log.warning("lcm-logger did not stop within %.0f s of SIGINT: killed", timeout_s)
+        logger.kill()
+        logger.wait()
+
+
 def main(argv=None) -> int:
     ns = build_parser().parse_args(argv)
     setup_logging(ns.log_level)
@@ -297,9 +326,7 @@ def main(argv=None) -> int:
     finally:
         supervisor.stop_all()
         if logger is not None:
-            time.sleep(0.3)
-            logger.send_signal(signal.SIGINT)
-            logger.wait(timeout=5)
+            stop_logger(logger, bus, sum(c.restarts for c in children), t0)
     summary = {"command": " ".join(["python -m services.launcher", *(argv if argv is not None else sys.argv[1:])]),
                "wall_s": time.monotonic() - t0, "metrics": metrics.summary(),
                "restarts": {c.proc.name: c.restarts for c in children}, "events": supervisor.events,
