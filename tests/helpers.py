@@ -39,8 +39,9 @@ def wait_heartbeat(bus: Bus, service: str, timeout_s: float = 15.0, predicate=la
     return wait_for(bus, ch.HEARTBEAT, lambda hb: hb.service == service and predicate(hb), timeout_s)
 
 
-def tracks_msg(seq: int, xc: float = 0.2, yc: float = -0.1, area: float = 0.03, lost: bool = False):
-    """A track list with one target at (xc, yc) of the given area, 25 Hz timestamps."""
+def tracks_msg(seq: int, xc: float = 0.2, yc: float = -0.1, area: float = 0.03, lost: bool = False,
+               confidence: float = 0.9):
+    """A track list with one target at (xc, yc) of the given area and confidence, 25 Hz timestamps."""
     import aquatrack
 
     msg = aquatrack.track_list_t()
@@ -49,7 +50,7 @@ def tracks_msg(seq: int, xc: float = 0.2, yc: float = -0.1, area: float = 0.03, 
     msg.image_width, msg.image_height = 320, 240
     msg.target_lost = lost
     msg.target_id = -1 if lost else 1
-    msg.target_state = [0.0] * 5 if lost else [xc, yc, area, 1.0, 0.9]
+    msg.target_state = [0.0] * 5 if lost else [xc, yc, area, 1.0, confidence]
     msg.target_box = [0.0] * 4
     if not lost:
         t = aquatrack.track_t()

@@ -4,7 +4,32 @@ import json
 import subprocess
 import sys
 
+import pytest
+
+import aquatrack
+from services.launcher.metrics import TrialMetrics
 from tests.conftest import ROOT
+from tests.helpers import tracks_msg
+
+
+def test_trial_metrics_by_hand():
+    """3 visible frames, then lost for 3 (> the limit 2): tracking length 3; rewards mu/(|x|+mu), mu 0.1;
+    x_c bins of width 0.05 from -1."""
+    m = TrialMetrics(lost_limit_frames=2)
+    for k, (xc, conf) in enumerate([(0.0, 0.9), (0.12, 0.6), (-0.32, 0.3)]):
+        m.on_tracks(tracks_msg(k, xc=xc, yc=0.0, confidence=conf))
+        status = aquatrack.mux_status_t()
+        status.source = aquatrack.mux_status_t.SOURCE_DQN if k < 2 else aquatrack.mux_status_t.SOURCE_PID
+        m.on_mux(status)
+    for k in range(3, 6):
+        m.on_tracks(tracks_msg(k, lost=True))
+    s = m.summary()
+    assert s["tracking_length"] == 3 and s["lost_beyond_recovery"] and s["frames"] == 6
+    assert s["cumulative_reward_yaw"] == pytest.approx(1.0 + 0.1 / 0.22 + 0.1 / 0.42)
+    assert s["immediate_reward_yaw"] == pytest.approx((1.0 + 0.1 / 0.22 + 0.1 / 0.42) / 3) and s["immediate_reward_pitch"] == pytest.approx(1.0)
+    assert s["confidence_mean"] == pytest.approx(0.6)
+    assert s["mux_share"] == pytest.approx({"dqn": 2 / 3, "pid": 1 / 3})
+    assert sum(s["target_x_hist"]) == 3 and s["target_x_hist"][20] == 1 and s["target_x_hist"][22] == 1 and s["target_x_hist"][13] == 1
 
 
 def test_all_experiments_quick(tmp_path):
@@ -22,7 +47,12 @@ def test_all_experiments_quick(tmp_path):
     assert "right_rear_flipper_failed" in study2 and (tmp_path / "study2" / "study2.png").stat().st_size > 5000
     # study 2's DQN carries its weights from trial to trial
     assert (tmp_path / "study2" / "right_rear_flipper_failed" / "dqn" / "trial0" / "policy.pt").is_file()
-    assert "with confidence" in (tmp_path / "study3" / "report.md").read_text()
+    study3 = (tmp_path / "study3" / "report.md").read_text()
+    assert "| with confidence | 2 |" in study3 and "| without confidence | 2 |" in study3
+    # study 3 learns in shared control, each trial from the previous one's weights
+    trial1 = json.loads((tmp_path / "study3" / "with_confidence" / "trial1" / "summary.json").read_text())
+    assert "--confidence-weight 1.0" in trial1["command"] and "with_confidence/trial0/policy.pt" in trial1["command"]
+    assert "--mode shared" in trial1["command"]
     # every trial was a whole supervised stack that ran its frames or stopped when the target was lost
     summary = json.loads((tmp_path / "table" / "PID" / "trial0" / "summary.json").read_text())
     assert summary["metrics"]["frames"] >= 1 and set(summary["restarts"]) >= {"sim", "detector", "pid", "mux"}

@@ -15,8 +15,9 @@ std over trials.
 - study2: increased angular damping with negative buoyancy, and a failed right-rear flipper: the DQN
   learning online across sequential trials (each starts from the previous one's weights) vs PID; reward
   per trial plotted;
-- study3: the left third of the image fogged; the DQN with the detection confidence in its reward vs
-  without; the histogram of the target's x position for both.
+- study3: the left third of the image fogged; the DQN learning online in shared control across
+  sequential trials with the detection confidence in its reward vs without; the histogram of the
+  target's x position for both.
 """
 from __future__ import annotations
 
@@ -83,13 +84,14 @@ def table(ns, out: Path, pool: ThreadPoolExecutor) -> str:
     return "## History size vs separate PIDs (random diver)\n\n" + "\n".join(lines) + "\n" + note
 
 
-def sequential(out: Path, base: list[str], trials: int, frames: int, rl: bool) -> list[dict]:
-    """Trials one after another; the DQN carries its weights from each trial to the next."""
+def sequential(out: Path, base: list[str], trials: int, frames: int, dqn_args: list[str] | None) -> list[dict]:
+    """Trials one after another. With ``dqn_args`` (the DQN's mode and options) the DQN, starting from
+    the shipped H = 20 policy, carries its weights from each trial to the next; None: the PIDs alone."""
     summaries, policy = [], POLICIES / "dqn_h20.pt"
     for t in range(trials):
         trial_dir = out / f"trial{t}"
-        if rl:
-            args = ["--mode", "rl_only", "--history", "20", "--policy", str(policy) if policy.is_file() else "none",
+        if dqn_args is not None:
+            args = [*dqn_args, "--history", "20", "--policy", str(policy) if policy.is_file() else "none",
                     "--save-policy", str(trial_dir / "policy.pt")]
         else:
             args = ["--mode", "pid_only", "--policy", "none"]
@@ -106,7 +108,8 @@ def study2(ns, out: Path, pool: ThreadPoolExecutor) -> str:
 
     conditions = {"damping_x3_negative_buoyancy": ["--angular-damping-scale", "3.0", "--buoyancy-coef", "0.97"],
                   "right_rear_flipper_failed": ["--faulty-flipper", "right_rear"]}
-    jobs = {(c, ctl): pool.submit(sequential, out / c / ctl, base, ns.trials, ns.frames, ctl == "dqn")
+    jobs = {(c, ctl): pool.submit(sequential, out / c / ctl, base, ns.trials, ns.frames,
+                                  ["--mode", "rl_only"] if ctl == "dqn" else None)
             for c, base in conditions.items() for ctl in ("dqn", "pid")}
     text = ["## Study 2: model changes (sequential trials, the DQN learning online)", ""]
     fig, axes = plt.subplots(len(conditions), 2, figsize=(10, 3.2 * len(conditions)), squeeze=False)
@@ -131,33 +134,55 @@ def study2(ns, out: Path, pool: ThreadPoolExecutor) -> str:
     return "\n".join(text) + "\n![study 2](study2.png)\n"
 
 
+FOG_X_C = -1 / 3
+"""The fog covers the left third of the image: x_c < -1/3."""
+STUDY3_SHIELD = ["--mode", "shared", "--outer-margin-start", "0.2", "--on-lost", "reset"]
+"""Study 3 learns in shared control: the PID keeps the target in view from the outer 20% of the image,
+and a lost target resets the scenario, so every trial gives the agent its whole length to learn in."""
+
+
+def fog_share(hist: np.ndarray, edges: np.ndarray) -> float:
+    centres = (edges[:-1] + edges[1:]) / 2
+    return float(hist[centres < FOG_X_C].sum() / max(1, hist.sum()))
+
+
 def study3(ns, out: Path, pool: ThreadPoolExecutor) -> str:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    base = ["--mode", "rl_only", *policy_args(20), "--fog-region", "left", "--backend", ns.study3_backend]
+    base = ["--fog-region", "left", "--backend", ns.study3_backend]
     configs = {"with_confidence": ["--confidence-weight", "1.0"], "without_confidence": ["--confidence-weight", "0.0"]}
-    jobs = {(name, t): pool.submit(run_trial, out / name / f"trial{t}",
-                                   [*base, *args, "--frames", str(ns.frames), "--seed", str(300 + t)])
-            for name, args in configs.items() for t in range(ns.trials)}
-    fig, ax = plt.subplots(figsize=(7, 3.5))
+    jobs = {name: pool.submit(sequential, out / name, [*base, *args], ns.trials, ns.frames, STUDY3_SHIELD)
+            for name, args in configs.items()}
+    fig, (ax_hist, ax_trend) = plt.subplots(1, 2, figsize=(11, 3.6))
     edges = np.linspace(-1, 1, 41)
+    centres = (edges[:-1] + edges[1:]) / 2
     text = ["## Study 3: detection confidence in the reward, left third fogged", "",
-            "| reward | mean target x_c | tracking length | yaw immediate | pitch immediate |", "|---|---|---|---|---|"]
+            f"Shared control (PID in the outer 20%), the DQN learning online from the shipped H = 20 policy over "
+            f"{ns.trials} sequential trials of {ns.frames} frames (lost target: scenario reset). Per trial: mean "
+            "target x_c and the share of visible frames with the target in the fog (x_c < -1/3).", "",
+            "| reward | trial | mean x_c | share in fog | confidence mean | DQN share | yaw immediate | pitch immediate |",
+            "|---|---|---|---|---|---|---|---|"]
     for name in configs:
-        summaries = [jobs[(name, t)].result() for t in range(ns.trials)]
-        hist = np.sum([s["metrics"]["target_x_hist"] for s in summaries], axis=0)
-        centres = (edges[:-1] + edges[1:]) / 2
-        mean_x = float((hist * centres).sum() / max(1, hist.sum()))
-        ax.step(centres, hist / max(1, hist.sum()), where="mid", label=name.replace("_", " "))
-        st = stats(summaries)
-        text.append(f"| {name.replace('_', ' ')} | {mean_x:+.3f} | {fmt(st['tracking_length'], 'tracking_length')} | "
-                    f"{fmt(st['immediate_reward_yaw'], 'immediate')} | {fmt(st['immediate_reward_pitch'], 'immediate')} |")
-    ax.axvspan(-1, -1 / 3, color="grey", alpha=0.2, label="fog region")
-    ax.set(xlabel="target x_c", ylabel="share of frames", title="target x position")
-    ax.legend()
+        summaries = jobs[name].result()
+        means = []
+        for t, s in enumerate(summaries):
+            hist = np.asarray(s["metrics"]["target_x_hist"], dtype=float)
+            means.append(float((hist * centres).sum() / max(1, hist.sum())))
+            m = s["metrics"]
+            text.append(f"| {name.replace('_', ' ')} | {t + 1} | {means[-1]:+.3f} | {fog_share(hist, edges):.3f} | "
+                        f"{m['confidence_mean']:.3f} | {m['mux_share'].get('dqn', 0.0):.2f} | "
+                        f"{m['immediate_reward_yaw']:.3f} | {m['immediate_reward_pitch']:.3f} |")
+        last = np.asarray(summaries[-1]["metrics"]["target_x_hist"], dtype=float)
+        ax_hist.step(centres, last / max(1, last.sum()), where="mid", label=f"{name.replace('_', ' ')} (last trial)")
+        ax_trend.plot(range(1, len(means) + 1), means, marker="o", label=name.replace("_", " "))
+    ax_hist.axvspan(-1, FOG_X_C, color="grey", alpha=0.2, label="fog region")
+    ax_hist.set(xlabel="target x_c", ylabel="share of frames", title="target x position")
+    ax_hist.legend(fontsize=8)
+    ax_trend.set(xlabel="trial", ylabel="mean target x_c", title="learning across trials")
+    ax_trend.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "study3.png", dpi=100)
     plt.close(fig)
@@ -174,7 +199,7 @@ def main(argv=None) -> int:
     p.add_argument("--frames", type=int, default=45000, help="frame limit per trial (the paper: 45,000)")
     p.add_argument("--workers", type=int, default=2, help="trials run side by side, each on its own bus")
     p.add_argument("--study3-backend", default="oracle", choices=("oracle", "cnn"), help="detector of study 3")
-    p.add_argument("--quick", action="store_true", help="CI size: 1 trial (study2: 2) of 300 frames")
+    p.add_argument("--quick", action="store_true", help="CI size: 1 trial (studies 2 and 3: 2 in sequence) of 300 frames")
     p.add_argument("--out", type=Path, default=ROOT / "results")
     ns = p.parse_args(argv)
     if ns.quick:
@@ -185,7 +210,7 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()
             out = ns.out / name
             out.mkdir(parents=True, exist_ok=True)
-            trials = max(2, ns.trials) if (name == "study2" and ns.quick) else ns.trials
+            trials = max(2, ns.trials) if (name in ("study2", "study3") and ns.quick) else ns.trials
             body = EXPERIMENTS[name](argparse.Namespace(**{**vars(ns), "trials": trials}), out, pool)
             wall = time.perf_counter() - t0
             cmd = f"python -m services.launcher.experiments {name} --trials {trials} --frames {ns.frames} --workers {ns.workers}"

@@ -4,7 +4,8 @@
   ``lost_limit_frames`` in a row, the trial's end), or all frames when that never happened;
 - cumulative reward per axis: the sum of the reward's x (yaw) and y (pitch) terms over the trial;
 - immediate reward average per axis: their mean over the frames with the target visible;
-- share of frames per mux source, and the target's x_c values (for the study-3 histogram).
+- share of frames per mux source, the target's x_c values (for the study-3 histogram) and the mean
+  detection confidence over the visible frames.
 """
 from __future__ import annotations
 
@@ -34,6 +35,7 @@ class TrialMetrics:
     reward_yaw: list[float] = field(default_factory=list)
     reward_pitch: list[float] = field(default_factory=list)
     target_x: list[float] = field(default_factory=list)
+    confidence: list[float] = field(default_factory=list)
     sources: Counter = field(default_factory=Counter)
     closed: bool = False
     """Set when the trial has ended: later messages (the stack winding down) are not counted."""
@@ -54,6 +56,7 @@ class TrialMetrics:
             self.lost_run = 0
             self.visible_frames += 1
             self.target_x.append(xc)
+            self.confidence.append(conf)
 
     def on_mux(self, msg: aquatrack.mux_status_t) -> None:
         if self.frames and not self.closed:  # the stops before the first frame (the stack starting up) are not the trial's
@@ -73,5 +76,6 @@ class TrialMetrics:
             "immediate_reward_yaw": float(sum(self.reward_yaw[i] for i in visible) / n_vis),
             "immediate_reward_pitch": float(sum(self.reward_pitch[i] for i in visible) / n_vis),
             "mux_share": {k: v / total_src for k, v in sorted(self.sources.items())},
+            "confidence_mean": float(np.mean(self.confidence)) if self.confidence else 0.0,
             "target_x_hist": np.histogram(self.target_x, bins=HIST_BINS, range=(-1.0, 1.0))[0].tolist(),
         }
