@@ -39,8 +39,8 @@ def build(bus: Bus, core: DetectorCore) -> ServiceRunner:
     def on_frame(msg) -> None:
         skipped_before = core.skipped_boxes
         det_msg, tracks_msg = step(msg)
+        bus.publish(ch.TRACKS, tracks_msg)  # first: the controllers wait on it, DETECTIONS is for the record
         bus.publish(ch.DETECTIONS, det_msg)
-        bus.publish(ch.TRACKS, tracks_msg)
         bus.counters.dropped += core.skipped_boxes - skipped_before  # bad boxes inside a good message
 
     bus.subscribe(ch.ORACLE_DETECTIONS if core.config.backend == "oracle" else ch.CAMERA_IMAGE, on_frame)
