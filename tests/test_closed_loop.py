@@ -52,7 +52,7 @@ def run_and_kill(udpm_url, tmp_path, victim: str, frames: int = 300, kill_after_
     return report, beats, cmds, ticks, killed_at, victim_pid
 
 
-@pytest.mark.parametrize("victim", ["dqn", "detector", "mux"])
+@pytest.mark.parametrize("victim", ["sim", "detector", "pid", "dqn", "spiral", "mux"])
 def test_killed_service_is_restarted_and_the_command_stays_fresh(udpm_url, tmp_path, victim):
     report, beats, cmds, ticks, killed_at, old_pid = run_and_kill(udpm_url, tmp_path, victim)
     # restarted: a new process of that service beats, counting one restart

@@ -149,3 +149,27 @@ def test_core_learns_after_the_command_not_before():
     greedy.step(tracks_msg(0, xc=0.2))
     greedy.step(tracks_msg(1, xc=0.1))
     assert greedy.agent.memory.size == 0 and greedy.learn() == 0
+
+
+def test_learning_curve_episodes_by_hand():
+    """Visible 5, lost 3 (> limit 2: episode of 5 ends, reset), visible 4, lost 1, visible 2 (unfinished)."""
+    from services.dqn.learning_curve import run
+
+    pattern = [False] * 5 + [True] * 3 + [False] * 4 + [True] + [False] * 2
+
+    class FakeStack:
+        def __init__(self):
+            self.k, self.resets = 0, []
+            self.sim = self
+
+        def step(self):
+            lost = pattern[self.k]
+            self.k += 1
+            return tracks_msg(self.k, lost=lost), None, None
+
+        def reset(self, seed):
+            self.resets.append((self.k, seed))
+
+    stack = FakeStack()
+    assert run(stack, len(pattern), lost_frames=2, seed=7) == [(0, 5)]
+    assert stack.resets == [(8, 8)]

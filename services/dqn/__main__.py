@@ -12,7 +12,7 @@ from pathlib import Path
 import torch
 
 from services.dqn.agent import DqnConfig
-from services.dqn.core import ControllerConfig, DqnCore
+from services.dqn.core import ROBOT_DQN_DEFAULTS, ControllerConfig, DqnCore
 from services.dqn.reward import RewardConfig
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
@@ -21,8 +21,6 @@ from services.runtime.service import ServiceRunner, run_service, service_parser,
 
 NAME = "dqn"
 log = logging.getLogger("aquatrack.dqn")
-CONTROLLER_DQN_DEFAULTS = dict(epsilon_start=0.2, epsilon_end=0.02, epsilon_decay_steps=20000)
-"""On the robot the shield explores in the outer region; the agent's own epsilon starts low."""
 
 
 def build(bus: Bus, core: DqnCore, save_path: Path | None, save_every_steps: int, save_replay: bool) -> ServiceRunner:
@@ -61,7 +59,7 @@ def create(argv=None) -> ServiceRunner:
     add_config_args(parser, ControllerConfig)
     add_config_args(parser, DqnConfig)
     add_config_args(parser, RewardConfig)
-    parser.set_defaults(**CONTROLLER_DQN_DEFAULTS)
+    parser.set_defaults(**ROBOT_DQN_DEFAULTS)
     ns = parser.parse_args(argv)
     setup_logging(ns.log_level)
     torch.set_num_threads(ns.threads)

@@ -38,7 +38,7 @@ def main(argv=None) -> int:
     p.add_argument("--stage1-frames", type=int, default=6000)
     p.add_argument("--pretrain-steps", type=int, default=30000)
     p.add_argument("--stage2-frames", type=int, default=30000)
-    p.add_argument("--stage3-frames", type=int, default=30000)
+    p.add_argument("--stage3-frames", type=int, default=60000)
     p.add_argument("--learning-rate", type=float, default=1e-4,
                    help="DQN step size for every stage (the paper's 1e-5 needs far longer runs than these)")
     p.add_argument("--ship", action="store_true", help="copy the final policy to services/dqn/policies/dqn_h<H>.pt")

@@ -19,7 +19,7 @@ import torch
 
 import aquatrack
 from services.dqn.agent import DqnConfig
-from services.dqn.core import ControllerConfig, DqnCore
+from services.dqn.core import ROBOT_DQN_DEFAULTS, ControllerConfig, DqnCore
 from services.dqn.reward import RewardConfig
 from services.runtime import channels as ch
 from services.runtime.config import add_config_args, config_from_args, replace
@@ -52,7 +52,7 @@ def main(argv=None) -> int:
     add_config_args(parser, ControllerConfig)
     add_config_args(parser, DqnConfig)
     add_config_args(parser, RewardConfig)
-    parser.set_defaults(replay_size=200_000)
+    parser.set_defaults(**ROBOT_DQN_DEFAULTS, replay_size=200_000)
     ns = parser.parse_args(argv)
     torch.set_num_threads(ns.threads)
     controller = replace(config_from_args(ControllerConfig, ns), training=True, stage=1)

@@ -14,7 +14,7 @@ import aquatrack
 from services.detector.core import DetectorConfig, DetectorCore
 from services.detector.sort import SortConfig
 from services.dqn.agent import DqnConfig
-from services.dqn.core import ControllerConfig, DqnCore
+from services.dqn.core import ROBOT_DQN_DEFAULTS, ControllerConfig, DqnCore
 from services.dqn.reward import RewardConfig
 from services.launcher.metrics import TrialMetrics
 from services.mux.core import MuxConfig, MuxCore
@@ -32,7 +32,7 @@ class StackConfig:
     pid: PidConfig = field(default_factory=PidConfig)
     spiral: SpiralConfig = field(default_factory=SpiralConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
-    dqn: DqnConfig = field(default_factory=DqnConfig)
+    dqn: DqnConfig = field(default_factory=lambda: DqnConfig(**ROBOT_DQN_DEFAULTS))  # as the service
     reward: RewardConfig = field(default_factory=RewardConfig)
     mux: MuxConfig = field(default_factory=MuxConfig)
     lost_limit_frames: int = 250
