@@ -111,3 +111,12 @@ def test_inprocess_stack_tracks_with_pid_and_repeats():
     assert a == b
     assert a["frames"] == 400 and a["visible_frames"] >= 380 and a["mux_share"] == {"pid": 1.0}
     assert a["immediate_reward_yaw"] > 0.3 and a["immediate_reward_pitch"] > 0.3
+
+
+def test_spiral_starts_afresh_when_time_goes_back():
+    """A restarted camera or simulator numbers frames and time from 0 again: the search must not wait
+    for the old segment's end (seconds ahead) but start over at the first segment."""
+    core = SpiralCore(SpiralConfig(first_duration_s=0.4))
+    run_spiral(core, 0, 200, lost_from=5)  # deep into the search: long segments
+    again = run_spiral(core, 0, 30, lost_from=0)
+    assert segments_of(again)[:2] == [("yaw", -1, 10), ("pitch", 1, 10)]

@@ -67,6 +67,8 @@ class SpiralCore:
             cmd.valid = False
             return cmd
         t_us = round(t_s * 1e6)  # whole microseconds: segment ends fall exactly on frame times
+        if self._search is not None and t_us < self._segment_end_us - round(self._segment.duration_s * 1e6):
+            self._search = None  # time went back (the camera or simulator restarted): search afresh
         if self._search is None:
             self._search = segments(self.last_x_sign, self.last_y_sign, self.config)
             self._segment = next(self._search)
