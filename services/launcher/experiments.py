@@ -7,7 +7,9 @@
 
 Every trial is a whole stack (services.launcher: every service its own process) on a bus of its own
 (a private network namespace per trial), so --workers trials run side by side without crosstalk.
-A trial ends at --frames or when the target is lost beyond recovery (the tracking length). Metrics, as
+A trial ends at --frames or when the target is lost beyond recovery (the tracking length). A trial whose
+summary.json records the same launcher command is not run again (rerun the command to resume after an
+interruption); remove --out's folders to rerun after a change of code or policies. Metrics, as
 in the paper: cumulative reward per axis, tracking length, immediate reward average per axis, mean +-
 std over trials.
 - table: DQN with history 5, 10, 20, 30 (the shipped policy for each, learning online) vs separate PIDs,
@@ -44,13 +46,16 @@ LABELS = {"cumulative_reward_yaw": "Yaw cumulative reward", "cumulative_reward_p
 def run_trial(out: Path, args: list[str]) -> dict:
     """One whole stack in a private network namespace of its own; returns its summary."""
     out.mkdir(parents=True, exist_ok=True)
-    if not (out / "summary.json").is_file():
-        env = {k: v for k, v in os.environ.items() if k != "AQUATRACK_ISOLATED"}  # force a new namespace
-        cmd = [str(ROOT / "deploy" / "isolated-bus.sh"), sys.executable, "-m", "services.launcher", "--quiet",
-               "--no-record", "--on-lost", "stop", "--report-dir", str(out), *args]
-        with open(out / "launcher.log", "w") as log:
-            subprocess.run(cmd, check=True, env=env, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
-    return json.loads((out / "summary.json").read_text())
+    launcher_args = ["--quiet", "--no-record", "--on-lost", "stop", "--report-dir", str(out), *args]
+    summary_path = out / "summary.json"
+    command = " ".join(["python -m services.launcher", *launcher_args])
+    if summary_path.is_file() and json.loads(summary_path.read_text()).get("command") == command:
+        return json.loads(summary_path.read_text())  # resumed: this trial already ran with these arguments
+    env = {k: v for k, v in os.environ.items() if k != "AQUATRACK_ISOLATED"}  # force a new namespace
+    cmd = [str(ROOT / "deploy" / "isolated-bus.sh"), sys.executable, "-m", "services.launcher", *launcher_args]
+    with open(out / "launcher.log", "w") as log:
+        subprocess.run(cmd, check=True, env=env, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
+    return json.loads(summary_path.read_text())
 
 
 def stats(summaries: list[dict]) -> dict:
