@@ -99,9 +99,10 @@ class Diver:
         self.position[2] = min(hi + 0.5, max(lo - 0.5, self.position[2]))
         r = math.hypot(self.position[0], self.position[1])
         if r > p.bound_xy_m:
-            # steer back toward the centre of the volume
-            self.yaw = math.atan2(-self.position[1], -self.position[0])
-            self.turn_rate = 0.0
+            # outside the square: turn back toward the centre at the largest turn rate, as a swimmer does,
+            # until heading there (a U-turn of radius speed / rate, about 3 m); never an instant about-turn
+            heading_error = math.remainder(math.atan2(-self.position[1], -self.position[0]) - self.yaw, math.tau)
+            self.turn_rate = math.copysign(p.turn_rate_max_rad_s, heading_error) if abs(heading_error) > 0.05 else 0.0
 
 
 def _random(d: Diver, dt_s: float) -> None:

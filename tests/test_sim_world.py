@@ -8,7 +8,7 @@ import aquatrack
 from services.runtime import channels as ch
 from sim.camera import Camera
 from sim.core import SimConfig, SimCore, WorldParams
-from sim.diver import DIVER_BOXES, Diver, DiverPose
+from sim.diver import DIVER_BOXES, Diver, DiverParams, DiverPose
 from sim.params import CameraParams
 from sim.swimmer import SwimmerSim
 
@@ -151,3 +151,22 @@ def test_reset_keeps_frame_numbers_and_time_growing():
     assert after.frame_seq == before.frame_seq + 1
     assert after.utime == before.utime + 40_000
     assert core.scenario == "circle" and core.seed == 5
+
+
+def test_random_diver_turns_back_at_the_bound_without_jumps():
+    """A diver crossing the bound turns back toward the centre at no more than the largest turn rate (no
+    instant about-turn, which no tracker could follow), and stays near the bounded square."""
+    params = DiverParams(bound_xy_m=10.0)
+    d = Diver("random", seed=100, params=params)
+    max_turn, max_r, crossings, was_out = 0.0, 0.0, 0, False
+    for _ in range(25 * 600):
+        yaw = d.yaw
+        d.step(0.04)
+        max_turn = max(max_turn, abs(math.remainder(d.yaw - yaw, math.tau)))
+        r = math.hypot(d.position[0], d.position[1])
+        max_r = max(max_r, r)
+        crossings += (r > 10.0) and not was_out
+        was_out = r > 10.0
+    assert crossings >= 3  # the bound was met and turned back from, repeatedly
+    assert max_turn <= params.turn_rate_max_rad_s * 0.04 + 1e-12
+    assert max_r < 10.0 + 2 * 0.8 / params.turn_rate_max_rad_s + 0.5  # about the U-turn's diameter beyond it

@@ -3,7 +3,7 @@
     deploy/isolated-bus.sh .venv/bin/python -m tests.benchmarks.bench_pipeline [--frames 3000]
 
 1. lockstep, oracle detections, DQN learning online: frames/s, beside the same cores in one process
-   (services.launcher.inprocess, no bus) measured in the same run;
+   (services.launcher.inprocess, no bus) and the bus stack with learning off, measured in the same run;
 2. lockstep, rendering 320x240 and the CNN detector: frames/s;
 3. realtime: latency from the simulator publishing a frame's detections or image to the robot command
    of that frame arriving (median, p99), measured by a listener on the bus;
@@ -73,6 +73,7 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=3000)
     ns = parser.parse_args()
     bus_oracle = launcher(ns.frames, "--mode", "shared", "--training", "true")
+    bus_no_learning = launcher(ns.frames, "--mode", "shared", "--training", "false")
     stack = InProcessStack(StackConfig(mux=MuxConfig(mode="shared")))
     t0 = time.perf_counter()
     for _ in range(ns.frames):
@@ -84,12 +85,14 @@ def main() -> int:
     latency_cnn = realtime_latency(20.0, "cnn")
     print(f"lockstep oracle + online learning, bus:  {bus_oracle['frames_per_s']:6.0f} frames/s (target >= 300)")
     print(f"same cores in one process (baseline):    {inproc:6.0f} frames/s   bus/in-process {bus_oracle['frames_per_s'] / inproc:.2f}")
+    print(f"bus, learning off (the chain alone):     {bus_no_learning['frames_per_s']:6.0f} frames/s")
     print(f"lockstep render 320x240 + CNN, bus:      {render['frames_per_s']:6.0f} frames/s (target >= 40)")
     print(f"realtime frame -> ROBOT_CMD (oracle):    median {latency['median_ms']:.1f} ms  p99 {latency['p99_ms']:.1f} ms")
     print(f"realtime frame -> ROBOT_CMD (CNN):       median {latency_cnn['median_ms']:.1f} ms  p99 {latency_cnn['p99_ms']:.1f} ms"
           "  (target median <= 15, p99 <= 40)")
     print(f"stack resident memory (CNN run):         {latency_cnn['stack_rss_mb']:.0f} MB (target < 2048)")
     print(json.dumps({"bus_oracle_fps": bus_oracle["frames_per_s"], "inprocess_fps": inproc,
+                      "bus_no_learning_fps": bus_no_learning["frames_per_s"],
                       "render_cnn_fps": render["frames_per_s"], "latency_oracle": latency, "latency_cnn": latency_cnn}))
     return 0
 
