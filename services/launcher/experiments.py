@@ -119,13 +119,13 @@ def study2(ns, out: Path, pool: ThreadPoolExecutor) -> str:
     text = ["## Study 2: model changes (sequential trials, the DQN learning online)", ""]
     fig, axes = plt.subplots(len(conditions), 2, figsize=(10, 3.2 * len(conditions)), squeeze=False)
     for row, c in enumerate(conditions):
-        text += [f"### {c}", "", "| trial | " + " | ".join(f"{ctl} yaw | {ctl} pitch" for ctl in ("dqn", "pid")) + " |",
-                 "|---" * 5 + "|"]
+        text += [f"### {c}", "", "| trial | " + " | ".join(f"{ctl} yaw | {ctl} pitch | {ctl} tracking length"
+                                                         for ctl in ("dqn", "pid")) + " |", "|---" * 7 + "|"]
         per = {ctl: jobs[(c, ctl)].result() for ctl in ("dqn", "pid")}
         for t in range(ns.trials):
             text.append(f"| {t + 1} | " + " | ".join(
                 f"{per[ctl][t]['metrics']['immediate_reward_yaw']:.3f} | {per[ctl][t]['metrics']['immediate_reward_pitch']:.3f}"
-                for ctl in ("dqn", "pid")) + " |")
+                f" | {per[ctl][t]['metrics']['tracking_length']}" for ctl in ("dqn", "pid")) + " |")
         for col, axis in enumerate(("yaw", "pitch")):
             for ctl in ("dqn", "pid"):
                 axes[row][col].plot(range(1, ns.trials + 1), [s["metrics"][f"immediate_reward_{axis}"] for s in per[ctl]],
@@ -218,9 +218,11 @@ def main(argv=None) -> int:
             trials = max(2, ns.trials) if (name in ("study2", "study3") and ns.quick) else ns.trials
             body = EXPERIMENTS[name](argparse.Namespace(**{**vars(ns), "trials": trials}), out, pool)
             wall = time.perf_counter() - t0
+            trial_s = sum(json.loads(f.read_text())["wall_s"] for f in out.rglob("summary.json"))
             cmd = f"python -m services.launcher.experiments {name} --trials {trials} --frames {ns.frames} --workers {ns.workers}"
             (out / "report.md").write_text(f"# {name}\n\n- command: `{cmd}`\n- wall time: {wall:.0f} s "
-                                           f"({ns.workers} workers)\n\n{body}")
+                                           f"({ns.workers} workers); the trials' own run time: {trial_s:.0f} s in all "
+                                           f"(trials already run with the same command are reused)\n\n{body}")
             print(f"{name}: {out / 'report.md'} ({wall:.0f} s)", flush=True)
     return 0
 
