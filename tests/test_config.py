@@ -26,7 +26,10 @@ def test_defaults_overrides_and_help():
     assert cfg == Example()
     cfg, _ = parse("--gain-rad-s", "0.25", "--enabled", "false", "--faults", "false", "true", "--sizes", "3")
     assert cfg == Example(0.25, False, (False, True), (3,))
-    assert "a gain [rad/s]" in parser.format_help()
+    assert "a gain [rad/s] (default: 0.5)" in " ".join(parser.format_help().split())
+    parser.set_defaults(gain_rad_s=0.7)  # a service's own default: the help says what will be used
+    assert "a gain [rad/s] (default: 0.7)" in " ".join(parser.format_help().split())
+    assert config_from_args(Example, parser.parse_args([])).gain_rad_s == 0.7
     with pytest.raises(SystemExit):
         parse("--enabled", "maybe")
 

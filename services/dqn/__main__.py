@@ -11,12 +11,10 @@ from pathlib import Path
 
 import torch
 
-from services.dqn.agent import DqnConfig
-from services.dqn.core import ROBOT_DQN_DEFAULTS, ControllerConfig, DqnCore
-from services.dqn.reward import RewardConfig
+from services.dqn.core import DqnCore, add_controller_args, controller_configs
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
-from services.runtime.config import add_config_args, config_from_args, config_to_json
+from services.runtime.config import config_to_json
 from services.runtime.service import ServiceRunner, run_service, service_parser, setup_logging
 
 NAME = "dqn"
@@ -56,14 +54,11 @@ def create(argv=None) -> ServiceRunner:
     parser.add_argument("--save-every-steps", type=int, default=5000, help="checkpoint period [steps]; 0: only at exit")
     parser.add_argument("--save-replay", action="store_true", help="store the replay memory in checkpoints")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
-    add_config_args(parser, ControllerConfig)
-    add_config_args(parser, DqnConfig)
-    add_config_args(parser, RewardConfig)
-    parser.set_defaults(**ROBOT_DQN_DEFAULTS)
+    add_controller_args(parser)
     ns = parser.parse_args(argv)
     setup_logging(ns.log_level)
     torch.set_num_threads(ns.threads)
-    configs = [config_from_args(cls, ns) for cls in (ControllerConfig, DqnConfig, RewardConfig)]
+    configs = controller_configs(ns)
     for cfg in configs:
         log.info("config %s %s", type(cfg).__name__, config_to_json(cfg))
     core = DqnCore(*configs)

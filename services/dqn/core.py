@@ -16,7 +16,7 @@ import aquatrack
 from services.dqn.agent import DoubleDqnAgent, DqnConfig
 from services.dqn.reward import RewardConfig, reward_terms
 from services.dqn.state import HistoryState
-from services.runtime.config import param
+from services.runtime.config import add_config_args, config_from_args, param
 
 
 @dataclass(frozen=True)
@@ -37,6 +37,18 @@ ROBOT_DQN_DEFAULTS = dict(epsilon_start=0.2, epsilon_end=0.02, epsilon_decay_ste
 from the generic agent's: the shield explores in the outer region, so the agent's own epsilon starts
 low; gamma 0.95 instead of the paper's 0.99, because with this simulator's 0.5 s actuation delay at 25
 decisions/s the shorter horizon learned faster in our runs (results/learning_curves/)."""
+
+
+def add_controller_args(parser) -> None:
+    """The controller's three configs (ControllerConfig, DqnConfig, RewardConfig) as command-line flags,
+    with the robot defaults; ``controller_configs`` reads them back."""
+    for cls in (ControllerConfig, DqnConfig, RewardConfig):
+        add_config_args(parser, cls)
+    parser.set_defaults(**ROBOT_DQN_DEFAULTS)
+
+
+def controller_configs(ns) -> tuple[ControllerConfig, DqnConfig, RewardConfig]:
+    return tuple(config_from_args(cls, ns) for cls in (ControllerConfig, DqnConfig, RewardConfig))
 
 
 def levels(n: int, max_abs: float) -> np.ndarray:

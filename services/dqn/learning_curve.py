@@ -20,12 +20,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from services.dqn.agent import DqnConfig
-from services.dqn.core import ROBOT_DQN_DEFAULTS, ControllerConfig
-from services.dqn.reward import RewardConfig
+from services.dqn.core import add_controller_args, controller_configs
 from services.launcher.inprocess import InProcessStack, StackConfig
 from services.mux.core import MuxConfig
-from services.runtime.config import add_config_args, config_from_args, config_to_json
+from services.runtime.config import config_to_json
 
 ROLLING_EPISODES = 20
 """Episodes in the rolling mean of the plot and of the summary's final figure."""
@@ -73,13 +71,11 @@ def main(argv=None) -> int:
     p.add_argument("--lost-frames", type=int, default=50, help="frames lost in a row that end an episode")
     p.add_argument("--scenario", default="random", help="diver scenario")
     p.add_argument("--scenario-seed", type=int, default=0, help="seed of the first episode (then +1 per episode)")
-    add_config_args(p, ControllerConfig)
-    add_config_args(p, DqnConfig)
-    add_config_args(p, RewardConfig)
-    p.set_defaults(**ROBOT_DQN_DEFAULTS, learning_rate=1e-4)
+    add_controller_args(p)
+    p.set_defaults(learning_rate=1e-4)
     ns = p.parse_args(argv)
     torch.set_num_threads(1)
-    controller, dqn, reward = (config_from_args(cls, ns) for cls in (ControllerConfig, DqnConfig, RewardConfig))
+    controller, dqn, reward = controller_configs(ns)
     stack_cfg = StackConfig(controller=controller, dqn=dqn, reward=reward, mux=MuxConfig(mode=ns.mode))
     stack = InProcessStack(stack_cfg)
     stack.sim.reset(ns.scenario_seed, ns.scenario)

@@ -18,11 +18,9 @@ import lcm
 import torch
 
 import aquatrack
-from services.dqn.agent import DqnConfig
-from services.dqn.core import ROBOT_DQN_DEFAULTS, ControllerConfig, DqnCore
-from services.dqn.reward import RewardConfig
+from services.dqn.core import DqnCore, add_controller_args, controller_configs
 from services.runtime import channels as ch
-from services.runtime.config import add_config_args, config_from_args, replace
+from services.runtime.config import replace
 
 
 def replay_logs(core: DqnCore, logs: list[Path]) -> int:
@@ -49,15 +47,14 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, required=True, help="checkpoint to write")
     parser.add_argument("--steps", type=int, default=30000, help="offline gradient steps after the replay")
     parser.add_argument("--threads", type=int, default=1)
-    add_config_args(parser, ControllerConfig)
-    add_config_args(parser, DqnConfig)
-    add_config_args(parser, RewardConfig)
-    parser.set_defaults(**ROBOT_DQN_DEFAULTS, replay_size=200_000)
+    add_controller_args(parser)
+    parser.set_defaults(replay_size=200_000)
     ns = parser.parse_args(argv)
     torch.set_num_threads(ns.threads)
-    controller = replace(config_from_args(ControllerConfig, ns), training=True, stage=1)
-    dqn = replace(config_from_args(DqnConfig, ns), learning_starts=10**12)  # no learning while replaying
-    core = DqnCore(controller, dqn, config_from_args(RewardConfig, ns))
+    controller, dqn, reward = controller_configs(ns)
+    controller = replace(controller, training=True, stage=1)
+    dqn = replace(dqn, learning_starts=10**12)  # no learning while replaying
+    core = DqnCore(controller, dqn, reward)
     t0 = time.perf_counter()
     stored = replay_logs(core, ns.logs)
     if stored < dqn.batch_size:

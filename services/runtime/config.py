@@ -33,18 +33,18 @@ def add_config_args(parser: argparse.ArgumentParser, cls: type) -> None:
     group = parser.add_argument_group(f"{cls.__name__} (config)")
     for f in dataclasses.fields(cls):
         kind = hints[f.name]
-        doc = f.metadata.get("doc", "")
+        # %(default)s: the help shows the parser's effective default, also after parser.set_defaults
+        help_text = f.metadata.get("doc", "").replace("%", "%%") + " (default: %(default)s)"
         flag = "--" + f.name.replace("_", "-")
         origin = typing.get_origin(kind)
         if kind is bool:
-            group.add_argument(flag, type=_parse_bool, default=f.default, metavar="BOOL",
-                               help=f"{doc} (default: {f.default})")
+            group.add_argument(flag, type=_parse_bool, default=f.default, metavar="BOOL", help=help_text)
         elif origin is tuple:
             item = typing.get_args(kind)[0]
             group.add_argument(flag, type=_parse_bool if item is bool else item, nargs="+", default=f.default,
-                               help=f"{doc} (default: {' '.join(map(str, f.default))})")
+                               help=help_text)
         else:
-            group.add_argument(flag, type=kind, default=f.default, help=f"{doc} (default: {f.default})")
+            group.add_argument(flag, type=kind, default=f.default, help=help_text)
 
 
 def config_from_args(cls: type, ns: argparse.Namespace):
