@@ -26,7 +26,7 @@ from services.launcher.metrics import TrialMetrics
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
 from services.runtime.processes import PROCESSES, Process
-from services.runtime.service import setup_logging
+from services.runtime.service import heartbeat_message, setup_logging
 
 log = logging.getLogger("aquatrack.launcher")
 SHIPPED_POLICIES = Path(__file__).resolve().parents[1] / "dqn" / "policies"
@@ -223,15 +223,6 @@ def write_report(report_dir: Path, summary: dict, metrics: TrialMetrics) -> None
     (report_dir / "summary.md").write_text("\n".join(lines))
 
 
-def launcher_heartbeat(bus: Bus, restarts: int, started: float) -> aquatrack.heartbeat_t:
-    msg = aquatrack.heartbeat_t()
-    msg.utime, msg.service, msg.pid = time.time_ns() // 1000, "launcher", os.getpid()
-    c = bus.counters
-    msg.received, msg.published, msg.decode_errors, msg.dropped = c.received, c.published + 1, c.decode_errors, c.dropped
-    msg.restarts, msg.uptime_s = restarts, time.monotonic() - started
-    return msg
-
-
 def stop_logger(logger: subprocess.Popen, bus: Bus, restarts: int, started: float, timeout_s: float = 5.0) -> None:
     """Stops lcm-logger with every packet of the run on disk. lcm-logger 1.5.3 acts on SIGINT, and
     writes a packet, only when a later packet arrives; with the stack stopped none would, so the
@@ -241,7 +232,7 @@ def stop_logger(logger: subprocess.Popen, bus: Bus, restarts: int, started: floa
     logger.send_signal(signal.SIGINT)
     deadline = time.monotonic() + timeout_s
     while logger.poll() is None and time.monotonic() < deadline:
-        bus.publish(ch.HEARTBEAT, launcher_heartbeat(bus, restarts, started))
+        bus.publish(ch.HEARTBEAT, heartbeat_message("launcher", bus, restarts, started))
         try:
             logger.wait(timeout=0.1)
         except subprocess.TimeoutExpired:

@@ -34,6 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
+from services.launcher.metrics import HIST_BINS
+
 ROOT = Path(__file__).resolve().parents[2]
 POLICIES = ROOT / "services" / "dqn" / "policies"
 AXES = ("cumulative_reward_yaw", "cumulative_reward_pitch", "tracking_length", "immediate_reward_yaw",
@@ -49,8 +51,10 @@ def run_trial(out: Path, args: list[str]) -> dict:
     launcher_args = ["--quiet", "--no-record", "--on-lost", "stop", "--report-dir", str(out), *args]
     summary_path = out / "summary.json"
     command = " ".join(["python -m services.launcher", *launcher_args])
-    if summary_path.is_file() and json.loads(summary_path.read_text()).get("command") == command:
-        return json.loads(summary_path.read_text())  # resumed: this trial already ran with these arguments
+    if summary_path.is_file():
+        summary = json.loads(summary_path.read_text())
+        if summary.get("command") == command:
+            return summary  # resumed: this trial already ran with these arguments
     env = {k: v for k, v in os.environ.items() if k != "AQUATRACK_ISOLATED"}  # force a new namespace
     cmd = [str(ROOT / "deploy" / "isolated-bus.sh"), sys.executable, "-m", "services.launcher", *launcher_args]
     with open(out / "launcher.log", "w") as log:
@@ -146,8 +150,7 @@ STUDY3_SHIELD = ["--mode", "shared", "--outer-margin-start", "0.2", "--on-lost",
 and a lost target resets the scenario, so every trial gives the agent its whole length to learn in."""
 
 
-def fog_share(hist: np.ndarray, edges: np.ndarray) -> float:
-    centres = (edges[:-1] + edges[1:]) / 2
+def fog_share(hist: np.ndarray, centres: np.ndarray) -> float:
     return float(hist[centres < FOG_X_C].sum() / max(1, hist.sum()))
 
 
@@ -162,7 +165,7 @@ def study3(ns, out: Path, pool: ThreadPoolExecutor) -> str:
     jobs = {name: pool.submit(sequential, out / name, [*base, *args], ns.trials, ns.frames, STUDY3_SHIELD)
             for name, args in configs.items()}
     fig, (ax_hist, ax_trend) = plt.subplots(1, 2, figsize=(11, 3.6))
-    edges = np.linspace(-1, 1, 41)
+    edges = np.linspace(-1, 1, HIST_BINS + 1)  # the bins of TrialMetrics.target_x_hist
     centres = (edges[:-1] + edges[1:]) / 2
     text = ["## Study 3: detection confidence in the reward, left third fogged", "",
             f"Shared control (PID in the outer 20%), the DQN learning online from the shipped H = 20 policy over "
@@ -177,7 +180,7 @@ def study3(ns, out: Path, pool: ThreadPoolExecutor) -> str:
             hist = np.asarray(s["metrics"]["target_x_hist"], dtype=float)
             means.append(float((hist * centres).sum() / max(1, hist.sum())))
             m = s["metrics"]
-            text.append(f"| {name.replace('_', ' ')} | {t + 1} | {means[-1]:+.3f} | {fog_share(hist, edges):.3f} | "
+            text.append(f"| {name.replace('_', ' ')} | {t + 1} | {means[-1]:+.3f} | {fog_share(hist, centres):.3f} | "
                         f"{m['confidence_mean']:.3f} | {m['mux_share'].get('dqn', 0.0):.2f} | "
                         f"{m['immediate_reward_yaw']:.3f} | {m['immediate_reward_pitch']:.3f} |")
         last = np.asarray(summaries[-1]["metrics"]["target_x_hist"], dtype=float)

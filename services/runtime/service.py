@@ -48,6 +48,22 @@ def parse_config(parser: argparse.ArgumentParser, config_cls: type, argv=None):
     return ns, config
 
 
+def heartbeat_message(name: str, bus: Bus, restarts: int, started_monotonic_s: float) -> aquatrack.heartbeat_t:
+    """The beat of process ``name`` with its bus counters (this beat counted as published)."""
+    c = bus.counters
+    msg = aquatrack.heartbeat_t()
+    msg.utime = time.time_ns() // 1000
+    msg.service = name
+    msg.pid = os.getpid()
+    msg.received = c.received
+    msg.published = c.published + 1  # this beat included
+    msg.decode_errors = c.decode_errors
+    msg.dropped = c.dropped
+    msg.restarts = restarts
+    msg.uptime_s = time.monotonic() - started_monotonic_s
+    return msg
+
+
 class ServiceRunner:
     """Runs one service on a Bus until stopped; publishes heartbeat_t on HEARTBEAT once a second."""
 
@@ -81,22 +97,8 @@ class ServiceRunner:
     def stop(self, *_args) -> None:
         self._stop = True
 
-    def heartbeat_msg(self) -> aquatrack.heartbeat_t:
-        c = self.bus.counters
-        msg = aquatrack.heartbeat_t()
-        msg.utime = time.time_ns() // 1000
-        msg.service = self.name
-        msg.pid = os.getpid()
-        msg.received = c.received
-        msg.published = c.published + 1  # this beat included
-        msg.decode_errors = c.decode_errors
-        msg.dropped = c.dropped
-        msg.restarts = self.restarts
-        msg.uptime_s = time.monotonic() - self._started
-        return msg
-
     def beat(self) -> None:
-        self.bus.publish(channels.HEARTBEAT, self.heartbeat_msg())
+        self.bus.publish(channels.HEARTBEAT, heartbeat_message(self.name, self.bus, self.restarts, self._started))
 
     def _fire_due_timers(self) -> None:
         now = time.monotonic()
