@@ -112,9 +112,10 @@ def test_out_of_range_values_and_unknown_enums_are_dropped_in_range_ones_deliver
     far.target_state = [3.7e7, 0.0, 0.03, 1.0, 0.9]  # x_c no filter produces: decoded garbage
     control = aquatrack.sim_control_t()
     control.utime, control.command = 1000, 42
-    for chan, msg in ((channels.ROBOT_CMD, good), (channels.ROBOT_CMD, forged_rate),
+    for i, (chan, msg) in enumerate(((channels.ROBOT_CMD, good), (channels.ROBOT_CMD, forged_rate),
                       (channels.ROBOT_CMD, forged_source), (channels.TRACKS, tracks), (channels.TRACKS, far),
-                      (channels.SIM_CONTROL, control)):
+                      (channels.SIM_CONTROL, control))):
+        msg.sender_seq = i  # one sender whose sequence moves forward: only the ranges decide here
         bus.lcm.publish(chan, msg.encode())
     while bus.handle(0.0):
         pass

@@ -61,10 +61,10 @@ def test_learn_step_moves_q_toward_target():
                                               learning_starts=4))
     for _ in range(8):
         agent.observe(np.array([1.0, 0.0]), np.array([1]), 1.0, np.array([0.0, 1.0]), False, learn=False)
-    before = agent.q_values(np.array([1.0, 0.0], np.float32))[0][1]
+    before = agent.q_values(np.array([[1.0, 0.0]], np.float32))[0][0, 1]
     for _ in range(200):
         agent.learn_step()
-    after = agent.q_values(np.array([1.0, 0.0], np.float32))[0][1]
+    after = agent.q_values(np.array([[1.0, 0.0]], np.float32))[0][0, 1]
     assert abs(after - 1.0) < 0.05 < abs(before - 1.0)
 
 

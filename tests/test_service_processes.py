@@ -89,7 +89,7 @@ def test_garbage_flood_is_counted_and_valid_messages_still_handled(proc, udpm_ur
                 name = float_fields(channel)[0]
                 value = getattr(msg, name)
                 setattr(msg, name, [math.nan] * len(value) if isinstance(value, list) else math.nan)
-                bus.lcm.publish(channel, msg.encode())
+                bus.publish(channel, msg)  # publish does not validate: stamped like a real sender's
                 sent_nan += 1
             else:
                 bus.publish(channel, valid_message(channel, seq))

@@ -10,11 +10,11 @@ import struct
 class heartbeat_t(object):
     """ Liveness and counters of one service, at 1 Hz. """
 
-    __slots__ = ["utime", "service", "pid", "received", "published", "decode_errors", "dropped", "restarts", "uptime_s"]
+    __slots__ = ["utime", "service", "pid", "received", "published", "decode_errors", "dropped", "foreign", "restarts", "uptime_s"]
 
-    __typenames__ = ["int64_t", "string", "int32_t", "int64_t", "int64_t", "int64_t", "int64_t", "int32_t", "double"]
+    __typenames__ = ["int64_t", "string", "int32_t", "int64_t", "int64_t", "int64_t", "int64_t", "int64_t", "int32_t", "double"]
 
-    __dimensions__ = [None, None, None, None, None, None, None, None, None]
+    __dimensions__ = [None, None, None, None, None, None, None, None, None, None]
 
     def __init__(self):
         self.utime = 0
@@ -59,6 +59,12 @@ class heartbeat_t(object):
         LCM Type: int64_t
         """
 
+        self.foreign = 0
+        """
+        messages from a second sender on a one-owner channel, replayed, or failing authentication, dropped [count]
+        LCM Type: int64_t
+        """
+
         self.restarts = 0
         """
         times the supervisor restarted it [count]
@@ -84,7 +90,7 @@ class heartbeat_t(object):
         buf.write(struct.pack('>I', len(__service_encoded)+1))
         buf.write(__service_encoded)
         buf.write(b"\0")
-        buf.write(struct.pack(">iqqqqid", self.pid, self.received, self.published, self.decode_errors, self.dropped, self.restarts, self.uptime_s))
+        buf.write(struct.pack(">iqqqqqid", self.pid, self.received, self.published, self.decode_errors, self.dropped, self.foreign, self.restarts, self.uptime_s))
 
     @staticmethod
     def decode(data: bytes):
@@ -102,13 +108,13 @@ class heartbeat_t(object):
         self.utime = struct.unpack(">q", buf.read(8))[0]
         __service_len = struct.unpack('>I', buf.read(4))[0]
         self.service = buf.read(__service_len)[:-1].decode('utf-8', 'replace')
-        self.pid, self.received, self.published, self.decode_errors, self.dropped, self.restarts, self.uptime_s = struct.unpack(">iqqqqid", buf.read(48))
+        self.pid, self.received, self.published, self.decode_errors, self.dropped, self.foreign, self.restarts, self.uptime_s = struct.unpack(">iqqqqqid", buf.read(56))
         return self
 
     @staticmethod
     def _get_hash_recursive(parents):
         if heartbeat_t in parents: return 0
-        tmphash = (0x5b8d4617d1257da5) & 0xffffffffffffffff
+        tmphash = (0x1c9830a95dfb0af8) & 0xffffffffffffffff
         tmphash  = (((tmphash<<1)&0xffffffffffffffff) + (tmphash>>63)) & 0xffffffffffffffff
         return tmphash
     _packed_fingerprint = None

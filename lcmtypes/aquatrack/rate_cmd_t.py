@@ -10,11 +10,11 @@ import struct
 class rate_cmd_t(object):
     """ Yaw and pitch rate proposal from one controller (DQN, PID, spiral search). """
 
-    __slots__ = ["utime", "frame_seq", "source", "valid", "yaw_rate_rad_s", "pitch_rate_rad_s", "yaw_action", "pitch_action", "num_q_yaw", "q_yaw", "num_q_pitch", "q_pitch"]
+    __slots__ = ["utime", "frame_seq", "source", "valid", "yaw_rate_rad_s", "pitch_rate_rad_s", "yaw_action", "pitch_action", "num_q_yaw", "q_yaw", "num_q_pitch", "q_pitch", "sender_id", "sender_seq", "auth_tag"]
 
-    __typenames__ = ["int64_t", "int64_t", "int8_t", "boolean", "float", "float", "int32_t", "int32_t", "int32_t", "float", "int32_t", "float"]
+    __typenames__ = ["int64_t", "int64_t", "int8_t", "boolean", "float", "float", "int32_t", "int32_t", "int32_t", "float", "int32_t", "float", "int64_t", "int64_t", "int8_t"]
 
-    __dimensions__ = [None, None, None, None, None, None, None, None, None, ["num_q_yaw"], None, ["num_q_pitch"]]
+    __dimensions__ = [None, None, None, None, None, None, None, None, None, ["num_q_yaw"], None, ["num_q_pitch"], None, None, [32]]
 
     SOURCE_DQN = 0
     SOURCE_PID = 1
@@ -94,6 +94,24 @@ class rate_cmd_t(object):
         LCM Type: float[num_q_pitch]
         """
 
+        self.sender_id = 0
+        """
+        the publishing process, random per start (a restarted service is a new sender) [-]
+        LCM Type: int64_t
+        """
+
+        self.sender_seq = 0
+        """
+        messages this sender published on this channel before this one [count]
+        LCM Type: int64_t
+        """
+
+        self.auth_tag = [ 0 for dim0 in range(32) ]
+        """
+        HMAC-SHA256 of the message encoded with this field zeroed, keyed by the run's bus key file; all zero on an unauthenticated bus [-]
+        LCM Type: int8_t[32]
+        """
+
 
     def encode(self):
         buf = BytesIO()
@@ -106,6 +124,8 @@ class rate_cmd_t(object):
         buf.write(struct.pack('>%df' % self.num_q_yaw, *self.q_yaw[:self.num_q_yaw]))
         buf.write(struct.pack(">i", self.num_q_pitch))
         buf.write(struct.pack('>%df' % self.num_q_pitch, *self.q_pitch[:self.num_q_pitch]))
+        buf.write(struct.pack(">qq", self.sender_id, self.sender_seq))
+        buf.write(struct.pack('>32b', *self.auth_tag[:32]))
 
     @staticmethod
     def decode(data: bytes):
@@ -126,12 +146,14 @@ class rate_cmd_t(object):
         self.q_yaw = struct.unpack('>%df' % self.num_q_yaw, buf.read(self.num_q_yaw * 4))
         self.num_q_pitch = struct.unpack(">i", buf.read(4))[0]
         self.q_pitch = struct.unpack('>%df' % self.num_q_pitch, buf.read(self.num_q_pitch * 4))
+        self.sender_id, self.sender_seq = struct.unpack(">qq", buf.read(16))
+        self.auth_tag = struct.unpack('>32b', buf.read(32))
         return self
 
     @staticmethod
     def _get_hash_recursive(parents):
         if rate_cmd_t in parents: return 0
-        tmphash = (0x157eb49693e300c8) & 0xffffffffffffffff
+        tmphash = (0x5b2f0ef48d7c6f46) & 0xffffffffffffffff
         tmphash  = (((tmphash<<1)&0xffffffffffffffff) + (tmphash>>63)) & 0xffffffffffffffff
         return tmphash
     _packed_fingerprint = None

@@ -13,11 +13,11 @@ class robot_cmd_t(object):
     Published by the mux alone. Body frame: x forward, y left, z up.
     """
 
-    __slots__ = ["utime", "frame_seq", "source", "speed_m_s", "roll_rate_rad_s", "pitch_rate_rad_s", "yaw_rate_rad_s", "heave_m_s"]
+    __slots__ = ["utime", "frame_seq", "source", "speed_m_s", "roll_rate_rad_s", "pitch_rate_rad_s", "yaw_rate_rad_s", "heave_m_s", "sender_id", "sender_seq", "auth_tag"]
 
-    __typenames__ = ["int64_t", "int64_t", "int8_t", "float", "float", "float", "float", "float"]
+    __typenames__ = ["int64_t", "int64_t", "int8_t", "float", "float", "float", "float", "float", "int64_t", "int64_t", "int8_t"]
 
-    __dimensions__ = [None, None, None, None, None, None, None, None]
+    __dimensions__ = [None, None, None, None, None, None, None, None, None, None, [32]]
 
     def __init__(self):
         self.utime = 0
@@ -68,6 +68,24 @@ class robot_cmd_t(object):
         LCM Type: float
         """
 
+        self.sender_id = 0
+        """
+        the publishing process, random per start (a restarted service is a new sender) [-]
+        LCM Type: int64_t
+        """
+
+        self.sender_seq = 0
+        """
+        messages this sender published on this channel before this one [count]
+        LCM Type: int64_t
+        """
+
+        self.auth_tag = [ 0 for dim0 in range(32) ]
+        """
+        HMAC-SHA256 of the message encoded with this field zeroed, keyed by the run's bus key file; all zero on an unauthenticated bus [-]
+        LCM Type: int8_t[32]
+        """
+
 
     def encode(self):
         buf = BytesIO()
@@ -76,7 +94,8 @@ class robot_cmd_t(object):
         return buf.getvalue()
 
     def _encode_one(self, buf):
-        buf.write(struct.pack(">qqbfffff", self.utime, self.frame_seq, self.source, self.speed_m_s, self.roll_rate_rad_s, self.pitch_rate_rad_s, self.yaw_rate_rad_s, self.heave_m_s))
+        buf.write(struct.pack(">qqbfffffqq", self.utime, self.frame_seq, self.source, self.speed_m_s, self.roll_rate_rad_s, self.pitch_rate_rad_s, self.yaw_rate_rad_s, self.heave_m_s, self.sender_id, self.sender_seq))
+        buf.write(struct.pack('>32b', *self.auth_tag[:32]))
 
     @staticmethod
     def decode(data: bytes):
@@ -91,13 +110,14 @@ class robot_cmd_t(object):
     @staticmethod
     def _decode_one(buf):
         self = robot_cmd_t()
-        self.utime, self.frame_seq, self.source, self.speed_m_s, self.roll_rate_rad_s, self.pitch_rate_rad_s, self.yaw_rate_rad_s, self.heave_m_s = struct.unpack(">qqbfffff", buf.read(37))
+        self.utime, self.frame_seq, self.source, self.speed_m_s, self.roll_rate_rad_s, self.pitch_rate_rad_s, self.yaw_rate_rad_s, self.heave_m_s, self.sender_id, self.sender_seq = struct.unpack(">qqbfffffqq", buf.read(53))
+        self.auth_tag = struct.unpack('>32b', buf.read(32))
         return self
 
     @staticmethod
     def _get_hash_recursive(parents):
         if robot_cmd_t in parents: return 0
-        tmphash = (0x57ffc1053d4fa682) & 0xffffffffffffffff
+        tmphash = (0x1e6810050254a41e) & 0xffffffffffffffff
         tmphash  = (((tmphash<<1)&0xffffffffffffffff) + (tmphash>>63)) & 0xffffffffffffffff
         return tmphash
     _packed_fingerprint = None

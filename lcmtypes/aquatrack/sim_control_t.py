@@ -10,11 +10,11 @@ import struct
 class sim_control_t(object):
     """ Control of the simulator: reset, scenario, fault injection, parameter change. """
 
-    __slots__ = ["utime", "command", "seed", "scenario", "flipper_faulty", "param_name", "param_value"]
+    __slots__ = ["utime", "command", "seed", "scenario", "flipper_faulty", "param_name", "param_value", "sender_id", "sender_seq", "auth_tag"]
 
-    __typenames__ = ["int64_t", "int8_t", "int64_t", "string", "boolean", "string", "double"]
+    __typenames__ = ["int64_t", "int8_t", "int64_t", "string", "boolean", "string", "double", "int64_t", "int64_t", "int8_t"]
 
-    __dimensions__ = [None, None, None, None, [6], None, None]
+    __dimensions__ = [None, None, None, None, [6], None, None, None, None, [32]]
 
     COMMAND_RESET = 0
     COMMAND_SET_SCENARIO = 1
@@ -65,6 +65,24 @@ class sim_control_t(object):
         LCM Type: double
         """
 
+        self.sender_id = 0
+        """
+        the publishing process, random per start (a restarted service is a new sender) [-]
+        LCM Type: int64_t
+        """
+
+        self.sender_seq = 0
+        """
+        messages this sender published on this channel before this one [count]
+        LCM Type: int64_t
+        """
+
+        self.auth_tag = [ 0 for dim0 in range(32) ]
+        """
+        HMAC-SHA256 of the message encoded with this field zeroed, keyed by the run's bus key file; all zero on an unauthenticated bus [-]
+        LCM Type: int8_t[32]
+        """
+
 
     def encode(self):
         buf = BytesIO()
@@ -83,7 +101,8 @@ class sim_control_t(object):
         buf.write(struct.pack('>I', len(__param_name_encoded)+1))
         buf.write(__param_name_encoded)
         buf.write(b"\0")
-        buf.write(struct.pack(">d", self.param_value))
+        buf.write(struct.pack(">dqq", self.param_value, self.sender_id, self.sender_seq))
+        buf.write(struct.pack('>32b', *self.auth_tag[:32]))
 
     @staticmethod
     def decode(data: bytes):
@@ -104,13 +123,14 @@ class sim_control_t(object):
         self.flipper_faulty = [bool(x) for x in struct.unpack('>6b', buf.read(6))]
         __param_name_len = struct.unpack('>I', buf.read(4))[0]
         self.param_name = buf.read(__param_name_len)[:-1].decode('utf-8', 'replace')
-        self.param_value = struct.unpack(">d", buf.read(8))[0]
+        self.param_value, self.sender_id, self.sender_seq = struct.unpack(">dqq", buf.read(24))
+        self.auth_tag = struct.unpack('>32b', buf.read(32))
         return self
 
     @staticmethod
     def _get_hash_recursive(parents):
         if sim_control_t in parents: return 0
-        tmphash = (0xd5891a8f1cc5a079) & 0xffffffffffffffff
+        tmphash = (0x1eee2d8df4f6e4fb) & 0xffffffffffffffff
         tmphash  = (((tmphash<<1)&0xffffffffffffffff) + (tmphash>>63)) & 0xffffffffffffffff
         return tmphash
     _packed_fingerprint = None

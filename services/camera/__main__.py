@@ -11,9 +11,9 @@ import cv2
 
 from services.camera.core import CameraConfig, CameraCore
 from services.runtime import channels as ch
-from services.runtime.bus import Bus
 from services.runtime.errors import InputError
-from services.runtime.service import ServiceRunner, parse_config, run_service, service_parser
+from services.runtime.bus import Bus
+from services.runtime.service import ServiceRunner, bus_from_args, parse_config, run_service, service_parser
 
 NAME = "camera"
 
@@ -52,7 +52,7 @@ def create(argv=None) -> ServiceRunner:
                             CameraConfig)
     ns, config = parse_config(parser, CameraConfig, argv)
     cap = open_source(config.source)
-    runner = build(Bus(ns.lcm_url), config, cap)
+    runner = build(bus_from_args(ns), config, cap)
     runner.add_shutdown(cap.release)
     runner.duration_s = ns.duration_s
     return runner

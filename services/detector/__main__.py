@@ -14,10 +14,10 @@ from services.detector.cnn import DEFAULT_WEIGHTS, CnnDetector
 from services.detector.core import DetectorConfig, DetectorCore
 from services.detector.sort import SortConfig
 from services.runtime import channels as ch
-from services.runtime.bus import Bus
 from services.runtime.config import add_config_args, config_from_args, config_to_json
 from services.runtime.freshness import FrameOrder
-from services.runtime.service import ServiceRunner, run_service, service_parser, setup_logging
+from services.runtime.bus import Bus
+from services.runtime.service import ServiceRunner, bus_from_args, run_service, service_parser, setup_logging
 
 NAME = "detector"
 log = logging.getLogger("aquatrack.detector")
@@ -63,7 +63,7 @@ def create(argv=None) -> ServiceRunner:
     for cfg in (config, sort):
         log.info("config %s %s", type(cfg).__name__, config_to_json(cfg))
     core = DetectorCore(config, sort, make_detector(config, color, yolo, ns.weights))  # bad weights: clear error here
-    runner = build(Bus(ns.lcm_url), core, ns.max_frame_lag_s)
+    runner = build(bus_from_args(ns), core, ns.max_frame_lag_s)
     runner.duration_s = ns.duration_s
     return runner
 

@@ -2,20 +2,19 @@
 
 Checkpoints (atomic) every --save-every-steps learning steps and at shutdown when --save-path is set;
 --checkpoint loads a policy at start (a missing or corrupt file is a clear error, not a silent fresh
-start).
+start); --onnx acts from an exported policy (services.dqn.export) through onnxruntime, without
+importing torch, for the robot's computer (greedy or epsilon, never learning).
 """
 from __future__ import annotations
 
 import logging
 from pathlib import Path
 
-import torch
-
-from services.dqn.core import DqnCore, add_controller_args, controller_configs
+from services.dqn.core import DqnCore, add_controller_args, controller_configs, policy_meta
 from services.runtime import channels as ch
-from services.runtime.bus import Bus
 from services.runtime.config import config_to_json
-from services.runtime.service import ServiceRunner, run_service, service_parser, setup_logging
+from services.runtime.bus import Bus
+from services.runtime.service import ServiceRunner, bus_from_args, run_service, service_parser, setup_logging
 
 NAME = "dqn"
 log = logging.getLogger("aquatrack.dqn")
@@ -50,6 +49,8 @@ def build(bus: Bus, core: DqnCore, save_path: Path | None, save_every_steps: int
 def create(argv=None) -> ServiceRunner:
     parser = service_parser(NAME, "Centralized two-head double DQN for yaw and pitch rates.")
     parser.add_argument("--checkpoint", type=Path, default=None, help="policy to load at start")
+    parser.add_argument("--onnx", type=Path, default=None,
+                        help="act from this exported policy with onnxruntime, no torch (needs --training false)")
     parser.add_argument("--save-path", type=Path, default=None, help="where to write checkpoints")
     parser.add_argument("--save-every-steps", type=int, default=5000, help="checkpoint period [steps]; 0: only at exit")
     parser.add_argument("--save-replay", action="store_true", help="store the replay memory in checkpoints")
@@ -57,15 +58,25 @@ def create(argv=None) -> ServiceRunner:
     add_controller_args(parser)
     ns = parser.parse_args(argv)
     setup_logging(ns.log_level)
-    torch.set_num_threads(ns.threads)
     configs = controller_configs(ns)
     for cfg in configs:
         log.info("config %s %s", type(cfg).__name__, config_to_json(cfg))
-    core = DqnCore(*configs)
+    if ns.onnx is not None:
+        if configs[0].training or ns.checkpoint is not None or ns.save_path is not None:
+            parser.error("--onnx acts from a fixed policy: give --training false and no --checkpoint/--save-path")
+        from services.dqn.onnx_policy import OnnxPolicy
+
+        core = DqnCore(*configs, OnnxPolicy(ns.onnx, policy_meta(configs[0]), configs[1].seed))
+        log.info("acting from %s (onnxruntime; %d steps of training)", ns.onnx, core.agent.steps)
+    else:
+        import torch
+
+        torch.set_num_threads(ns.threads)
+        core = DqnCore(*configs)
     if ns.checkpoint is not None:
         meta = core.agent.load(ns.checkpoint, expected_meta=core.meta)  # raises a clear error on mismatch
         log.info("loaded %s (%d steps, meta %s)", ns.checkpoint, core.agent.steps, meta)
-    runner = build(Bus(ns.lcm_url), core, ns.save_path, ns.save_every_steps, ns.save_replay)
+    runner = build(bus_from_args(ns), core, ns.save_path, ns.save_every_steps, ns.save_replay)
     runner.duration_s = ns.duration_s
     return runner
 

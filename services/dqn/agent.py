@@ -10,7 +10,6 @@ from __future__ import annotations
 import dataclasses
 import os
 import tempfile
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -18,30 +17,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from services.runtime.config import param
+from services.dqn.defaults import DqnConfig
 from services.runtime.modelfile import ModelFileError, check_finite, verify_file, write_checksum
 
 CHECKPOINT_FORMAT = "aquatrack-dqn-v1"
-
-
-@dataclass(frozen=True)
-class DqnConfig:
-    learning_rate: float = param(1e-5, "Adam step size eta [-] (paper: 1e-5)")
-    gamma: float = param(0.99, "discount gamma [-] (paper: 0.99)")
-    tau: float = param(0.001, "soft target update theta_T <- tau theta_C + (1 - tau) theta_T [-] (paper: 0.001)")
-    target_update_every: int = param(1, "learning steps between target updates [steps] (1 with the paper's tau)")
-    batch_size: int = param(50, "minibatch size [transitions] (paper: 50)")
-    replay_size: int = param(2000, "replay memory capacity [transitions] (paper: 2,000)")
-    hidden_sizes: tuple[int, ...] = param((128, 128), "widths of the shared trunk layers [-] (the paper gives none; 128 x 128 for the 6 H inputs keeps the per-frame learning step cheap on a CPU)")
-    learning_starts: int = param(200, "transitions stored before learning begins [steps]")
-    train_every: int = param(1, "environment steps between learning phases [steps]")
-    gradient_steps: int = param(1, "gradient steps per learning phase [-]")
-    epsilon_start: float = param(1.0, "initial exploration probability [-]")
-    epsilon_end: float = param(0.05, "final exploration probability [-]")
-    epsilon_decay_steps: int = param(20000, "steps of linear epsilon decay [steps]")
-    max_grad_norm: float = param(10.0, "gradient norm clip [-]; 0 disables")
-    lr_decay_steps: int = param(0, "environment steps over which the step size falls linearly to 0; 0 keeps it [steps]")
-    seed: int = param(0, "seed of torch, exploration and replay sampling [-]")
 
 
 class QNetwork(nn.Module):
@@ -121,7 +100,7 @@ class DoubleDqnAgent:
         self.rng = np.random.default_rng(config.seed + 1)
         self.steps = 0
         self.updates = 0
-        self._learning_due = False
+        self._phases_due = 0
         self.last_loss = float("nan")
 
     # -- acting ---------------------------------------------------------------------------------------
@@ -131,17 +110,24 @@ class DoubleDqnAgent:
         return c.epsilon_start + frac * (c.epsilon_end - c.epsilon_start)
 
     @torch.no_grad()
-    def q_values(self, state: np.ndarray) -> list[np.ndarray]:
-        qs = self.q_current(torch.as_tensor(state, dtype=torch.float32).unsqueeze(0))
-        return [q[0].numpy() for q in qs]
+    def q_values(self, states: np.ndarray) -> list[np.ndarray]:
+        """Q values per head for a batch of states [n, state_dim]: one [n, n_actions_d] array per head."""
+        return [q.numpy() for q in self.q_current(torch.as_tensor(states, dtype=torch.float32))]
 
     def act(self, state: np.ndarray, epsilon: float) -> tuple[np.ndarray, list[np.ndarray]]:
         """Epsilon-greedy per head: (action index per head, Q values per head)."""
-        qs = self.q_values(state)
-        actions = np.array([int(np.argmax(q)) for q in qs])
-        for d, n in enumerate(self.n_actions):
-            if self.rng.random() < epsilon:
-                actions[d] = self.rng.integers(n)
+        actions, qs = self.act_batch(state[np.newaxis], epsilon)
+        return actions[0], [q[0] for q in qs]
+
+    def act_batch(self, states: np.ndarray, epsilon: float) -> tuple[np.ndarray, list[np.ndarray]]:
+        """``act`` for n states in one forward pass: actions [n, heads] and Q values per head [n, .].
+        The exploration draws run state by state, head by head, so one state draws as ``act`` does."""
+        qs = self.q_values(states)
+        actions = np.stack([q.argmax(axis=1) for q in qs], axis=1)
+        for row in actions:
+            for d, n in enumerate(self.n_actions):
+                if self.rng.random() < epsilon:
+                    row[d] = self.rng.integers(n)
         return actions, qs
 
     # -- learning -------------------------------------------------------------------------------------
@@ -186,22 +172,24 @@ class DoubleDqnAgent:
         return self.last_loss
 
     def store(self, state, actions, reward: float, next_state, done: bool) -> None:
-        """Stores one transition (one environment step)."""
+        """Stores one transition (one environment step); every ``train_every`` steps, once the memory
+        holds ``learning_starts``, a learning phase falls due."""
         self.memory.add(state, actions, reward, next_state, done)
         self.steps += 1
         c = self.config
-        self._learning_due = self.memory.size >= max(c.learning_starts, c.batch_size) and self.steps % c.train_every == 0
+        if self.memory.size >= max(c.learning_starts, c.batch_size) and self.steps % c.train_every == 0:
+            self._phases_due += 1
 
     def learn_if_due(self) -> int:
-        """The learning phase the schedule asks for after the last stored step (at most once); returns
-        the gradient steps taken. Split from ``store`` so that a controller can act, publish, and
-        learn while the robot executes."""
-        if not self._learning_due:
-            return 0
-        self._learning_due = False
-        for _ in range(self.config.gradient_steps):
+        """The learning phases due since the last call (``gradient_steps`` each); returns the gradient
+        steps taken. Split from ``store`` so that a controller can act, publish, and learn while the
+        robot executes; one stack stores one step per frame, so at most one phase is due, while a
+        vectorised trainer stores N per vector step and runs all the phases they made due."""
+        steps = self._phases_due * self.config.gradient_steps
+        self._phases_due = 0
+        for _ in range(steps):
             self.learn_step()
-        return self.config.gradient_steps
+        return steps
 
     def observe(self, state, actions, reward: float, next_state, done: bool, learn: bool = True) -> None:
         """Stores one transition and learns on schedule."""

@@ -13,8 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 import aquatrack
-from services.dqn.agent import DoubleDqnAgent, DqnConfig
-from services.dqn.defaults import ROBOT_DQN_DEFAULTS
+from services.dqn.defaults import ROBOT_DQN_DEFAULTS, DqnConfig
 from services.dqn.reward import RewardConfig, reward_terms
 from services.dqn.state import HistoryState
 from services.runtime.config import add_config_args, config_from_args, param
@@ -45,21 +44,32 @@ def controller_configs(ns) -> tuple[ControllerConfig, DqnConfig, RewardConfig]:
     return tuple(config_from_args(cls, ns) for cls in (ControllerConfig, DqnConfig, RewardConfig))
 
 
+def policy_meta(config: ControllerConfig) -> dict:
+    """What a policy file must have been trained with to drive this controller (checked on load)."""
+    return {"history": config.history, "n_yaw_levels": config.n_yaw_levels, "n_pitch_levels": config.n_pitch_levels,
+            "yaw_rate_max_rad_s": config.yaw_rate_max_rad_s, "pitch_rate_max_rad_s": config.pitch_rate_max_rad_s,
+            "area_scale": config.area_scale}
+
+
 def levels(n: int, max_abs: float) -> np.ndarray:
     return np.linspace(-max_abs, max_abs, n)
 
 
 class DqnCore:
-    def __init__(self, config: ControllerConfig, dqn: DqnConfig, reward: RewardConfig, agent: DoubleDqnAgent | None = None):
+    def __init__(self, config: ControllerConfig, dqn: DqnConfig, reward: RewardConfig, agent=None):
+        """``agent``: a DoubleDqnAgent (made here when None) or anything that acts like one, such as
+        the torch-free services.dqn.onnx_policy.OnnxPolicy."""
         self.config, self.reward_cfg = config, reward
         self.yaw_levels = levels(config.n_yaw_levels, config.yaw_rate_max_rad_s)
         self.pitch_levels = levels(config.n_pitch_levels, config.pitch_rate_max_rad_s)
         self.state = HistoryState(config.history, config.area_scale, config.speed_scale_m_s,
                                   max(config.yaw_rate_max_rad_s, config.pitch_rate_max_rad_s))
-        self.agent = agent or DoubleDqnAgent(self.state.dim, (config.n_yaw_levels, config.n_pitch_levels), dqn)
-        self.meta = {"history": config.history, "n_yaw_levels": config.n_yaw_levels,
-                     "n_pitch_levels": config.n_pitch_levels, "yaw_rate_max_rad_s": config.yaw_rate_max_rad_s,
-                     "pitch_rate_max_rad_s": config.pitch_rate_max_rad_s, "area_scale": config.area_scale}
+        if agent is None:
+            from services.dqn.agent import DoubleDqnAgent  # torch: only where a trainable agent is made
+
+            agent = DoubleDqnAgent(self.state.dim, (config.n_yaw_levels, config.n_pitch_levels), dqn)
+        self.agent = agent
+        self.meta = policy_meta(config)
         self._speeds: dict[int, float] = {}
         self._executed: dict[int, tuple[float, float]] = {}
         self._prev: tuple[np.ndarray, np.ndarray, int] | None = None  # (state, action indices, frame_seq)
@@ -96,41 +106,62 @@ class DqnCore:
     def step(self, tracks: aquatrack.track_list_t):
         """Returns (rate_cmd_t, learner_stats_t) for this frame. Stores the transition that the frame
         completes; the learning it makes due runs in ``learn``, after the command is out."""
+        state = self.observe(tracks)
+        chosen = qs = None
+        if state is not None:
+            chosen, qs = self.agent.act(state, self.exploration())
+        return self.respond(tracks, chosen, qs)
+
+    def exploration(self) -> float:
+        """The agent's own epsilon: its schedule while training, 0 in greedy evaluation."""
+        return self.agent.epsilon() if self.config.training else 0.0
+
+    def observe(self, tracks: aquatrack.track_list_t) -> np.ndarray | None:
+        """First half of ``step``: stores the transition (s_{k-1}, a_{k-1}, r_k, s_k) that this frame
+        completes and returns the history state s_k to act on, or None when the target is lost (the
+        chain ends with the lost penalty). A vectorised trainer acts on many cores' states in one batch
+        between ``observe`` and ``respond``."""
+        cfg, agent = self.config, self.agent
+        xc, yc, area, _ratio, confidence = tracks.target_state
+        reward = sum(reward_terms(xc, yc, confidence, tracks.target_lost, self.reward_cfg))
+        if tracks.target_lost:
+            if self._prev is not None and cfg.training:
+                actions, _, _ = self._executed_action()
+                agent.store(self._prev[0], actions, reward, np.zeros_like(self._prev[0]), True)
+            self._prev = None
+            self.state.reset()
+            return None
+        if self._prev is None:
+            prev_yaw = prev_pitch = 0.0
+        else:
+            actions, prev_yaw, prev_pitch = self._executed_action()
+        state = self.state.push(xc, yc, area, self._speed_before(tracks.frame_seq), prev_yaw, prev_pitch)
+        if self._prev is not None and cfg.training:
+            agent.store(self._prev[0], actions, reward, state, False)
+        self._prev = (state, None, tracks.frame_seq)
+        return state
+
+    def respond(self, tracks: aquatrack.track_list_t, chosen: np.ndarray | None, qs: list | None):
+        """Second half of ``step``: the rate proposal for the chosen level indices (None when the
+        target is lost) and the frame's learner statistics."""
         cfg, agent = self.config, self.agent
         cmd = aquatrack.rate_cmd_t()
         cmd.utime, cmd.frame_seq, cmd.source = tracks.utime, tracks.frame_seq, aquatrack.rate_cmd_t.SOURCE_DQN
         cmd.yaw_action = cmd.pitch_action = -1
         stats = aquatrack.learner_stats_t()
         stats.utime, stats.frame_seq, stats.stage, stats.training = tracks.utime, tracks.frame_seq, cfg.stage, cfg.training
-        xc, yc, area, _ratio, confidence = tracks.target_state
-        r_yaw, r_pitch = reward_terms(xc, yc, confidence, tracks.target_lost, self.reward_cfg)
-        stats.reward_yaw, stats.reward_pitch = r_yaw, r_pitch
-        if tracks.target_lost:
-            if self._prev is not None and cfg.training:
-                actions, _, _ = self._executed_action()
-                agent.store(self._prev[0], actions, r_yaw + r_pitch, np.zeros_like(self._prev[0]), True)
-            self._prev = None
-            self.state.reset()
-            cmd.valid = False
-        else:
-            if self._prev is None:
-                prev_yaw = prev_pitch = 0.0
-            else:
-                actions, prev_yaw, prev_pitch = self._executed_action()
-            state = self.state.push(xc, yc, area, self._speed_before(tracks.frame_seq), prev_yaw, prev_pitch)
-            if self._prev is not None and cfg.training:
-                agent.store(self._prev[0], actions, r_yaw + r_pitch, state, False)
-            epsilon = agent.epsilon() if cfg.training else 0.0
-            chosen, qs = agent.act(state, epsilon)
-            self._prev = (state, chosen, tracks.frame_seq)
-            cmd.valid = True
+        xc, yc, _area, _ratio, confidence = tracks.target_state
+        stats.reward_yaw, stats.reward_pitch = reward_terms(xc, yc, confidence, tracks.target_lost, self.reward_cfg)
+        cmd.valid = chosen is not None
+        if chosen is not None:
+            self._prev = (self._prev[0], chosen, tracks.frame_seq)
             cmd.yaw_action, cmd.pitch_action = int(chosen[0]), int(chosen[1])
             cmd.yaw_rate_rad_s = float(self.yaw_levels[chosen[0]])
             cmd.pitch_rate_rad_s = float(self.pitch_levels[chosen[1]])
             cmd.q_yaw, cmd.q_pitch = qs[0].tolist(), qs[1].tolist()
             cmd.num_q_yaw, cmd.num_q_pitch = len(cmd.q_yaw), len(cmd.q_pitch)
         stats.loss = agent.last_loss if np.isfinite(agent.last_loss) else 0.0
-        stats.epsilon = agent.epsilon() if cfg.training else 0.0
+        stats.epsilon = self.exploration()
         stats.steps, stats.updates = agent.steps, agent.updates
         return cmd, stats
 

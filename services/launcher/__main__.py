@@ -18,9 +18,11 @@ import argparse
 import json
 import logging
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,9 +31,11 @@ import aquatrack
 from services.dqn.defaults import ROBOT_DQN_DEFAULTS
 from services.launcher.dryrun import DryRunError, DryRunMonitor, pick_backend
 from services.launcher.metrics import BLOCK_FRAMES, HIST_EDGES, TrialMetrics
+from services.launcher.trial_policy import lost_beyond_recovery_now, reset_seed
 from services.mux.core import MuxConfig
 from services.runtime import channels as ch
-from services.runtime.bus import Bus
+from services.runtime.bus import Bus, read_key, write_key
+from services.runtime.freshness import FrameOrder
 from services.runtime.processes import PROCESSES, Process
 from services.runtime.service import heartbeat_message, setup_logging
 from sim.diver import SCENARIOS
@@ -80,8 +84,13 @@ class Supervisor:
         self.events: list[dict] = []
         self.last_beat: dict[str, float] = {}
         """Monotonic time of each running child's last heartbeat (from its own pid)."""
+        self.foreign: dict[str, int] = {}
+        """Foreign messages (second sender, replayed, failed authentication) each service dropped, from
+        its last heartbeat that had any."""
 
     def on_heartbeat(self, msg: aquatrack.heartbeat_t) -> None:
+        if msg.foreign:
+            self.foreign[msg.service] = msg.foreign
         for child in self.children:
             if child.proc.name == msg.service and child.popen is not None and child.popen.pid == msg.pid:
                 self.last_beat[msg.service] = time.monotonic()
@@ -193,13 +202,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lcm-url", default=None, help="bus URL ($LCM_DEFAULT_URL when not given)")
     p.add_argument("--scenario", default="random", choices=sorted(SCENARIOS), help="diver scenario (sim)")
     p.add_argument("--seed", type=int, default=0, help="seed of the run")
+    p.add_argument("--bus-auth", action="store_true",
+                   help="authenticate ROBOT_CMD, SIM_CONTROL and the rate proposals: HMAC-SHA256 with a key made "
+                        "for this run (mode 0600, in a private temporary folder, deleted at the end)")
     p.add_argument("--backend", default=None, choices=BACKENDS,
                    help="detector backend (not given: oracle in simulation, cnn on the robot, and for a dry run "
                         "the one the log's channels call for)")
     p.add_argument("--mode", default="shared", choices=("pid_only", "shared", "rl_only"), help="controller mode")
     p.add_argument("--history", type=int, default=20, help="DQN history size H")
     p.add_argument("--policy", type=Path, default=None,
-                   help="DQN checkpoint (not given: the shipped policy for this history size if present; 'none': fresh)")
+                   help="DQN checkpoint (.pt), or an exported policy (.onnx: acted from by onnxruntime without torch, "
+                        "with --training false); not given: the shipped policy for this history size if present; "
+                        "'none': fresh weights")
     p.add_argument("--training", default="true", choices=("true", "false"), help="DQN learns online")
     p.add_argument("--save-policy", type=Path, default=None, help="where the DQN writes checkpoints")
     p.add_argument("--clock", default="lockstep", choices=("lockstep", "realtime"), help="simulator clock")
@@ -260,7 +274,7 @@ def service_args(ns: argparse.Namespace) -> dict[str, list[str]]:
         "pid": ["--random-setpoints", str(ns.random_setpoints).lower(), "--seed", str(ns.seed), "--log-level", "INFO"],
         "dqn": ["--history", str(ns.history), "--training", ns.training, "--seed", str(ns.seed),
                 "--confidence-weight", str(ns.confidence_weight), "--log-level", "INFO"]
-               + (["--checkpoint", str(policy)] if policy else [])
+               + ([("--onnx" if policy.suffix == ".onnx" else "--checkpoint"), str(policy)] if policy else [])
                + (["--save-path", str(ns.save_policy)] if ns.save_policy else []),
         "spiral": ["--log-level", "INFO"],
         "camera": ["--source", ns.camera_source, "--log-level", "INFO"],
@@ -421,8 +435,13 @@ def main(argv=None) -> int:
         ns.backend = "oracle" if ns.target == "sim" else "cnn"
     report_dir = ns.report_dir or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
     report_dir.mkdir(parents=True, exist_ok=True)
-    bus = Bus(ns.lcm_url)
+    key_dir = Path(tempfile.mkdtemp(prefix="aquatrack-bus-key-")) if ns.bus_auth else None  # mode 0700
+    key_file = write_key(key_dir / "bus.key") if key_dir else None
+    bus = Bus(ns.lcm_url, read_key(key_file))
     args = service_args(ns)
+    if key_file is not None:
+        for service_argv in args.values():
+            service_argv += ["--bus-key-file", str(key_file)]
     config = resolved_config(ns, resolve_policy(ns))
     wanted = [p for p in PROCESSES if (p.sim if ns.target == "sim" else p.robot)]
     if ns.replay is not None:
@@ -436,7 +455,21 @@ def main(argv=None) -> int:
                                    str(report_dir / "run.lcmlog")])
     metrics = TrialMetrics(lost_limit_frames=ns.lost_limit_frames)
     stopping: list[bool] = []
-    bus.subscribe(ch.TRACKS, metrics.on_tracks)
+    tracks_order = FrameOrder()  # forged or repeated TRACKS are not counted as frames
+
+    def count_tracks(msg) -> None:
+        tracks_order.check(msg.frame_seq, msg.utime, time.monotonic())  # InputError: the bus drops and counts
+        metrics.on_tracks(msg)
+
+    bus.subscribe(ch.TRACKS, count_tracks)
+    foreign_control: list[str] = []
+
+    def on_control(msg) -> None:  # every authentic SIM_CONTROL; the launcher is its only legitimate sender
+        if msg.sender_id != bus.sender_id:
+            foreign_control.append(f"command {msg.command} from sender {msg.sender_id:x}")
+            log.warning("SIM_CONTROL %s: not sent by this launcher", foreign_control[-1])
+
+    bus.subscribe(ch.SIM_CONTROL, on_control, one_sender=False)
     bus.subscribe(ch.MUX_STATUS, metrics.on_mux)
     ticks: list = []  # the simulator's last tick only: memory stays flat over any run length
 
@@ -447,13 +480,13 @@ def main(argv=None) -> int:
     resets = []
 
     def after_tracks(msg) -> None:
-        if ns.target == "sim" and metrics.lost_run == ns.lost_limit_frames + 1 and ns.on_lost != "continue":
+        if ns.target == "sim" and lost_beyond_recovery_now(metrics) and ns.on_lost != "continue":
             if ns.on_lost == "stop":
                 stopping.append(True)
                 return
             reset = aquatrack.sim_control_t()
             reset.utime, reset.command = msg.utime, aquatrack.sim_control_t.COMMAND_RESET
-            reset.seed = ns.seed + 1000 * (len(resets) + 1)
+            reset.seed = reset_seed(ns.seed, len(resets))
             bus.publish(ch.SIM_CONTROL, reset)
             resets.append(msg.frame_seq)
             log.info("target lost beyond recovery at frame %d: scenario reset", msg.frame_seq)
@@ -516,6 +549,8 @@ def main(argv=None) -> int:
         supervisor.stop_all()
         if logger is not None:
             stop_logger(logger, bus, sum(c.restarts for c in children), t0)
+        if key_dir is not None:
+            shutil.rmtree(key_dir, ignore_errors=True)
     if failure is not None:
         print(f"launcher: {failure}", file=sys.stderr)
         for line in failure.log_tail:
@@ -528,7 +563,12 @@ def main(argv=None) -> int:
                "scenario_resets_at_frames": resets,
                "stopped_early": f"by {signals[0]}" if signals else None,
                "lockstep_timeouts": ticks[-1].lockstep_timeouts if ticks else None,
+               "frames_simulated": ticks[-1].frame_seq + 1 if ticks else 0,
                "frames_per_s": (ticks[-1].frame_seq + 1) / (time.monotonic() - t0) if ticks else 0.0,
+               "bus_auth": key_file is not None,
+               "foreign_messages_dropped": {**supervisor.foreign, **({"launcher": bus.counters.foreign}
+                                                                     if bus.counters.foreign else {})},
+               "foreign_sim_control": foreign_control,
                "dry_run": monitor.summary() if monitor else None}
     write_report(report_dir, summary, metrics)
     m = summary["metrics"]
@@ -545,6 +585,13 @@ def main(argv=None) -> int:
         d = summary["dry_run"]
         print(f"dry run, open loop (the reward is the recorded run's): ROBOT_CMD {d['robot_cmd_hz']:.1f} Hz, latency "
               f"median {d['frame_to_cmd_latency_ms_median'] or float('nan'):.1f} ms; mux reasons {d['mux_reasons']}")
+    if summary["foreign_messages_dropped"]:
+        print(f"foreign messages dropped (second sender, replayed or unauthenticated): "
+              f"{summary['foreign_messages_dropped']}")
+    if foreign_control:
+        print(f"launcher: the simulator obeyed SIM_CONTROL from another sender ({'; '.join(foreign_control[:3])}); "
+              "rerun with --bus-auth", file=sys.stderr)
+        return 1
     if ns.target == "sim" and m["frames"] == 0 and not signals:
         print(f"launcher: no frame was simulated; see {report_dir}/sim.log", file=sys.stderr)
         return 1

@@ -49,35 +49,47 @@ class InProcessStack:
             None if cfg.mux.mode == "pid_only" else DqnCore(cfg.controller, cfg.dqn, cfg.reward))
         self.mux = MuxCore(cfg.mux)
         self.metrics = TrialMetrics(lost_limit_frames=cfg.lost_limit_frames)
-        self.stats: list[aquatrack.learner_stats_t] = []
+        self._speed: aquatrack.speed_cmd_t | None = None  # this frame's PID_SPEED, for the DQN after it acted
 
     def step(self):
+        tracks = self.perceive()
+        dqn_rate = self.dqn.step(tracks)[0] if self.dqn is not None else None
+        cmd, status = self.actuate(tracks, dqn_rate)
+        if self.dqn is not None:
+            self.dqn.learn()
+        return tracks, cmd, status
+
+    def perceive(self) -> aquatrack.track_list_t:
+        """First half of ``step``: the simulator's frame through the detector to TRACKS, and the PID and
+        spiral search's proposals for it handed to the mux. The DQN acts on the TRACKS returned."""
         out = self.sim.outputs()
         if ch.ORACLE_DETECTIONS in out and self.cfg.detector.backend == "oracle":
             _dets, tracks = self.detector.step_detections(out[ch.ORACLE_DETECTIONS])
         else:
             _dets, tracks = self.detector.step_image(out[ch.CAMERA_IMAGE])
         t_s = tracks.utime * 1e-6
-        speed, pid_rate = self.pid.step(tracks, t_s)
-        spiral_rate = self.spiral.step(tracks, t_s)
-        if self.dqn is not None:
-            dqn_rate, stats = self.dqn.step(tracks)
-            self.mux.submit(ch.DQN_RATE, dqn_rate)
-            self.stats.append(stats)
-            self.dqn.on_speed(speed)
+        self._speed, pid_rate = self.pid.step(tracks, t_s)
         self.mux.submit(ch.PID_RATE, pid_rate)
-        self.mux.submit(ch.PID_SPEED, speed)
-        self.mux.submit(ch.SPIRAL_RATE, spiral_rate)
+        self.mux.submit(ch.PID_SPEED, self._speed)
+        self.mux.submit(ch.SPIRAL_RATE, self.spiral.step(tracks, t_s))
         self.mux.submit(ch.DEPTH, out[ch.DEPTH])
+        return tracks
+
+    def actuate(self, tracks: aquatrack.track_list_t, dqn_rate: aquatrack.rate_cmd_t | None):
+        """Second half of ``step``: the mux decides ROBOT_CMD from the proposals (the DQN's, when one
+        acted), the simulator executes it and advances one frame, the DQN hears PID_SPEED and the
+        executed command as on the bus; returns (robot_cmd_t, mux_status_t)."""
+        if dqn_rate is not None:
+            self.mux.submit(ch.DQN_RATE, dqn_rate)
+            self.dqn.on_speed(self._speed)
         cmd, status = self.mux.decide(tracks)
         self.sim.apply_command(cmd)
         self.sim.advance()
         if self.dqn is not None:
             self.dqn.on_executed(cmd)
-            self.dqn.learn()
         self.metrics.on_tracks(tracks)
         self.metrics.on_mux(status)
-        return tracks, cmd, status
+        return cmd, status
 
     def run(self, frames: int, stop_when_lost: bool = True) -> dict:
         for _ in range(frames):

@@ -11,9 +11,9 @@ import time
 
 from services.mux.core import MuxConfig, MuxCore
 from services.runtime import channels as ch
-from services.runtime.bus import Bus
 from services.runtime.freshness import FrameOrder
-from services.runtime.service import ServiceRunner, parse_config, run_service, service_parser
+from services.runtime.bus import Bus
+from services.runtime.service import ServiceRunner, bus_from_args, parse_config, run_service, service_parser
 
 NAME = "mux"
 
@@ -79,7 +79,7 @@ def create(argv=None) -> ServiceRunner:
     parser.add_argument("--max-frame-lag-s", type=float, default=0.0,
                         help="drop TRACKS arriving later than this beyond the quickest (realtime); 0: order only [s]")
     ns, config = parse_config(parser, MuxConfig, argv)
-    runner = MuxShell(Bus(ns.lcm_url), config, ns.input_wait_s, ns.max_frame_lag_s).runner
+    runner = MuxShell(bus_from_args(ns), config, ns.input_wait_s, ns.max_frame_lag_s).runner
     runner.duration_s = ns.duration_s
     return runner
 

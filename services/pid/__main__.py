@@ -4,7 +4,7 @@ from __future__ import annotations
 from services.pid.core import PidConfig, PidCore
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
-from services.runtime.service import ServiceRunner, parse_config, run_service, service_parser
+from services.runtime.service import ServiceRunner, bus_from_args, parse_config, run_service, service_parser
 
 NAME = "pid"
 
@@ -26,7 +26,7 @@ def create(argv=None) -> ServiceRunner:
     parser = service_parser(NAME, "Forward-speed PID on the target area and yaw/pitch PIDs on the box centre.",
                             PidConfig)
     ns, config = parse_config(parser, PidConfig, argv)
-    runner = build(Bus(ns.lcm_url), config)
+    runner = build(bus_from_args(ns), config)
     runner.duration_s = ns.duration_s
     return runner
 

@@ -6,12 +6,28 @@ infinite number, a value outside its documented range or enum (services/runtime/
 one the handler rejects with InputError, counts as dropped. Either is logged at
 most once a second per channel and never reaches the handler's caller: the service never crashes on
 input.
+
+Command and control channels (``Channel.signed`` in the registry: ROBOT_CMD, SIM_CONTROL and the rate
+proposals) carry the publisher's identity: ``publish`` stamps ``sender_id`` (random per Bus, so a
+restarted service is a new sender), ``sender_seq`` (per channel, from 0) and, on a bus opened with a
+key, ``auth_tag`` = HMAC-SHA256(key, the message encoded with the tag zeroed). A receiver keeps one
+sender per such channel: the first one heard, or a new one once the previous has been silent for
+TAKEOVER_S (a restart). It drops, counts as ``foreign`` and logs: a message from a second sender while
+the first is active (and marks the channel ``conflicted`` for TAKEOVER_S, on which the robot side
+stops), a sequence number that does not move forward (a replayed packet) and, with a key, a message
+whose tag does not verify. A Bus that publishes such a channel is its sender from the start.
 """
 from __future__ import annotations
 
+import hashlib
+import hmac
 import logging
 import os
+import secrets
+import struct
+import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable
 
 import lcm
@@ -28,6 +44,60 @@ DEFAULT_URL = "udpm://239.255.76.67:7667?ttl=0&recv_buf_size=8388608"
 log = logging.getLogger("aquatrack.bus")
 INTERRUPTED_WAITS_MAX = 100
 """Failed waits in a row (signals arriving) before Bus.handle gives up and raises."""
+TAKEOVER_S = 1.0
+"""A new sender takes a one-owner channel over once the previous sender has been silent this long
+(wall time) [s]: longer than a frame gap, shorter than a service's restart (backoff 0.5 s + start-up)."""
+AUTH_TAG_BYTES = 32
+"""Length of the HMAC-SHA256 tag in ``auth_tag`` [bytes]."""
+KEY_BYTES_MIN = 32
+"""Shortest accepted bus key [bytes] (the launcher writes 32 random bytes)."""
+ZERO_TAG = [0] * AUTH_TAG_BYTES
+
+
+class BusKeyError(ValueError):
+    """A bus key file that must not be used: missing, readable by others, or too short."""
+
+
+def read_key(path: Path | str | None) -> bytes | None:
+    """The key in ``path`` (None: an unauthenticated bus). Refuses a file that group or others may read."""
+    if path is None:
+        return None
+    path = Path(path)
+    try:
+        mode = path.stat().st_mode & 0o777
+        key = path.read_bytes()
+    except OSError as exc:
+        raise BusKeyError(f"bus key {path}: {exc.strerror}") from None
+    if mode & 0o077:
+        raise BusKeyError(f"bus key {path}: mode {mode:o}, must be readable by its owner only (chmod 600)")
+    if len(key) < KEY_BYTES_MIN:
+        raise BusKeyError(f"bus key {path}: {len(key)} bytes, needs at least {KEY_BYTES_MIN}")
+    return key
+
+
+def write_key(path: Path) -> Path:
+    """A new random key, created with mode 0600 (fails if the file exists)."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "wb") as f:
+        f.write(secrets.token_bytes(KEY_BYTES_MIN))
+    return path
+
+
+def auth_tag(key: bytes, msg) -> list[int]:
+    """HMAC-SHA256 of ``msg`` encoded with its tag zeroed, as the signed bytes of ``auth_tag``."""
+    tag, msg.auth_tag = msg.auth_tag, ZERO_TAG
+    try:
+        digest = hmac.new(key, msg.encode(), hashlib.sha256).digest()
+    finally:
+        msg.auth_tag = tag
+    return list(struct.unpack(f">{AUTH_TAG_BYTES}b", digest))
+
+
+@dataclass
+class Sender:
+    sender_id: int
+    last_seq: int
+    last_heard_s: float
 
 
 def resolve_url(url: str | None) -> str:
@@ -49,22 +119,62 @@ class Counters:
     """Packets that failed to decode."""
     dropped: int = 0
     """Decoded but rejected: non-finite numbers or InputError from the handler."""
+    foreign: int = 0
+    """Signed channels: from a second sender, replayed, or failing authentication (dropped)."""
 
 
 class Bus:
     """One LCM instance with typed, validated subscriptions. Pass ``memq://`` in tests."""
 
-    def __init__(self, url: str | None = None):
+    def __init__(self, url: str | None = None, key: bytes | None = None):
         self.url = resolve_url(url)
         self.lcm = lcm.LCM(self.url)
+        self.key = key
+        """HMAC key of the signed channels; None: unauthenticated (identity and order still checked)."""
+        self.sender_id = secrets.randbits(63)
         self.counters = Counters()
         self._ratelog = RateLimitedLog(log)
         self._publish_types: dict[str, type] = {}
+        self._published_seq: dict[str, int] = {}
+        self._senders: dict[str, Sender] = {}
+        self._conflict_until: dict[str, float] = {}
         self._failed_waits = 0
 
-    def subscribe(self, name: str, handler: Callable[[object], None], validate: bool = True):
-        """Calls ``handler(msg)`` with each valid message on channel ``name``."""
-        msg_type = channel_spec(name).msg_type
+    def conflicted(self, name: str) -> bool:
+        """True while a second sender on signed channel ``name`` was heard within TAKEOVER_S: the robot
+        side stops rather than follow two sources."""
+        return time.monotonic() < self._conflict_until.get(name, 0.0)
+
+    def _accept_sender(self, name: str, msg, one_sender: bool) -> str | None:
+        """None when ``msg`` may pass on signed channel ``name``, else why it is dropped."""
+        if self.key is not None and not hmac.compare_digest(bytes(b & 0xFF for b in msg.auth_tag),
+                                                            bytes(b & 0xFF for b in auth_tag(self.key, msg))):
+            return "authentication failed (wrong or no key)"
+        if not one_sender:
+            return None
+        now = time.monotonic()
+        current = self._senders.get(name)
+        if current is None or (msg.sender_id != current.sender_id and now - current.last_heard_s > TAKEOVER_S):
+            if current is not None:
+                log.info("%s: sender %x took over from %x (silent %.1f s)", name, msg.sender_id, current.sender_id,
+                         now - current.last_heard_s)
+            self._senders[name] = Sender(msg.sender_id, msg.sender_seq, now)
+            return None
+        if msg.sender_id != current.sender_id:
+            self._conflict_until[name] = now + TAKEOVER_S
+            return (f"second sender {msg.sender_id:x} while {current.sender_id:x} is active "
+                    f"(the channel's owner: {channel_spec(name).owner})")
+        if msg.sender_seq <= current.last_seq:
+            return f"sequence number {msg.sender_seq} not after {current.last_seq} (replayed)"
+        current.last_seq, current.last_heard_s = msg.sender_seq, now
+        return None
+
+    def subscribe(self, name: str, handler: Callable[[object], None], validate: bool = True,
+                  one_sender: bool = True):
+        """Calls ``handler(msg)`` with each valid message on channel ``name``. ``one_sender=False``
+        (tools watching who publishes) passes every authentic message of a signed channel."""
+        spec = channel_spec(name)
+        msg_type, signed = spec.msg_type, spec.signed
         counters = self.counters
 
         def on_packet(chan: str, data: bytes) -> None:
@@ -75,6 +185,12 @@ class Bus:
                 self._ratelog.warning(f"decode:{chan}", "%s: dropped undecodable packet (%d bytes): %s",
                                       chan, len(data), exc)
                 return
+            if signed:
+                why = self._accept_sender(chan, msg, one_sender)
+                if why is not None:
+                    counters.foreign += 1
+                    self._ratelog.warning(f"sender:{chan}", "%s: dropped message: %s", chan, why)
+                    return
             if validate:
                 bad = first_non_finite(msg)
                 if bad is not None:
@@ -101,11 +217,21 @@ class Bus:
         return self.lcm.subscribe(pattern, handler)
 
     def publish(self, name: str, msg) -> None:
+        """Publishes ``msg``; on a signed channel stamps its sender fields (and tag) in place first."""
         expected = self._publish_types.get(name)
         if expected is None:
             expected = self._publish_types[name] = channel_spec(name).msg_type
+            if channel_spec(name).signed:  # our own channel: anyone else on it is a second sender
+                self._published_seq[name] = 0
+                self._senders[name] = Sender(self.sender_id, -1, float("inf"))
         if type(msg) is not expected:
             raise TypeError(f"{name} carries {expected.__name__}, not {type(msg).__name__}")
+        seq = self._published_seq.get(name)
+        if seq is not None:
+            msg.sender_id, msg.sender_seq, msg.auth_tag = self.sender_id, seq, ZERO_TAG
+            if self.key is not None:
+                msg.auth_tag = auth_tag(self.key, msg)
+            self._published_seq[name] = seq + 1
         self.lcm.publish(name, msg.encode())
         self.counters.published += 1
 

@@ -20,6 +20,9 @@ class Channel:
     """Expected publish rate [Hz]; 0 for on-demand channels."""
     owner: str
     """Service that publishes it (``a|b`` where either may, e.g. camera or simulator)."""
+    signed: bool = False
+    """Command or control: messages carry sender id, sequence number and auth tag, and receivers
+    accept one sender at a time (services/runtime/bus.py)."""
 
 
 CAMERA_IMAGE = "CAMERA_IMAGE"
@@ -49,15 +52,15 @@ CHANNELS: dict[str, Channel] = {
         Channel(ORACLE_DETECTIONS, aquatrack.detection_list_t, FRAME_RATE_HZ, "sim"),
         Channel(DETECTIONS, aquatrack.detection_list_t, FRAME_RATE_HZ, "detector"),
         Channel(TRACKS, aquatrack.track_list_t, FRAME_RATE_HZ, "detector"),
-        Channel(PID_RATE, aquatrack.rate_cmd_t, FRAME_RATE_HZ, "pid"),
+        Channel(PID_RATE, aquatrack.rate_cmd_t, FRAME_RATE_HZ, "pid", signed=True),
         Channel(PID_SPEED, aquatrack.speed_cmd_t, FRAME_RATE_HZ, "pid"),
-        Channel(DQN_RATE, aquatrack.rate_cmd_t, FRAME_RATE_HZ, "dqn"),
-        Channel(SPIRAL_RATE, aquatrack.rate_cmd_t, FRAME_RATE_HZ, "spiral"),
-        Channel(ROBOT_CMD, aquatrack.robot_cmd_t, FRAME_RATE_HZ, "mux"),
+        Channel(DQN_RATE, aquatrack.rate_cmd_t, FRAME_RATE_HZ, "dqn", signed=True),
+        Channel(SPIRAL_RATE, aquatrack.rate_cmd_t, FRAME_RATE_HZ, "spiral", signed=True),
+        Channel(ROBOT_CMD, aquatrack.robot_cmd_t, FRAME_RATE_HZ, "mux", signed=True),
         Channel(MUX_STATUS, aquatrack.mux_status_t, FRAME_RATE_HZ, "mux"),
         Channel(ROBOT_STATE, aquatrack.robot_state_t, FRAME_RATE_HZ, "sim|robot"),
         Channel(DEPTH, aquatrack.depth_t, FRAME_RATE_HZ, "sim|robot"),
-        Channel(SIM_CONTROL, aquatrack.sim_control_t, 0.0, "any"),
+        Channel(SIM_CONTROL, aquatrack.sim_control_t, 0.0, "launcher", signed=True),
         Channel(SIM_TICK, aquatrack.sim_tick_t, FRAME_RATE_HZ, "sim"),
         Channel(HEARTBEAT, aquatrack.heartbeat_t, 1.0, "every service"),
         Channel(LEARNER_STATS, aquatrack.learner_stats_t, FRAME_RATE_HZ, "dqn"),

@@ -16,7 +16,7 @@ from typing import Callable
 
 import aquatrack
 from services.runtime import channels
-from services.runtime.bus import Bus
+from services.runtime.bus import Bus, BusKeyError, read_key
 from services.runtime.config import add_config_args, config_from_args, config_to_json
 from services.runtime.modelfile import ModelFileError
 
@@ -31,11 +31,19 @@ def service_parser(name: str, description: str, config_cls: type | None = None) 
                         help="LCM provider URL ($LCM_DEFAULT_URL when not given, else udpm with ttl=0); memq:// in tests")
     parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"),
                         help="logging level; INFO records the resolved config")
+    parser.add_argument("--bus-key-file", default=None,
+                        help="key of the signed channels (mode 0600; the launcher's --bus-auth writes one per run); "
+                             "not given: unauthenticated")
     parser.add_argument("--duration-s", type=float, default=None,
                         help="stop by itself after this many seconds (None: run until SIGINT/SIGTERM)")
     if config_cls is not None:
         add_config_args(parser, config_cls)
     return parser
+
+
+def bus_from_args(ns: argparse.Namespace) -> Bus:
+    """The service's Bus from --lcm-url and --bus-key-file."""
+    return Bus(ns.lcm_url, read_key(ns.bus_key_file))
 
 
 def setup_logging(level: str) -> None:
@@ -63,6 +71,7 @@ def heartbeat_message(name: str, bus: Bus, restarts: int, started_monotonic_s: f
     msg.published = c.published + 1  # this beat included
     msg.decode_errors = c.decode_errors
     msg.dropped = c.dropped
+    msg.foreign = c.foreign
     msg.restarts = restarts
     msg.uptime_s = time.monotonic() - started_monotonic_s
     return msg
@@ -150,10 +159,11 @@ class ServiceRunner:
 
 def run_service(create: Callable[..., ServiceRunner], argv=None) -> int:
     """``python -m services.<name>``: build the service from argv with its create(), run it. A model
-    file that must not be used ends the service with one line naming the file and the problem, exit 2."""
+    or key file that must not be used ends the service with one line naming the file and the problem,
+    exit 2."""
     try:
         runner = create(argv)
-    except ModelFileError as exc:
+    except (ModelFileError, BusKeyError) as exc:
         print(f"{sys.argv[0].split('/')[-2] if '/' in sys.argv[0] else 'service'}: {exc}", file=sys.stderr)
         return 2
     return runner.run(runner.duration_s)

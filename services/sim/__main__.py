@@ -18,10 +18,10 @@ import time
 
 import aquatrack
 from services.runtime import channels as ch
-from services.runtime.bus import Bus
 from services.runtime.config import add_config_args, config_from_args, config_to_json
 from services.runtime.errors import InputError
-from services.runtime.service import ServiceRunner, run_service, service_parser, setup_logging
+from services.runtime.bus import Bus
+from services.runtime.service import ServiceRunner, bus_from_args, run_service, service_parser, setup_logging
 from sim.core import SimCore, WorldParams
 
 NAME = "sim"
@@ -39,6 +39,8 @@ class SimShell:
         self.max_frames = max_frames
         self.runner = ServiceRunner(NAME, bus)
         self.lockstep_timeouts = 0
+        self.conflict_stops = 0
+        """Frames that executed a stop because ROBOT_CMD came from two senders."""
         self.frames_published = 0
         self._awaiting_since: float | None = None
         self._next_frame_wall: float | None = None
@@ -49,6 +51,15 @@ class SimShell:
         self.runner.set_poll(self.poll)
 
     def on_command(self, cmd: aquatrack.robot_cmd_t) -> None:
+        if self.runner.bus.conflicted(ch.ROBOT_CMD):
+            # two sources of ROBOT_CMD within the takeover time: the robot stops rather than follow either
+            stop = aquatrack.robot_cmd_t()
+            stop.utime, stop.frame_seq, stop.source = cmd.utime, cmd.frame_seq, aquatrack.mux_status_t.SOURCE_STOP
+            cmd = stop
+            self.conflict_stops += 1
+            if self.conflict_stops % 25 == 1:  # the first, then once a second at the frame rate
+                log.warning("ROBOT_CMD from two senders: frame %d executes a stop (%d so far)", cmd.frame_seq,
+                            self.conflict_stops)
         if self.clock == "lockstep" and cmd.frame_seq > self.core.frame_seq:
             raise InputError(f"command for future frame {cmd.frame_seq} (now {self.core.frame_seq})")
         if not self.core.apply_command(cmd):
@@ -146,7 +157,7 @@ def create(argv=None) -> ServiceRunner:
     world = world_from_args(ns)
     for group in GROUPS:
         log.info("config %s %s", group, config_to_json(getattr(world, group)))
-    shell = SimShell(Bus(ns.lcm_url), world, ns.clock, ns.lockstep_timeout_s, ns.max_frames)
+    shell = SimShell(bus_from_args(ns), world, ns.clock, ns.lockstep_timeout_s, ns.max_frames)
     shell.runner.add_shutdown(shell.core.close)
     shell.runner.duration_s = ns.duration_s
     shell.runner.shell = shell  # the replay harness drives the lockstep poll through it

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
-from services.runtime.service import ServiceRunner, parse_config, run_service, service_parser
+from services.runtime.service import ServiceRunner, bus_from_args, parse_config, run_service, service_parser
 from services.spiral.core import SpiralConfig, SpiralCore
 
 NAME = "spiral"
@@ -20,7 +20,7 @@ def create(argv=None) -> ServiceRunner:
     parser = service_parser(NAME, "Spiral search toward the last-seen side, with doubling segment durations.",
                             SpiralConfig)
     ns, config = parse_config(parser, SpiralConfig, argv)
-    runner = build(Bus(ns.lcm_url), config)
+    runner = build(bus_from_args(ns), config)
     runner.duration_s = ns.duration_s
     return runner
 

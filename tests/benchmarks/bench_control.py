@@ -9,7 +9,9 @@ Targets: act <= 0.5 ms; one learning step (batch 50, H = 20) <= 3 ms; mux decisi
 from __future__ import annotations
 
 import json
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -30,6 +32,20 @@ def median_us(fn, n: int) -> float:
         fn()
         times.append(time.perf_counter() - t0)
     return float(np.median(times) * 1e6)
+
+
+def onnx_act_us(agent, state) -> float | None:
+    """Act latency of the same network exported to ONNX and run by onnxruntime (None without it)."""
+    try:
+        from services.dqn.export import export
+        from services.dqn.onnx_policy import OnnxPolicy
+    except ImportError:
+        return None
+    folder = Path(tempfile.mkdtemp())
+    agent.save(folder / "policy.pt", meta={})
+    export(folder / "policy.pt", folder / "policy.onnx")
+    policy = OnnxPolicy(folder / "policy.onnx")
+    return median_us(lambda: policy.act(state, 0.1), 2000)
 
 
 def main() -> int:
@@ -71,13 +87,16 @@ def main() -> int:
         return tracks_msg(k, xc=0.3)
 
     decide_us = median_us(lambda: mux.decide(inputs()), 5000) - median_us(inputs, 5000)
+    onnx_act = onnx_act_us(agent, state)
     print(f"DQN act (H=20, 2 heads x 9):      {act:8.1f} us   bare forward {forward:7.1f} us   ratio {act / forward:.2f}"
           f"   (target <= 500 us)")
     print(f"DQN learning step (batch 50):     {learn:8.1f} us   bare fwd+bwd {bare:7.1f} us   ratio {learn / bare:.2f}"
           f"   (target <= 3000 us)")
     print(f"mux decision (inputs excluded):   {decide_us:8.1f} us   (target <= 100 us)")
+    if onnx_act is not None:
+        print(f"DQN act from ONNX (onnxruntime):  {onnx_act:8.1f} us   torch act {act:7.1f} us   ratio {onnx_act / act:.2f}")
     print(json.dumps({"act_us": act, "bare_forward_us": forward, "learn_us": learn, "bare_update_us": bare,
-                      "mux_decide_us": decide_us}))
+                      "mux_decide_us": decide_us, "onnx_act_us": onnx_act}))
     return 0
 
 

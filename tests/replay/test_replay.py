@@ -40,7 +40,10 @@ def test_replay_matches_reference(case, regen_replay):
 def test_replay_is_repeatable():
     a = replay("mux", ORACLE_LOG, ["--mode", "shared", "--seed", "3"])
     b = replay("mux", ORACLE_LOG, ["--mode", "shared", "--seed", "3"])
-    assert a == b and len(a) > 100
+    def same_sender(outputs):  # each run is a new sender: its random sender_id differs, nothing else may
+        return [(name, {k: v for k, v in msg.items() if k != "sender_id"}) for name, msg in outputs]
+
+    assert same_sender(a) == same_sender(b) and len(a) > 100
 
 
 def test_logplayer_into_running_detector_and_mux(udpm_url):

@@ -1,0 +1,262 @@
+"""The paper's three-stage curriculum, fast: N stacks of the same cores in one process, acting in one
+batch, one learner.
+
+    .venv/bin/python -m services.dqn.vector_train --out runs/vec-h20-s0 --history 20 --seed 0
+
+Each of the N stacks is the in-process stack (services.launcher.inprocess: simulator, detector + SORT,
+PID, spiral search, mux and a DqnCore, unchanged), with its own scenario, PID and mux seeds; the N
+DqnCores share one DoubleDqnAgent. Per vector step every stack perceives its frame, the N DQN states
+go through the network in one forward pass (exploration drawn state by state), every stack's mux
+decides and its simulator executes, then the learner runs the learning phase the schedule makes due
+(``DqnConfig.train_every`` / ``gradient_steps``, counted in stored transitions, i.e. env frames).
+A target lost beyond recovery restarts that stack's scenario as the launcher's ``--on-lost reset``
+does (services.launcher.trial_policy).
+
+The stages are the bus curriculum's (services.dqn.curriculum), with the same configs and the same
+checkpoint hand-over: 1. PID with random setpoints (pid_only), every transition kept (the data set);
+2. offline pre-training on it -> pretrained.pt; 3. shared control with the outer margin shrinking
+from 20% to 0 -> stage2.pt; 4. the DQN alone -> stage3.pt, the policy (it loads in the DQN service).
+Each stage is skipped when its checkpoint exists (rerun to resume). With ``--envs 1 --batch-size 50``
+the trainer is the single in-process stack, transition for transition (tests/test_vector_train.py).
+
+Training scenario seeds are 100,000 (seed + 1) + 100 stage + stack (restarts add 1,000 each): far
+from the evaluation (500+), study (200+, 300+, 600+), validation (800+) and gain-search (1000+) seeds.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from services.dqn.agent import DoubleDqnAgent, DqnConfig
+from services.dqn.core import ControllerConfig, DqnCore
+from services.dqn.defaults import ROBOT_DQN_DEFAULTS
+from services.launcher.inprocess import InProcessStack, StackConfig
+from services.launcher.metrics import TrialMetrics
+from services.launcher.trial_policy import lost_beyond_recovery_now, reset_seed
+from services.mux.core import MuxConfig
+from services.pid.core import PidConfig
+from services.runtime.config import HelpFormatter, add_config_args, config_from_args, config_to_json, param, replace
+from sim.core import SimConfig, WorldParams
+
+STAGE1_REPLAY_SIZE = 200_000
+"""Replay capacity while collecting the stage-1 data set [transitions] (services.dqn.pretrain's)."""
+TRAIN_SEED_BASE = 100_000
+"""Training scenario seeds: TRAIN_SEED_BASE (seed + 1) + 100 stage + stack."""
+
+
+@dataclass(frozen=True)
+class TrainerConfig:
+    history: int = param(20, "stacked steps H of the DQN state [steps]")
+    seed: int = param(0, "training seed: network init, exploration, replay sampling and the scenario seeds [-]")
+    envs: int = param(8, "stacks stepped side by side [count]")
+    batch_size: int = param(50, "learner minibatch [transitions] (the paper's 50)")
+    train_every: int = param(1, "env frames (stored transitions) between learning phases [frames]; 1 with "
+                                "batch 50 is the single stack's schedule, whose learning per frame of experience "
+                                "fewer, larger steps did not match (tests/benchmarks/bench_vector_train.py)")
+    gradient_steps: int = param(1, "gradient steps per learning phase [-]")
+    learning_rate: float = param(1e-4, "Adam step size of every stage, as the bus curriculum's default [-]")
+    stage1_frames: int = param(20_000, "PID with random setpoints, all stacks together [frames]")
+    pretrain_steps: int = param(20_000, "offline gradient steps on the stage-1 data set [steps]")
+    stage2_frames: int = param(60_000, "shared control, outer margin 20% -> 0, all stacks together [frames]")
+    stage3_frames: int = param(120_000, "the DQN alone, learning online, all stacks together [frames]")
+    scenario: str = param("random", "diver scenario of the training stacks")
+
+
+def stack_config(controller: ControllerConfig, dqn: DqnConfig, mux: MuxConfig, pid: PidConfig,
+                 scenario: str, seed: int) -> StackConfig:
+    return StackConfig(world=WorldParams(sim=SimConfig(scenario=scenario, seed=seed)), controller=controller,
+                       dqn=dqn, mux=replace(mux, seed=seed), pid=replace(pid, seed=seed))
+
+
+class VectorStacks:
+    """N in-process stacks whose DqnCores share ``agent``: batched acting, one learner."""
+
+    def __init__(self, configs: list[StackConfig], agent: DoubleDqnAgent, learn: bool = True):
+        self.agent, self.learn = agent, learn
+        self.stacks = [InProcessStack(cfg, DqnCore(cfg.controller, cfg.dqn, cfg.reward, agent)) for cfg in configs]
+        self.seeds = [cfg.world.sim.seed for cfg in configs]
+        self.resets = [0] * len(configs)
+        self.episodes: list[dict] = []
+        """One summary per finished episode: stack, first frame, then TrialMetrics.summary() fields."""
+        self._episode = [TrialMetrics(lost_limit_frames=cfg.lost_limit_frames) for cfg in configs]
+        self._episode_start = [0] * len(configs)
+        self.frames = 0
+        """Env frames so far, all stacks together."""
+        self.steps = 0
+        """Vector steps so far (frames of each stack)."""
+
+    def step(self) -> None:
+        tracks = [stack.perceive() for stack in self.stacks]
+        states = [stack.dqn.observe(t) for stack, t in zip(self.stacks, tracks)]
+        acting = [i for i, s in enumerate(states) if s is not None]
+        chosen: dict[int, tuple] = {}
+        if acting:
+            epsilon = self.stacks[0].dqn.exploration()
+            actions, qs = self.agent.act_batch(np.stack([states[i] for i in acting]), epsilon)
+            chosen = {i: (actions[row], [q[row] for q in qs]) for row, i in enumerate(acting)}
+        for i, (stack, t) in enumerate(zip(self.stacks, tracks)):
+            rate, _stats = stack.dqn.respond(t, *chosen.get(i, (None, None)))
+            cmd, status = stack.actuate(t, rate)
+            self._count(i, t, status)
+        self.frames += len(self.stacks)
+        self.steps += 1
+        if self.learn:
+            self.agent.learn_if_due()
+
+    def _count(self, i: int, tracks, status) -> None:
+        episode = self._episode[i]
+        episode.on_tracks(tracks)
+        episode.on_mux(status)
+        if lost_beyond_recovery_now(episode):
+            stack = self.stacks[i]
+            self.episodes.append({"stack": i, "first_frame": self._episode_start[i], **episode.summary()})
+            stack.sim.reset(reset_seed(self.seeds[i], self.resets[i]))
+            self.resets[i] += 1
+            self._episode[i] = TrialMetrics(lost_limit_frames=episode.lost_limit_frames)
+            self._episode_start[i] = self.steps + 1
+
+    def close(self) -> None:
+        for stack in self.stacks:
+            stack.close()
+
+
+def agent_for(controller: ControllerConfig, dqn: DqnConfig, checkpoint: Path | None) -> DoubleDqnAgent:
+    """A fresh agent, loading ``checkpoint`` as the DQN service's --checkpoint does."""
+    core = DqnCore(controller, dqn, StackConfig().reward)
+    if checkpoint is not None:
+        core.agent.load(checkpoint, expected_meta=core.meta)
+    return core.agent
+
+
+def run_stage(name: str, vec: VectorStacks, frames: int, progress) -> dict:
+    t0 = time.perf_counter()
+    while vec.frames < frames:
+        vec.step()
+        progress(name, vec.frames, frames, time.perf_counter() - t0)
+    wall = time.perf_counter() - t0
+    lengths = [e["tracking_length"] for e in vec.episodes]
+    return {"frames": vec.frames, "wall_s": round(wall, 1), "frames_per_s": round(vec.frames / wall, 1),
+            "updates": vec.agent.updates, "episodes": len(vec.episodes),
+            "mean_episode_tracking_length": float(np.mean(lengths)) if lengths else None,
+            "unfinished_episodes": len(vec.stacks)}
+
+
+def stage_configs(cfg: TrainerConfig, stage: int, controller: ControllerConfig, dqn: DqnConfig, mux: MuxConfig,
+                  pid: PidConfig = PidConfig()) -> list[StackConfig]:
+    return [stack_config(controller, dqn, mux, pid, cfg.scenario, TRAIN_SEED_BASE * (cfg.seed + 1) + 100 * stage + i)
+            for i in range(cfg.envs)]
+
+
+def train(cfg: TrainerConfig, out: Path, progress=lambda *a: None) -> dict:
+    """Runs the stages not yet done under ``out``; returns the report (also written to out/train.json)."""
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)
+    dqn = DqnConfig(**{**ROBOT_DQN_DEFAULTS, "learning_rate": cfg.learning_rate, "batch_size": cfg.batch_size,
+                       "train_every": cfg.train_every, "gradient_steps": cfg.gradient_steps, "seed": cfg.seed})
+    report_path = out / "train.json"
+    report = json.loads(report_path.read_text()) if report_path.is_file() else {}
+    report["config"] = dataclasses.asdict(cfg)
+    report["dqn"] = json.loads(config_to_json(dqn))
+    pre, stage2, stage3 = out / "pretrained.pt", out / "stage2.pt", out / "stage3.pt"
+    episodes: list[dict] = []
+    if not pre.is_file():
+        controller = ControllerConfig(history=cfg.history, training=True, stage=1)
+        collect = replace(dqn, replay_size=STAGE1_REPLAY_SIZE, learning_starts=10**12)  # keep all, learn later
+        agent = agent_for(controller, collect, None)
+        vec = VectorStacks(stage_configs(cfg, 1, controller, collect, MuxConfig(mode="pid_only"),
+                                         PidConfig(random_setpoints=True)), agent, learn=False)
+        report["stage1"] = run_stage("stage1", vec, cfg.stage1_frames, progress)
+        episodes += [{"stage": 1, **e} for e in vec.episodes]
+        vec.close()
+        t0 = time.perf_counter()
+        for k in range(cfg.pretrain_steps):
+            agent.learn_step()
+            progress("pretrain", k + 1, cfg.pretrain_steps, time.perf_counter() - t0)
+        report["pretrain"] = {"steps": cfg.pretrain_steps, "transitions": agent.memory.size,
+                              "loss": agent.last_loss, "wall_s": round(time.perf_counter() - t0, 1)}
+        agent.save(pre, meta=DqnCore(controller, dqn, StackConfig().reward, agent).meta)
+    for stage, checkpoint, previous, mux, frames in (
+            (2, stage2, pre, MuxConfig(mode="shared", outer_margin_decay_frames=cfg.stage2_frames // cfg.envs),
+             cfg.stage2_frames),
+            (3, stage3, stage2, MuxConfig(mode="rl_only"), cfg.stage3_frames)):
+        if checkpoint.is_file():
+            continue
+        controller = ControllerConfig(history=cfg.history, training=True, stage=stage)
+        agent = agent_for(controller, dqn, previous)
+        vec = VectorStacks(stage_configs(cfg, stage, controller, dqn, mux), agent)
+        report[f"stage{stage}"] = run_stage(f"stage{stage}", vec, frames, progress)
+        episodes += [{"stage": stage, **e} for e in vec.episodes]
+        vec.close()
+        agent.save(checkpoint, meta=vec.stacks[0].dqn.meta)
+    if episodes:
+        with open(out / "episodes.csv", "a", newline="") as f:
+            writer = csv.writer(f)
+            if f.tell() == 0:
+                writer.writerow(["stage", "stack", "first_frame", "tracking_length_frames",
+                                 "immediate_reward_yaw", "immediate_reward_pitch"])
+            writer.writerows((e["stage"], e["stack"], e["first_frame"], e["tracking_length"],
+                              round(e["immediate_reward_yaw"], 4), round(e["immediate_reward_pitch"], 4))
+                             for e in episodes)
+    report_path.write_text(json.dumps(report, indent=2))
+    return report
+
+
+VALIDATION_SEED0 = 800
+"""Validation seeds VALIDATION_SEED0 + t: policies are chosen on them, never trained or evaluated on."""
+
+
+def validate(policy: Path, history: int, trials: int, frames: int, seed0: int = VALIDATION_SEED0) -> list[dict]:
+    """Greedy trials of a policy (fixed weights, epsilon 0, the DQN alone) in the in-process stack on the
+    validation seeds: one TrialMetrics summary each, ended at ``frames`` or at the loss beyond recovery."""
+    torch.set_num_threads(1)
+    controller = ControllerConfig(history=history, training=False, stage=3)
+    dqn = DqnConfig(**ROBOT_DQN_DEFAULTS)
+    summaries = []
+    for t in range(trials):
+        cfg = stack_config(controller, dqn, MuxConfig(mode="rl_only"), PidConfig(), "random", seed0 + t)
+        stack = InProcessStack(cfg, DqnCore(controller, dqn, cfg.reward, agent_for(controller, dqn, policy)))
+        summaries.append(stack.run(frames, stop_when_lost=True))
+        stack.close()
+    return summaries
+
+
+class Progress:
+    """One line per stage on a terminal, rewritten in place (frames, rate, ETA); silent otherwise."""
+
+    def __init__(self, stream=sys.stderr, every_s: float = 1.0):
+        self.stream, self.every_s, self.last = stream, every_s, 0.0
+        self.enabled = stream.isatty()
+
+    def __call__(self, stage: str, done: int, total: int, elapsed_s: float) -> None:
+        if not self.enabled or (elapsed_s - self.last < self.every_s and done < total):
+            return
+        self.last = elapsed_s if done < total else 0.0
+        rate = done / max(elapsed_s, 1e-9)
+        eta = (total - done) / max(rate, 1e-9)
+        self.stream.write(f"\r{stage}: {done}/{total} ({rate:.0f}/s, ETA {eta:.0f} s)" + ("\n" if done >= total else ""))
+        self.stream.flush()
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m services.dqn.vector_train", description=__doc__,
+                                     formatter_class=HelpFormatter)
+    parser.add_argument("--out", type=Path, required=True, help="folder for checkpoints, train.json, episodes.csv")
+    add_config_args(parser, TrainerConfig)
+    ns = parser.parse_args(argv)
+    cfg = config_from_args(TrainerConfig, ns)
+    report = train(cfg, ns.out, Progress())
+    print(json.dumps({k: report[k] for k in ("stage1", "pretrain", "stage2", "stage3") if k in report}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

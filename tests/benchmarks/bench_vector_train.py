@@ -1,0 +1,131 @@
+"""Benchmark: the vectorised trainer against the single in-process stack, in the same run.
+
+    .venv/bin/python -m tests.benchmarks.bench_vector_train [--frames 8000] [--learning]
+
+1. Speed, one core each, one after the other: env frames/s with learning (shared control from the
+   same pre-trained start, the PID in the outer region) of
+   - the single in-process stack (services.launcher.inprocess: one gradient step of 50 per frame),
+   - the trainer with 1 stack and the same schedule (it is the single stack, see the tests),
+   - the trainer with 8 stacks, one gradient step of 400 every 8 frames (the same 50 samples per frame);
+   with the gradient steps per env frame and the batch of each. Target: >= 1,000 frames/s.
+2. ``--learning``: learning per frame of experience. The same curriculum (same frames per stage, the
+   same samples per frame) trained by the single-stack schedule and by the 8-stack one, side by side
+   (one process each), then both policies evaluated greedily on the validation seeds.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from services.dqn.agent import DqnConfig
+from services.dqn.core import ControllerConfig, DqnCore
+from services.dqn.defaults import ROBOT_DQN_DEFAULTS
+from services.dqn.vector_train import VectorStacks, agent_for, stack_config, validate
+from services.launcher.inprocess import InProcessStack
+from services.mux.core import MuxConfig
+from services.pid.core import PidConfig
+from services.launcher.statistics import column
+
+SINGLE = {"envs": 1, "batch_size": 50, "train_every": 1}
+VECTOR = {"envs": 8, "batch_size": 400, "train_every": 8}
+
+
+def speed(frames: int, start: Path, history: int) -> dict:
+    torch.set_num_threads(1)
+    controller = ControllerConfig(history=history, training=True, stage=2)
+    mux = MuxConfig(mode="shared")
+    out = {}
+    dqn = DqnConfig(**{**ROBOT_DQN_DEFAULTS, "learning_rate": 1e-4, "batch_size": 50, "train_every": 1})
+    cfg = stack_config(controller, dqn, mux, PidConfig(), "random", 900)
+    stack = InProcessStack(cfg, DqnCore(controller, dqn, cfg.reward, agent_for(controller, dqn, start)))
+    before = stack.dqn.agent.updates
+    t0 = time.perf_counter()
+    for _ in range(frames):
+        stack.step()
+    wall = time.perf_counter() - t0
+    out["single in-process stack"] = {"frames_per_s": frames / wall, "gradient_steps_per_frame":
+                                      (stack.dqn.agent.updates - before) / frames, "batch": 50}
+    stack.close()
+    for name, schedule in (("trainer, 1 stack", SINGLE), ("trainer, 8 stacks", VECTOR)):
+        dqn = DqnConfig(**{**ROBOT_DQN_DEFAULTS, "learning_rate": 1e-4, "batch_size": schedule["batch_size"],
+                           "train_every": schedule["train_every"]})
+        agent = agent_for(controller, dqn, start)
+        before = agent.updates
+        vec = VectorStacks([stack_config(controller, dqn, mux, PidConfig(), "random", 900 + i)
+                            for i in range(schedule["envs"])], agent)
+        t0 = time.perf_counter()
+        while vec.frames < frames:
+            vec.step()
+        wall = time.perf_counter() - t0
+        out[name] = {"frames_per_s": vec.frames / wall, "gradient_steps_per_frame": (agent.updates - before) / vec.frames,
+                     "batch": schedule["batch_size"]}
+        vec.close()
+    return out
+
+
+def learning(out: Path, history: int, seeds: list[int], trials: int, frames: int) -> dict:
+    stages = ["--stage1-frames", "6000", "--stage2-frames", "30000", "--stage3-frames", "60000"]
+    runs = {}
+    for name, schedule, pretrain in (("single", SINGLE, 8000), ("vector", VECTOR, 1000)):  # equal samples
+        for seed in seeds:
+            runs[(name, seed)] = (out / f"{name}-s{seed}", [
+                sys.executable, "-m", "services.dqn.vector_train", "--out", str(out / f"{name}-s{seed}"),
+                "--history", str(history), "--seed", str(seed), "--pretrain-steps", str(pretrain), *stages,
+                *(x for k, v in schedule.items() for x in (f"--{k.replace('_', '-')}", str(v)))])
+    procs = []
+    for folder, cmd in runs.values():  # two at a time: one per core
+        procs.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL))
+        if len(procs) == 2:
+            [p.wait() for p in procs]
+            procs = []
+    [p.wait() for p in procs]
+    result = {}
+    for (name, seed), (folder, _) in runs.items():
+        report = json.loads((folder / "train.json").read_text())
+        summaries = validate(folder / "stage3.pt", history, trials, frames)
+        lengths = [s["tracking_length"] for s in summaries]
+        result[f"{name} seed {seed}"] = {
+            "train_wall_s": sum(report[s]["wall_s"] for s in ("stage1", "pretrain", "stage2", "stage3")),
+            "validation_tracking_length": column(lengths, [not s["lost_beyond_recovery"] for s in summaries]).as_dict(),
+            "validation_immediate_reward_yaw": float(np.mean([s["immediate_reward_yaw"] for s in summaries]))}
+    return result
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--frames", type=int, default=8000, help="env frames per speed measurement")
+    p.add_argument("--history", type=int, default=20)
+    p.add_argument("--learning", action="store_true", help="also compare learning per frame (about 10 minutes)")
+    p.add_argument("--out", type=Path, default=None, help="folder of the learning runs (default: a temporary one)")
+    ns = p.parse_args()
+    out = ns.out or Path(tempfile.mkdtemp())
+    start = out / "start"
+    subprocess.run([sys.executable, "-m", "services.dqn.vector_train", "--out", str(start), "--history",
+                    str(ns.history), "--stage1-frames", "4000", "--pretrain-steps", "2000", "--stage2-frames", "0",
+                    "--stage3-frames", "0"], check=True, stdout=subprocess.DEVNULL)
+    fast = speed(ns.frames, start / "pretrained.pt", ns.history)
+    base = fast["single in-process stack"]["frames_per_s"]
+    for name, r in fast.items():
+        print(f"{name:26s} {r['frames_per_s']:7.0f} env frames/s  x{r['frames_per_s'] / base:.2f}  "
+              f"gradient steps/frame {r['gradient_steps_per_frame']:.3f}  batch {r['batch']}")
+    result = {"speed": fast}
+    if ns.learning:
+        result["learning"] = learning(out, ns.history, [0, 1], trials=5, frames=4500)
+        for name, r in result["learning"].items():
+            c = r["validation_tracking_length"]
+            print(f"{name:16s} trained in {r['train_wall_s']:5.0f} s; validation tracking length {c['mean']:.0f} "
+                  f"[{c['ci95'][0]:.0f}, {c['ci95'][1]:.0f}] ({c['censored']}/{c['n']} censored at 4500)")
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
