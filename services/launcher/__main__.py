@@ -234,6 +234,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "run, or carry on searching")
     p.add_argument("--report-dir", type=Path, default=None, help="report folder (not given: runs/<date-time>)")
     p.add_argument("--no-record", action="store_true", help="do not run lcm-logger")
+    p.add_argument("--mcap", action="store_true",
+                   help="also write run.mcap beside run.lcmlog at the end (services.tools.to_mcap: Foxglove, PlotJuggler)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--extra", action="append", default=[], metavar="SERVICE:ARG",
                    help="pass an argument to one service, e.g. --extra mux:--max-area=0.2 (repeat)")
@@ -570,6 +572,10 @@ def main(argv=None) -> int:
                                                                      if bus.counters.foreign else {})},
                "foreign_sim_control": foreign_control,
                "dry_run": monitor.summary() if monitor else None}
+    if ns.mcap and logger is not None and (report_dir / "run.lcmlog").is_file():
+        from services.tools.to_mcap import convert
+
+        summary["mcap"] = convert(report_dir / "run.lcmlog", report_dir / "run.mcap")
     write_report(report_dir, summary, metrics)
     m = summary["metrics"]
     mux = ", ".join(f"{k} {v:.1%}" for k, v in m["mux_share"].items())
