@@ -20,9 +20,17 @@ NAME = "dqn"
 log = logging.getLogger("aquatrack.dqn")
 
 
-def build(bus: Bus, core: DqnCore, save_path: Path | None, save_every_steps: int, save_replay: bool) -> ServiceRunner:
+def build(bus: Bus, core: DqnCore, save_path: Path | None, save_every_steps: int, save_replay: bool,
+          tensorboard_dir: Path | None = None) -> ServiceRunner:
     runner = ServiceRunner(NAME, bus)
     last_saved = [core.agent.steps]
+    learning_log = None
+    if tensorboard_dir is not None:
+        from services.dqn.tensorboard import LearningLog
+
+        learning_log = LearningLog(tensorboard_dir)
+        runner.add_shutdown(learning_log.close)
+    frames = [0]
 
     def save() -> None:
         if save_path is not None:
@@ -35,6 +43,9 @@ def build(bus: Bus, core: DqnCore, save_path: Path | None, save_every_steps: int
         bus.publish(ch.DQN_RATE, rate_cmd)
         bus.publish(ch.LEARNER_STATS, stats)
         core.learn()
+        frames[0] += 1
+        if learning_log is not None:
+            learning_log.on_frame(frames[0], stats, rate_cmd)
         if save_every_steps and core.agent.steps - last_saved[0] >= save_every_steps:
             save()
 
@@ -55,6 +66,8 @@ def create(argv=None) -> ServiceRunner:
     parser.add_argument("--save-every-steps", type=int, default=5000, help="checkpoint period [steps]; 0: only at exit")
     parser.add_argument("--save-replay", action="store_true", help="store the replay memory in checkpoints")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    parser.add_argument("--tensorboard-dir", type=Path, default=None,
+                        help="write TensorBoard event files (loss, mean Q per head, epsilon, reward per axis) here")
     add_controller_args(parser)
     ns = parser.parse_args(argv)
     setup_logging(ns.log_level)
@@ -76,7 +89,7 @@ def create(argv=None) -> ServiceRunner:
     if ns.checkpoint is not None:
         meta = core.agent.load(ns.checkpoint, expected_meta=core.meta)  # raises a clear error on mismatch
         log.info("loaded %s (%d steps, meta %s)", ns.checkpoint, core.agent.steps, meta)
-    runner = build(bus_from_args(ns), core, ns.save_path, ns.save_every_steps, ns.save_replay)
+    runner = build(bus_from_args(ns), core, ns.save_path, ns.save_every_steps, ns.save_replay, ns.tensorboard_dir)
     runner.duration_s = ns.duration_s
     return runner
 

@@ -43,11 +43,12 @@ def main(argv=None) -> int:
     p.add_argument("--learning-rate", type=float, default=1e-4,
                    help="DQN step size for every stage (the paper's 1e-5 needs far longer runs than these)")
     p.add_argument("--ship", action="store_true", help="copy the final policy to services/dqn/policies/dqn_h<H>.pt")
+    p.add_argument("--tensorboard", action="store_true", help="TensorBoard event files in each stage's report folder")
     ns = p.parse_args(argv)
     ns.out.mkdir(parents=True, exist_ok=True)
     py = sys.executable
     launch = [py, "-m", "services.launcher", "--quiet", "--scenario", ns.scenario, "--history", str(ns.history),
-              "--extra", f"dqn:--learning-rate={ns.learning_rate}"]
+              "--extra", f"dqn:--learning-rate={ns.learning_rate}", *(["--tensorboard"] if ns.tensorboard else [])]
     t0 = time.perf_counter()
     stage1, pre, stage2, stage3 = (ns.out / n for n in ("stage1", "pretrained.pt", "stage2.pt", "stage3.pt"))
     if not (stage1 / "summary.json").is_file():

@@ -29,14 +29,17 @@ ROLLING_EPISODES = 20
 """Episodes in the rolling mean of the plot and of the summary's final figure."""
 
 
-def run(stack: InProcessStack, frames: int, lost_frames: int, seed: int) -> list[tuple[int, int]]:
-    """(first frame, tracking length) per finished episode; the unfinished last one is not counted."""
+def run(stack: InProcessStack, frames: int, lost_frames: int, seed: int, log=None) -> list[tuple[int, int]]:
+    """(first frame, tracking length) per finished episode; the unfinished last one is not counted.
+    ``log``: a services.dqn.tensorboard.LearningLog that gets each episode's tracking length."""
     episodes, start, lost_run, episode_seed = [], 0, 0, seed
     for k in range(frames):
         tracks, _cmd, _status = stack.step()
         lost_run = lost_run + 1 if tracks.target_lost else 0
         if lost_run > lost_frames:
             episodes.append((start, k + 1 - start - lost_run))
+            if log is not None:
+                log.scalar("episode/tracking_length", episodes[-1][1], k + 1)
             start, lost_run, episode_seed = k + 1, 0, episode_seed + 1
             stack.sim.reset(episode_seed)
     return episodes
@@ -72,6 +75,7 @@ def main(argv=None) -> int:
     p.add_argument("--lost-frames", type=int, default=50, help="frames lost in a row that end an episode")
     p.add_argument("--scenario", default="random", help="diver scenario")
     p.add_argument("--scenario-seed", type=int, default=0, help="seed of the first episode (then +1 per episode)")
+    p.add_argument("--tensorboard", action="store_true", help="episode tracking lengths as TensorBoard events in OUT/tensorboard")
     add_controller_args(p)
     p.set_defaults(learning_rate=1e-4)
     ns = p.parse_args(argv)
@@ -83,7 +87,14 @@ def main(argv=None) -> int:
     if ns.policy is not None:
         stack.dqn.agent.load(ns.policy, expected_meta=stack.dqn.meta, load_optimizer=False)
     t0 = time.perf_counter()
-    episodes = run(stack, ns.frames, ns.lost_frames, ns.scenario_seed)
+    log = None
+    if ns.tensorboard:
+        from services.dqn.tensorboard import LearningLog
+
+        log = LearningLog(ns.out / "tensorboard")
+    episodes = run(stack, ns.frames, ns.lost_frames, ns.scenario_seed, log)
+    if log is not None:
+        log.close()
     wall = time.perf_counter() - t0
     stack.close()
     ns.out.mkdir(parents=True, exist_ok=True)

@@ -39,6 +39,7 @@ import torch
 from services.dqn.agent import DoubleDqnAgent, DqnConfig
 from services.dqn.core import ControllerConfig, DqnCore
 from services.dqn.defaults import ROBOT_DQN_DEFAULTS
+from services.dqn.tensorboard import LearningLog, TensorBoardMissing
 from services.launcher.inprocess import InProcessStack, StackConfig
 from services.launcher.metrics import TrialMetrics
 from services.launcher.trial_policy import lost_beyond_recovery_now, reset_seed
@@ -80,8 +81,9 @@ def stack_config(controller: ControllerConfig, dqn: DqnConfig, mux: MuxConfig, p
 class VectorStacks:
     """N in-process stacks whose DqnCores share ``agent``: batched acting, one learner."""
 
-    def __init__(self, configs: list[StackConfig], agent: DoubleDqnAgent, learn: bool = True):
-        self.agent, self.learn = agent, learn
+    def __init__(self, configs: list[StackConfig], agent: DoubleDqnAgent, learn: bool = True,
+                 log: LearningLog | None = None):
+        self.agent, self.learn, self.log = agent, learn, log
         self.stacks = [InProcessStack(cfg, DqnCore(cfg.controller, cfg.dqn, cfg.reward, agent)) for cfg in configs]
         self.seeds = [cfg.world.sim.seed for cfg in configs]
         self.resets = [0] * len(configs)
@@ -104,7 +106,9 @@ class VectorStacks:
             actions, qs = self.agent.act_batch(np.stack([states[i] for i in acting]), epsilon)
             chosen = {i: (actions[row], [q[row] for q in qs]) for row, i in enumerate(acting)}
         for i, (stack, t) in enumerate(zip(self.stacks, tracks)):
-            rate, _stats = stack.dqn.respond(t, *chosen.get(i, (None, None)))
+            rate, stats = stack.dqn.respond(t, *chosen.get(i, (None, None)))
+            if self.log is not None:
+                self.log.on_frame(self.frames + i + 1, stats, rate)
             cmd, status = stack.actuate(t, rate)
             self._count(i, t, status)
         self.frames += len(self.stacks)
@@ -119,6 +123,8 @@ class VectorStacks:
         if lost_beyond_recovery_now(episode):
             stack = self.stacks[i]
             self.episodes.append({"stack": i, "first_frame": self._episode_start[i], **episode.summary()})
+            if self.log is not None:
+                self.log.on_episode(self.frames, self.episodes[-1])
             stack.sim.reset(reset_seed(self.seeds[i], self.resets[i]))
             self.resets[i] += 1
             self._episode[i] = TrialMetrics(lost_limit_frames=episode.lost_limit_frames)
@@ -127,6 +133,8 @@ class VectorStacks:
     def close(self) -> None:
         for stack in self.stacks:
             stack.close()
+        if self.log is not None:
+            self.log.close()
 
 
 def agent_for(controller: ControllerConfig, dqn: DqnConfig, checkpoint: Path | None) -> DoubleDqnAgent:
@@ -156,8 +164,9 @@ def stage_configs(cfg: TrainerConfig, stage: int, controller: ControllerConfig, 
             for i in range(cfg.envs)]
 
 
-def train(cfg: TrainerConfig, out: Path, progress=lambda *a: None) -> dict:
-    """Runs the stages not yet done under ``out``; returns the report (also written to out/train.json)."""
+def train(cfg: TrainerConfig, out: Path, progress=lambda *a: None, tensorboard: bool = False) -> dict:
+    """Runs the stages not yet done under ``out``; returns the report (also written to out/train.json).
+    ``tensorboard``: event files of stages 2 and 3 under out/tensorboard/."""
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
     dqn = DqnConfig(**{**ROBOT_DQN_DEFAULTS, "learning_rate": cfg.learning_rate, "batch_size": cfg.batch_size,
@@ -192,7 +201,8 @@ def train(cfg: TrainerConfig, out: Path, progress=lambda *a: None) -> dict:
             continue
         controller = ControllerConfig(history=cfg.history, training=True, stage=stage)
         agent = agent_for(controller, dqn, previous)
-        vec = VectorStacks(stage_configs(cfg, stage, controller, dqn, mux), agent)
+        vec = VectorStacks(stage_configs(cfg, stage, controller, dqn, mux), agent,
+                           log=LearningLog(out / "tensorboard" / f"stage{stage}") if tensorboard else None)
         report[f"stage{stage}"] = run_stage(f"stage{stage}", vec, frames, progress)
         episodes += [{"stage": stage, **e} for e in vec.episodes]
         vec.close()
@@ -250,10 +260,16 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m services.dqn.vector_train", description=__doc__,
                                      formatter_class=HelpFormatter)
     parser.add_argument("--out", type=Path, required=True, help="folder for checkpoints, train.json, episodes.csv")
+    parser.add_argument("--tensorboard", action="store_true",
+                        help="write TensorBoard event files of stages 2 and 3 under OUT/tensorboard/")
     add_config_args(parser, TrainerConfig)
     ns = parser.parse_args(argv)
     cfg = config_from_args(TrainerConfig, ns)
-    report = train(cfg, ns.out, Progress())
+    try:
+        report = train(cfg, ns.out, Progress(), ns.tensorboard)
+    except TensorBoardMissing as exc:
+        print(f"vector_train: {exc}", file=sys.stderr)
+        return 2
     print(json.dumps({k: report[k] for k in ("stage1", "pretrain", "stage2", "stage3") if k in report}))
     return 0
 

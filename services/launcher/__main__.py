@@ -234,6 +234,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "run, or carry on searching")
     p.add_argument("--report-dir", type=Path, default=None, help="report folder (not given: runs/<date-time>)")
     p.add_argument("--no-record", action="store_true", help="do not run lcm-logger")
+    p.add_argument("--tensorboard", action="store_true",
+                   help="the DQN writes TensorBoard event files under REPORT/tensorboard (tensorboard --logdir REPORT)")
     p.add_argument("--mcap", action="store_true",
                    help="also write run.mcap beside run.lcmlog at the end (services.tools.to_mcap: Foxglove, PlotJuggler)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -277,7 +279,8 @@ def service_args(ns: argparse.Namespace) -> dict[str, list[str]]:
         "dqn": ["--history", str(ns.history), "--training", ns.training, "--seed", str(ns.seed),
                 "--confidence-weight", str(ns.confidence_weight), "--log-level", "INFO"]
                + ([("--onnx" if policy.suffix == ".onnx" else "--checkpoint"), str(policy)] if policy else [])
-               + (["--save-path", str(ns.save_policy)] if ns.save_policy else []),
+               + (["--save-path", str(ns.save_policy)] if ns.save_policy else [])
+               + (["--tensorboard-dir", str(ns.report_dir / "tensorboard")] if ns.tensorboard else []),
         "spiral": ["--log-level", "INFO"],
         "camera": ["--source", ns.camera_source, "--log-level", "INFO"],
         "mux": ["--mode", ns.mode, "--seed", str(ns.seed), "--outer-margin-start", str(ns.outer_margin_start),
@@ -435,7 +438,7 @@ def main(argv=None) -> int:
             return 2
     elif ns.backend is None:
         ns.backend = "oracle" if ns.target == "sim" else "cnn"
-    report_dir = ns.report_dir or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
+    report_dir = ns.report_dir = ns.report_dir or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
     report_dir.mkdir(parents=True, exist_ok=True)
     key_dir = Path(tempfile.mkdtemp(prefix="aquatrack-bus-key-")) if ns.bus_auth else None  # mode 0700
     key_file = write_key(key_dir / "bus.key") if key_dir else None
