@@ -225,15 +225,24 @@ VALIDATION_SEED0 = 800
 
 
 def validate(policy: Path, history: int, trials: int, frames: int, seed0: int = VALIDATION_SEED0) -> list[dict]:
-    """Greedy trials of a policy (fixed weights, epsilon 0, the DQN alone) in the in-process stack on the
-    validation seeds: one TrialMetrics summary each, ended at ``frames`` or at the loss beyond recovery."""
+    """Greedy trials of a policy file (fixed weights, epsilon 0, the DQN alone) in the in-process stack
+    on the validation seeds: one TrialMetrics summary each, ended at ``frames`` or at the loss beyond
+    recovery."""
+    controller = ControllerConfig(history=history, training=False, stage=3)
+    return greedy_trials(lambda: agent_for(controller, DqnConfig(**ROBOT_DQN_DEFAULTS), policy), history, trials,
+                         frames, seed0)
+
+
+def greedy_trials(make_agent, history: int, trials: int, frames: int, seed0: int) -> list[dict]:
+    """Trials on seeds seed0 + t of the DQN alone (rl_only) acting through ``make_agent()`` (anything
+    with the agent's act/epsilon interface) with exploration and learning off."""
     torch.set_num_threads(1)
     controller = ControllerConfig(history=history, training=False, stage=3)
     dqn = DqnConfig(**ROBOT_DQN_DEFAULTS)
     summaries = []
     for t in range(trials):
         cfg = stack_config(controller, dqn, MuxConfig(mode="rl_only"), PidConfig(), "random", seed0 + t)
-        stack = InProcessStack(cfg, DqnCore(controller, dqn, cfg.reward, agent_for(controller, dqn, policy)))
+        stack = InProcessStack(cfg, DqnCore(controller, dqn, cfg.reward, make_agent()))
         summaries.append(stack.run(frames, stop_when_lost=True))
         stack.close()
     return summaries
