@@ -20,8 +20,9 @@ root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
 
 # Safe defaults on a robot, each printed at start and overridable by a later flag: the PIDs alone, no
-# online learning, no exploration by the DQN or the shield, the CNN detector, recording on.
-safe=(--target robot --mode pid_only --training false --extra "mux:--random-action-prob=0.0"
+# online learning, no exploration by the DQN or the shield, the CNN detector, recording on, the command
+# channels authenticated with a per-run key (the robot's driver gets the key file's path; README).
+safe=(--target robot --mode pid_only --training false --bus-auth --extra "mux:--random-action-prob=0.0"
       --extra "dqn:--epsilon-start=0.0" --extra "dqn:--epsilon-end=0.0")
 
 usage() {
@@ -38,6 +39,8 @@ This wrapper's defaults (a later flag overrides each):
   --backend cnn                    detector on the camera images (a dry run picks the log's own)
   --camera-source 0                the OpenCV camera source (device index, URL or file)
   recording on                     runs/<date-time>/run.lcmlog
+  --bus-auth                       ROBOT_CMD, SIM_CONTROL and the rate proposals carry an HMAC-SHA256 tag
+                                   with a key made for the run (mode 0600); --no-bus-auth turns it off
 
   --dry-run LOG   anywhere among the flags: no hardware, replay LOG's frames (CAMERA_IMAGE, or
                   ORACLE_DETECTIONS from a simulator run with the oracle backend) and DEPTH on a

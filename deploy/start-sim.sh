@@ -22,10 +22,11 @@ for arg in "$@"; do
         echo
         echo "The main job: the whole stack against the simulator on an isolated bus. With no flags: 4500 frames"
         echo "(3 min at 25 Hz) in lockstep, the random diver on the coupled model, oracle detections, the shipped"
-        echo "DQN policy (H = 20) in shared control, learning online. Every flag below, with its default:"
+        echo "DQN policy (H = 20) in shared control, learning online; ROBOT_CMD, SIM_CONTROL and the rate proposals"
+        echo "authenticated with a per-run key (--bus-auth; --no-bus-auth turns it off). Every launcher flag below:"
         echo
         exec "$root/.venv/bin/python" -m services.launcher --help
     fi
 done
 export AQUATRACK_ALLOW_TTL0=1
-exec "$root/deploy/isolated-bus.sh" "$root/.venv/bin/python" -m services.launcher --target sim "$@"
+exec "$root/deploy/isolated-bus.sh" "$root/.venv/bin/python" -m services.launcher --target sim --bus-auth "$@"

@@ -34,7 +34,7 @@ from services.launcher.metrics import BLOCK_FRAMES, HIST_EDGES, TrialMetrics
 from services.launcher.trial_policy import lost_beyond_recovery_now, reset_seed
 from services.mux.core import MuxConfig
 from services.runtime import channels as ch
-from services.runtime.bus import Bus, read_key, write_key
+from services.runtime.bus import Bus, BusKeyError, read_key, write_key
 from services.runtime.freshness import FrameOrder
 from services.runtime.processes import PROCESSES, Process
 from services.runtime.service import heartbeat_message, setup_logging
@@ -202,9 +202,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lcm-url", default=None, help="bus URL ($LCM_DEFAULT_URL when not given)")
     p.add_argument("--scenario", default="random", choices=sorted(SCENARIOS), help="diver scenario (sim)")
     p.add_argument("--seed", type=int, default=0, help="seed of the run")
-    p.add_argument("--bus-auth", action="store_true",
+    p.add_argument("--bus-auth", action=argparse.BooleanOptionalAction, default=False,
                    help="authenticate ROBOT_CMD, SIM_CONTROL and the rate proposals: HMAC-SHA256 with a key made "
                         "for this run (mode 0600, in a private temporary folder, deleted at the end)")
+    p.add_argument("--bus-key-file", type=Path, default=None,
+                   help="authenticate with this existing key (mode 0600) instead, e.g. one the robot's driver also "
+                        "reads; implies --bus-auth")
     p.add_argument("--backend", default=None, choices=BACKENDS,
                    help="detector backend (not given: oracle in simulation, cnn on the robot, and for a dry run "
                         "the one the log's channels call for)")
@@ -440,9 +443,14 @@ def main(argv=None) -> int:
         ns.backend = "oracle" if ns.target == "sim" else "cnn"
     report_dir = ns.report_dir = ns.report_dir or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
     report_dir.mkdir(parents=True, exist_ok=True)
-    key_dir = Path(tempfile.mkdtemp(prefix="aquatrack-bus-key-")) if ns.bus_auth else None  # mode 0700
-    key_file = write_key(key_dir / "bus.key") if key_dir else None
-    bus = Bus(ns.lcm_url, read_key(key_file))
+    key_dir = (Path(tempfile.mkdtemp(prefix="aquatrack-bus-key-"))  # mode 0700
+               if ns.bus_auth and ns.bus_key_file is None else None)
+    key_file = ns.bus_key_file or (write_key(key_dir / "bus.key") if key_dir else None)
+    try:
+        bus = Bus(ns.lcm_url, read_key(key_file))
+    except BusKeyError as exc:
+        print(f"launcher: {exc}", file=sys.stderr)
+        return 2
     args = service_args(ns)
     if key_file is not None:
         for service_argv in args.values():
