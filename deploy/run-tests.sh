@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # The test command: sets up .venv when missing, then runs the whole test suite inside the isolated bus
-# (a private network namespace). Extra arguments go to pytest, e.g. deploy/run-tests.sh -k sort -x
+# (a private network namespace), after ruff. Extra arguments go to pytest, e.g. deploy/run-tests.sh -k sort -x
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
 "$root/deploy/setup-env.sh"
+# lint first (pyflakes, pycodestyle, import order, bugbear, and the layering bans of sim/ruff.toml)
+"$root/.venv/bin/ruff" check "$root"
 exec "$root/deploy/isolated-bus.sh" "$root/.venv/bin/python" -m pytest "$@"

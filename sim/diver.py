@@ -82,14 +82,18 @@ class Diver:
         self.segment_end_s = 0.0
         self._step = SCENARIOS[scenario]
 
+    def swimming_velocity_world(self) -> np.ndarray:
+        """The scenario's body-frame swimming velocity (forward, left, up) turned by the heading [m/s]."""
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        forward, left, up = self.velocity_body
+        return np.array([c * forward - s * left, s * forward + c * left, up])
+
     @property
     def pose(self) -> DiverPose:
         """Where the diver is seen: its swimming position plus the fin-kick bob (only while it swims)."""
-        c, s = math.cos(self.yaw), math.sin(self.yaw)
-        f, l, u = self.velocity_body
-        velocity = np.array([c * f - s * l, s * f + c * l, u]) + self.drift_m_s
+        velocity = self.swimming_velocity_world() + self.drift_m_s
         position = self.position.copy()
-        if f > 0:
+        if self.velocity_body[0] > 0:
             omega = 2 * math.pi * self.params.bob_frequency_hz
             position[2] += self.params.bob_amplitude_m * math.sin(omega * self.t_s)
             velocity[2] += self.params.bob_amplitude_m * omega * math.cos(omega * self.t_s)
@@ -99,10 +103,8 @@ class Diver:
         """One period of dt_s: the scenario sets the swimming velocity; the water (world frame [m/s])
         carries the diver on top of it."""
         self._step(self, dt_s)
-        c, s = math.cos(self.yaw), math.sin(self.yaw)
-        f, l, u = self.velocity_body
         self.drift_m_s = np.asarray(water_m_s, dtype=float)
-        self.position += dt_s * (np.array([c * f - s * l, s * f + c * l, u]) + self.drift_m_s)
+        self.position += dt_s * (self.swimming_velocity_world() + self.drift_m_s)
         self.yaw += self.turn_rate * dt_s
         self.t_s += dt_s
         self._keep_in_bounds()

@@ -14,7 +14,6 @@ from dataclasses import dataclass
 
 from services.runtime.config import param
 
-
 HYDRO_MODELS = ("coupled", "simple")
 FOG_REGIONS = {"none": (0.0, 0.0), "left": (0.0, 1 / 3), "left_half": (0.0, 0.5), "right": (2 / 3, 1.0)}
 """Fog regions as fractions of the image width [from, to): the left or right third, or the left half

@@ -26,10 +26,12 @@ def test_trial_metrics_by_hand():
     s = m.summary()
     assert s["tracking_length"] == 3 and s["lost_beyond_recovery"] and s["frames"] == 6
     assert s["cumulative_reward_yaw"] == pytest.approx(1.0 + 0.1 / 0.22 + 0.1 / 0.42)
-    assert s["immediate_reward_yaw"] == pytest.approx((1.0 + 0.1 / 0.22 + 0.1 / 0.42) / 3) and s["immediate_reward_pitch"] == pytest.approx(1.0)
+    assert s["immediate_reward_yaw"] == pytest.approx((1.0 + 0.1 / 0.22 + 0.1 / 0.42) / 3)
+    assert s["immediate_reward_pitch"] == pytest.approx(1.0)
     assert s["confidence_mean"] == pytest.approx(0.6)
     assert s["mux_share"] == pytest.approx({"dqn": 2 / 3, "pid": 1 / 3})
-    assert sum(s["target_x_hist"]) == 3 and s["target_x_hist"][20] == 1 and s["target_x_hist"][22] == 1 and s["target_x_hist"][13] == 1
+    hist = s["target_x_hist"]
+    assert sum(hist) == 3 and hist[20] == 1 and hist[22] == 1 and hist[13] == 1
 
 
 def test_all_experiments_quick(tmp_path):
@@ -142,8 +144,8 @@ def test_watchdog_restarts_a_service_stopped_with_sigstop(udpm_url, tmp_path):
     import signal
     import time
 
-    from services.runtime.bus import Bus
     from services.runtime import channels as ch
+    from services.runtime.bus import Bus
 
     bus = Bus(udpm_url)
     beats = []

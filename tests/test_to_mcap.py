@@ -57,7 +57,7 @@ def test_render_log_converts_with_counts_schemas_images_and_annotations(tmp_path
     topics = Counter(topic for topic, _s, _m in rows)
     assert {c: topics[c] for c in counts} == dict(counts) == result["channels"]
     validators = {}
-    for topic, schema, msg in rows:
+    for _topic, schema, msg in rows:
         if schema.encoding == "jsonschema":
             if schema.name not in validators:
                 validators[schema.name] = jsonschema.Draft202012Validator(json.loads(schema.data))

@@ -11,8 +11,8 @@ import cv2
 
 from services.camera.core import CameraConfig, CameraCore
 from services.runtime import channels as ch
-from services.runtime.errors import InputError
 from services.runtime.bus import Bus
+from services.runtime.errors import InputError
 from services.runtime.service import ServiceRunner, bus_from_args, parse_config, run_service, service_parser
 
 NAME = "camera"

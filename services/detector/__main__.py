@@ -14,9 +14,9 @@ from services.detector.cnn import DEFAULT_WEIGHTS, CnnDetector
 from services.detector.core import DetectorConfig, DetectorCore
 from services.detector.sort import SortConfig
 from services.runtime import channels as ch
+from services.runtime.bus import Bus
 from services.runtime.config import add_config_args, config_from_args, config_to_json
 from services.runtime.freshness import FrameOrder
-from services.runtime.bus import Bus
 from services.runtime.service import ServiceRunner, bus_from_args, run_service, service_parser, setup_logging
 
 NAME = "detector"

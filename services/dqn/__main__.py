@@ -12,8 +12,8 @@ from pathlib import Path
 
 from services.dqn.core import DqnCore, add_controller_args, controller_configs, policy_meta
 from services.runtime import channels as ch
-from services.runtime.config import config_to_json
 from services.runtime.bus import Bus
+from services.runtime.config import config_to_json
 from services.runtime.service import ServiceRunner, bus_from_args, run_service, service_parser, setup_logging
 
 NAME = "dqn"

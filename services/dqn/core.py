@@ -2,9 +2,9 @@
 
 Per frame k with a visible target: build the history state s_k, score the previous transition with
 the paper's reward r_k = mu/(|x_c|+mu) + lambda/(|y_c|+lambda), store (s_{k-1}, a_{k-1}, r_k, s_k),
-pick a_k epsilon-greedily per head, and (in ``learn``, after a_k is published) learn. a_{k-1} is the action the robot really executed
-(the mux's ROBOT_CMD of frame k-1, mapped to the nearest level), so PID and random actions from the
-shield train the agent off-policy. Losing the target ends the chain with the lost penalty (done).
+pick a_k epsilon-greedily per head, and (in ``learn``, after a_k is published) learn. a_{k-1} is the
+action the robot really executed (the mux's ROBOT_CMD of frame k-1, mapped to the nearest level), so
+PID and random actions from the shield train the agent off-policy. Losing the target ends the chain with the lost penalty (done).
 """
 from __future__ import annotations
 

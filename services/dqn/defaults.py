@@ -6,7 +6,6 @@ from dataclasses import dataclass
 
 from services.runtime.config import param
 
-
 ROBOT_DQN_DEFAULTS = dict(epsilon_start=0.2, epsilon_end=0.02, epsilon_decay_steps=20000, gamma=0.95)
 """DqnConfig values of the controller on the robot (service, pre-training, curriculum), where they differ
 from the generic agent's: the shield explores in the outer region, so the agent's own epsilon starts
@@ -22,7 +21,8 @@ class DqnConfig:
     target_update_every: int = param(1, "learning steps between target updates [steps] (1 with the paper's tau)")
     batch_size: int = param(50, "minibatch size [transitions] (paper: 50)")
     replay_size: int = param(2000, "replay memory capacity [transitions] (paper: 2,000)")
-    hidden_sizes: tuple[int, ...] = param((128, 128), "widths of the shared trunk layers [-] (the paper gives none; 128 x 128 for the 6 H inputs keeps the per-frame learning step cheap on a CPU)")
+    hidden_sizes: tuple[int, ...] = param((128, 128), "widths of the shared trunk layers [-] (the paper gives none; 128 x 128 "
+                                          "for the 6 H inputs keeps the per-frame learning step cheap on a CPU)")
     learning_starts: int = param(200, "transitions stored before learning begins [steps]")
     train_every: int = param(1, "environment steps between learning phases [steps]")
     gradient_steps: int = param(1, "gradient steps per learning phase [-]")

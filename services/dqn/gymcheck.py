@@ -99,7 +99,8 @@ def train(env_id: str, steps: int, config: DqnConfig, eval_every: int = 0, selec
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m services.dqn.gymcheck", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--env", default="CartPole-v1", help="gymnasium env id (AquaTrack-v0: the project task, services.launcher.gym_env)")
+    parser.add_argument("--env", default="CartPole-v1",
+                        help="gymnasium env id (AquaTrack-v0: the project task, services.launcher.gym_env)")
     parser.add_argument("--steps", type=int, default=100_000, help="training environment steps")
     parser.add_argument("--eval-episodes", type=int, default=20, help="greedy evaluation episodes at the end")
     parser.add_argument("--eval-every", type=int, default=10_000,

@@ -14,11 +14,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import shutil
 import subprocess
 import sys
 import time
-import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -119,7 +119,8 @@ def main(argv=None) -> int:
              f"- validation: {ns.validation_trials} greedy trials (fixed weights, epsilon 0, the DQN alone) of at most "
              f"{ns.validation_frames} frames on seeds {VALIDATION_SEED0}-{VALIDATION_SEED0 + ns.validation_trials - 1}, "
              "in-process stack; a trial ends when the target is lost for more than 250 frames", "",
-             "| H | training seed | validation tracking length [frames] | immediate reward yaw / pitch | train wall [s] | chosen |",
+             "| H | training seed | validation tracking length [frames] | immediate reward yaw / pitch "
+             "| train wall [s] | chosen |",
              "|---|---|---|---|---|---|"]
     chosen, spread = {}, {}
     for h in ns.histories:

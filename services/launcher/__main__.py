@@ -367,8 +367,8 @@ def write_report(report_dir: Path, summary: dict, metrics: TrialMetrics) -> None
     axes[1].set(title="who drove: share of frames per mux source", ylabel="% of frames")
     axes[2].stairs(metrics.target_x_hist, HIST_EDGES, fill=True)
     axes[2].set(title="target x_c while visible", xlabel="x_c (-1 left edge, +1 right edge)", ylabel="frames")
-    where = (f"{cfg.get('scenario', 'robot')} scenario, seed {cfg['seed']}, {cfg.get('hydro', '')} model, " if cfg["target"] == "sim"
-             else f"robot{' dry run' if cfg.get('replay') else ''}, ")
+    where = (f"{cfg.get('scenario', 'robot')} scenario, seed {cfg['seed']}, {cfg.get('hydro', '')} model, "
+             if cfg["target"] == "sim" else f"robot{' dry run' if cfg.get('replay') else ''}, ")
     fig.suptitle(f"aquatrack run: {where}{cfg['mode']} mode, {cfg['backend']} detector, DQN learning "
                  f"{'on' if cfg['dqn_learning'] else 'off'}; policy {cfg['policy']}", fontsize=10)
     fig.text(0.5, 0.01, "mux sources: " + "; ".join(f"{k}: {v}" for k, v in MUX_SOURCES.items() if k in share),

@@ -115,7 +115,7 @@ def main(argv=None) -> int:
         model, wall = train(algo, timesteps, ns.history, ns.seed)
         model.save(ns.out / f"{algo}.zip")
         info[algo] = {"timesteps": timesteps, "train_wall_s": round(wall, 1), "steps_per_s": round(timesteps / wall, 1)}
-        columns[f"SB3 {algo.upper()}"] = greedy_trials(lambda: Sb3Agent(model, n_levels, algo == "dqn"), ns.history,
+        columns[f"SB3 {algo.upper()}"] = greedy_trials(lambda m=model, a=algo: Sb3Agent(m, n_levels, a == "dqn"), ns.history,
                                                         ns.trials, ns.frames, EVAL_SEED0)
     table = {}
     for name, summaries in columns.items():

@@ -11,8 +11,8 @@ import time
 
 from services.mux.core import MuxConfig, MuxCore
 from services.runtime import channels as ch
-from services.runtime.freshness import FrameOrder
 from services.runtime.bus import Bus
+from services.runtime.freshness import FrameOrder
 from services.runtime.service import ServiceRunner, bus_from_args, parse_config, run_service, service_parser
 
 NAME = "mux"

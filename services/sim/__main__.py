@@ -18,9 +18,9 @@ import time
 
 import aquatrack
 from services.runtime import channels as ch
+from services.runtime.bus import Bus
 from services.runtime.config import add_config_args, config_from_args, config_to_json
 from services.runtime.errors import InputError
-from services.runtime.bus import Bus
 from services.runtime.service import ServiceRunner, bus_from_args, run_service, service_parser, setup_logging
 from sim.core import SimCore, WorldParams
 

@@ -18,8 +18,8 @@ import lcm
 import numpy as np
 
 import aquatrack
-from services.runtime.config import HelpFormatter
 from services.runtime import channels as ch
+from services.runtime.config import HelpFormatter
 
 
 def decode_image(msg: aquatrack.image_t) -> np.ndarray | None:

@@ -85,7 +85,8 @@ def main() -> int:
     latency = realtime_latency(20.0, "oracle")
     latency_cnn = realtime_latency(20.0, "cnn")
     print(f"lockstep oracle + online learning, bus:  {bus_oracle['frames_per_s']:6.0f} frames/s (target >= 300)")
-    print(f"same cores in one process (baseline):    {inproc:6.0f} frames/s   bus/in-process {bus_oracle['frames_per_s'] / inproc:.2f}")
+    print(f"same cores in one process (baseline):    {inproc:6.0f} frames/s   "
+          f"bus/in-process {bus_oracle['frames_per_s'] / inproc:.2f}")
     print(f"bus, learning off (the chain alone):     {bus_no_learning['frames_per_s']:6.0f} frames/s")
     print(f"lockstep render 320x240 + CNN, bus:      {render['frames_per_s']:6.0f} frames/s (target >= 40)")
     print(f"realtime frame -> ROBOT_CMD (oracle):    median {latency['median_ms']:.1f} ms  p99 {latency['p99_ms']:.1f} ms")

@@ -30,9 +30,9 @@ from services.dqn.core import ControllerConfig, DqnCore
 from services.dqn.defaults import ROBOT_DQN_DEFAULTS
 from services.dqn.vector_train import VectorStacks, agent_for, stack_config, validate
 from services.launcher.inprocess import InProcessStack
+from services.launcher.statistics import column
 from services.mux.core import MuxConfig
 from services.pid.core import PidConfig
-from services.launcher.statistics import column
 
 SINGLE = {"envs": 1, "batch_size": 50, "train_every": 1}
 VECTOR = {"envs": 8, "batch_size": 400, "train_every": 8}
@@ -81,7 +81,7 @@ def learning(out: Path, history: int, seeds: list[int], trials: int, frames: int
                 "--history", str(history), "--seed", str(seed), "--pretrain-steps", str(pretrain), *stages,
                 *(x for k, v in schedule.items() for x in (f"--{k.replace('_', '-')}", str(v)))])
     procs = []
-    for folder, cmd in runs.values():  # two at a time: one per core
+    for _folder, cmd in runs.values():  # two at a time: one per core
         procs.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL))
         if len(procs) == 2:
             [p.wait() for p in procs]
