@@ -16,7 +16,7 @@ import numpy as np
 import aquatrack
 from services.runtime import channels as ch
 from services.runtime.config import param, replace
-from sim.camera import Camera, TargetView
+from sim.camera import Camera
 from sim.diver import SCENARIOS, Diver, DiverParams
 from sim.oracle import OracleDetector, OracleParams
 from sim.params import CameraParams, SwimmerParams, WaterParams
@@ -79,7 +79,6 @@ class SimCore:
         self.frame_seq = getattr(self, "frame_seq", -1) + 1
         self.last_command_t_s = 0.0
         self.command_timed_out = False
-        self.last_view: TargetView | None = None
 
     def set_faults(self, faulty) -> None:
         faulty = tuple(bool(f) for f in faulty)
@@ -138,7 +137,6 @@ class SimCore:
         state = self.swimmer.state()
         diver = self.diver.pose
         view = self.camera.target_view(state, diver)
-        self.last_view = view
         utime, seq = self.utime, self.frame_seq
         cam = self.world.camera
         out: dict[str, object] = {}

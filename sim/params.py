@@ -14,6 +14,9 @@ from dataclasses import dataclass
 
 from services.runtime.config import param
 
+FLIPPERS = ("left_front", "left_mid", "left_rear", "right_front", "right_mid", "right_rear")
+"""The six flippers, in the order of every per-flipper array (mounts, thrusts, faults)."""
+
 HYDRO_MODELS = ("coupled", "simple")
 FOG_REGIONS = {"none": (0.0, 0.0), "left": (0.0, 1 / 3), "left_half": (0.0, 0.5), "right": (2 / 3, 1.0)}
 """Fog regions as fractions of the image width [from, to): the left or right third, or the left half

@@ -57,9 +57,6 @@ from services.runtime.config import replace
 from sim.hydro import ellipsoid_added_mass
 from sim.params import HYDRO_MODELS, WATER_MODES, SwimmerParams, WaterParams
 
-FLIPPERS = ("left_front", "left_mid", "left_rear", "right_front", "right_mid", "right_rear")
-COMMAND_FIELDS = ("speed_m_s", "roll_rate_rad_s", "pitch_rate_rad_s", "yaw_rate_rad_s", "heave_m_s")
-
 
 def flipper_mounts(p: SwimmerParams) -> np.ndarray:
     """Mount points of the six flippers in the body frame, order of FLIPPERS [m], shape (6, 3): the

@@ -115,7 +115,8 @@ def test_out_of_range_values_and_unknown_enums_are_dropped_in_range_ones_deliver
     for i, (chan, msg) in enumerate(((channels.ROBOT_CMD, good), (channels.ROBOT_CMD, forged_rate),
                       (channels.ROBOT_CMD, forged_source), (channels.TRACKS, tracks), (channels.TRACKS, far),
                       (channels.SIM_CONTROL, control))):
-        msg.sender_seq = i  # one sender whose sequence moves forward: only the ranges decide here
+        if hasattr(msg, "sender_seq"):  # one sender whose sequence moves forward: only the ranges decide here
+            msg.sender_seq = i
         bus.lcm.publish(chan, msg.encode())
     while bus.handle(0.0):
         pass

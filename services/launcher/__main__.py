@@ -36,14 +36,14 @@ from services.mux.core import MuxConfig
 from services.runtime import channels as ch
 from services.runtime.bus import Bus, BusKeyError, read_key, write_key
 from services.runtime.freshness import FrameOrder
+from services.runtime.modelfile import sha256_of
 from services.runtime.processes import PROCESSES, Process
 from services.runtime.service import heartbeat_message, setup_logging
 from sim.diver import SCENARIOS
-from sim.params import FOG_REGIONS, HYDRO_MODELS, SwimmerParams
+from sim.params import FLIPPERS, FOG_REGIONS, HYDRO_MODELS, SwimmerParams
 
 log = logging.getLogger("aquatrack.launcher")
 SHIPPED_POLICIES = Path(__file__).resolve().parents[1] / "dqn" / "policies"
-FLIPPERS = ("left_front", "left_mid", "left_rear", "right_front", "right_mid", "right_rear")
 BACKENDS = ("oracle", "cnn", "color", "yolo")
 QUICK_CRASH_S = 5.0
 """A service that exits non-zero within this long of its start has crashed at start [s]."""
@@ -326,6 +326,7 @@ def resolved_config(ns: argparse.Namespace, policy: Path | None) -> dict:
     random_p = extra_value(ns, "mux", "random_action_prob", MuxConfig().random_action_prob)
     config = {"target": ns.target, "mode": ns.mode, "backend": ns.backend, "seed": ns.seed,
               "policy": (str(policy) if policy else "fresh weights") if dqn_runs else "none (PID only)",
+              "policy_sha256": sha256_of(policy) if dqn_runs and policy and policy.is_file() else None,
               "history": ns.history if dqn_runs else None, "dqn_learning": learning,
               "dqn_exploration": (f"epsilon {eps['epsilon_start']} -> {eps['epsilon_end']} over "
                                   f"{eps['epsilon_decay_steps']} steps" if learning else "none (greedy)")

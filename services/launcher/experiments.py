@@ -41,6 +41,7 @@ import numpy as np
 
 from services.launcher.metrics import HIST_BINS, SENSITIVITY_LOST_LIMITS
 from services.launcher.statistics import column
+from services.runtime.modelfile import sha256_of
 from sim.params import HYDRO_MODELS, SwimmerParams
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -59,6 +60,13 @@ def rel(path: Path) -> str:
     return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
 
 
+def policy_sha256(args: list[str]) -> str | None:
+    """The sha256 of the policy file a trial's arguments name (None: PID only or fresh weights), so a
+    trial is reused only with the same weights, not just the same path."""
+    path = args[args.index("--policy") + 1] if "--policy" in args else "none"
+    return sha256_of(ROOT / path) if path != "none" and (ROOT / path).is_file() else None
+
+
 def run_trial(out: Path, args: list[str]) -> dict:
     """One whole stack in a private network namespace of its own; returns its summary."""
     out.mkdir(parents=True, exist_ok=True)
@@ -67,8 +75,8 @@ def run_trial(out: Path, args: list[str]) -> dict:
     command = " ".join(["python -m services.launcher", *launcher_args])
     if summary_path.is_file():
         summary = json.loads(summary_path.read_text())
-        if summary.get("command") == command:
-            return summary  # resumed: this trial already ran with these arguments
+        if summary.get("command") == command and summary["config"].get("policy_sha256") == policy_sha256(args):
+            return summary  # resumed: this trial already ran with these arguments and the same policy file
     env = {k: v for k, v in os.environ.items() if k != "AQUATRACK_ISOLATED"}  # force a new namespace
     cmd = [str(ROOT / "deploy" / "isolated-bus.sh"), sys.executable, "-m", "services.launcher", *launcher_args]
     with open(out / "launcher.log", "w") as log:

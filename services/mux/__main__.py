@@ -2,7 +2,7 @@
 
 On TRACKS of frame k it waits until every live input it may use has arrived for frame k, or
 --input-wait-s of wall time has passed, then decides and publishes ROBOT_CMD and MUX_STATUS. When no
-TRACKS come for longer than stale_s of wall time it publishes a stop at the frame rate: the robot
+TRACKS come for longer than tracks_timeout_s of wall time it publishes a stop at the frame rate: the robot
 never keeps an old command.
 """
 from __future__ import annotations

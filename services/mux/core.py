@@ -196,7 +196,7 @@ class MuxCore:
                           {name: self.fresh(name, tracks) for name in self.INPUTS}, tracks_fresh=True)
 
     def decide_without_tracks(self, utime: int):
-        """No TRACKS for longer than stale_s: stop (rate-limited), flagged; frame_seq -1."""
+        """No TRACKS for longer than tracks_timeout_s (wall time): stop (rate-limited), flagged; frame_seq -1."""
         d = Decision(S.SOURCE_STOP, "tracks stale: stop", flags=S.SAFETY_STALE_TRACKS)
         speed, yaw, pitch, heave = self._limit(d, utime)
         return self._emit(utime, -1, d, speed, yaw, pitch, heave, self.outer_margin(),

@@ -5,6 +5,8 @@
 1. lockstep, oracle detections, DQN learning online: frames/s, beside the same cores in one process
    (services.launcher.inprocess, no bus) and the bus stack with learning off, measured in the same run;
 2. lockstep, rendering 320x240 and the CNN detector: frames/s;
+   the same with the command channels authenticated (--bus-auth, HMAC-SHA256), and the cost of one
+   tag (sign or verify) beside encoding the message;
 3. realtime: latency from the simulator publishing a frame's detections or image to the robot command
    of that frame arriving (median, p99), measured by a listener on the bus;
 4. resident memory of the whole stack (sum over the services' processes, from their heartbeat pids).
@@ -68,6 +70,24 @@ def realtime_latency(seconds: float, backend: str) -> dict:
             "stack_rss_mb": max(memory) if memory else float("nan")}
 
 
+def hmac_cost_us(n: int = 20000) -> tuple[float, float]:
+    """Median cost of one auth tag (the bus signs on publish and verifies on receipt the same way) and of
+    encoding the same message."""
+    import aquatrack
+    from services.runtime.bus import auth_tag
+
+    key, msg = bytes(32), aquatrack.robot_cmd_t()
+    costs = []
+    for fn in (lambda: auth_tag(key, msg), msg.encode):
+        times = []
+        for _ in range(n):
+            t0 = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t0)
+        costs.append(float(np.median(times) * 1e6))
+    return costs[0], costs[1]
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -75,6 +95,8 @@ def main() -> int:
     ns = parser.parse_args()
     bus_oracle = launcher(ns.frames, "--mode", "shared", "--training", "true")
     bus_no_learning = launcher(ns.frames, "--mode", "shared", "--training", "false")
+    bus_auth = launcher(ns.frames, "--mode", "shared", "--training", "true", "--bus-auth")
+    tag_us, encode_us = hmac_cost_us()
     stack = InProcessStack(StackConfig(mux=MuxConfig(mode="shared")))
     t0 = time.perf_counter()
     for _ in range(ns.frames):
@@ -88,6 +110,9 @@ def main() -> int:
     print(f"same cores in one process (baseline):    {inproc:6.0f} frames/s   "
           f"bus/in-process {bus_oracle['frames_per_s'] / inproc:.2f}")
     print(f"bus, learning off (the chain alone):     {bus_no_learning['frames_per_s']:6.0f} frames/s")
+    print(f"bus + online learning, --bus-auth:       {bus_auth['frames_per_s']:6.0f} frames/s   "
+          f"auth/plain {bus_auth['frames_per_s'] / bus_oracle['frames_per_s']:.2f}")
+    print(f"HMAC-SHA256 tag of one ROBOT_CMD:        {tag_us:6.1f} us   (encoding it: {encode_us:.1f} us)")
     print(f"lockstep render 320x240 + CNN, bus:      {render['frames_per_s']:6.0f} frames/s (target >= 40)")
     print(f"realtime frame -> ROBOT_CMD (oracle):    median {latency['median_ms']:.1f} ms  p99 {latency['p99_ms']:.1f} ms")
     print(f"realtime frame -> ROBOT_CMD (CNN):       median {latency_cnn['median_ms']:.1f} ms  p99 {latency_cnn['p99_ms']:.1f} ms"
@@ -95,6 +120,7 @@ def main() -> int:
     print(f"stack resident memory (CNN run):         {latency_cnn['stack_rss_mb']:.0f} MB (target < 2048)")
     print(json.dumps({"bus_oracle_fps": bus_oracle["frames_per_s"], "inprocess_fps": inproc,
                       "bus_no_learning_fps": bus_no_learning["frames_per_s"],
+                      "bus_auth_fps": bus_auth["frames_per_s"], "hmac_tag_us": tag_us, "encode_us": encode_us,
                       "render_cnn_fps": render["frames_per_s"], "latency_oracle": latency, "latency_cnn": latency_cnn}))
     return 0
 

@@ -6,11 +6,13 @@
    same pre-trained start, the PID in the outer region) of
    - the single in-process stack (services.launcher.inprocess: one gradient step of 50 per frame),
    - the trainer with 1 stack and the same schedule (it is the single stack, see the tests),
-   - the trainer with 8 stacks, one gradient step of 400 every 8 frames (the same 50 samples per frame);
+   - the trainer with 8 stacks and the same schedule (its default),
+   - the trainer with 8 stacks, one gradient step of 400 every 8 frames (the same 50 samples per frame,
+     an eighth of the gradient steps);
    with the gradient steps per env frame and the batch of each. Target: >= 1,000 frames/s.
-2. ``--learning``: learning per frame of experience. The same curriculum (same frames per stage, the
-   same samples per frame) trained by the single-stack schedule and by the 8-stack one, side by side
-   (one process each), then both policies evaluated greedily on the validation seeds.
+2. ``--learning``: learning per frame of experience. The same curriculum (same frames per stage)
+   trained with each 8-stack schedule and by the single-stack one, two trainings side by side (one
+   process each), then every policy evaluated greedily on the validation seeds.
 """
 from __future__ import annotations
 
@@ -35,7 +37,8 @@ from services.mux.core import MuxConfig
 from services.pid.core import PidConfig
 
 SINGLE = {"envs": 1, "batch_size": 50, "train_every": 1}
-VECTOR = {"envs": 8, "batch_size": 400, "train_every": 8}
+VECTOR = {"envs": 8, "batch_size": 50, "train_every": 1}
+VECTOR_BIG_BATCH = {"envs": 8, "batch_size": 400, "train_every": 8}
 
 
 def speed(frames: int, start: Path, history: int) -> dict:
@@ -54,7 +57,8 @@ def speed(frames: int, start: Path, history: int) -> dict:
     out["single in-process stack"] = {"frames_per_s": frames / wall, "gradient_steps_per_frame":
                                       (stack.dqn.agent.updates - before) / frames, "batch": 50}
     stack.close()
-    for name, schedule in (("trainer, 1 stack", SINGLE), ("trainer, 8 stacks", VECTOR)):
+    for name, schedule in (("trainer, 1 stack", SINGLE), ("trainer, 8 stacks", VECTOR),
+                           ("trainer, 8 stacks, batch 400", VECTOR_BIG_BATCH)):
         dqn = DqnConfig(**{**ROBOT_DQN_DEFAULTS, "learning_rate": 1e-4, "batch_size": schedule["batch_size"],
                            "train_every": schedule["train_every"]})
         agent = agent_for(controller, dqn, start)
@@ -74,7 +78,8 @@ def speed(frames: int, start: Path, history: int) -> dict:
 def learning(out: Path, history: int, seeds: list[int], trials: int, frames: int) -> dict:
     stages = ["--stage1-frames", "6000", "--stage2-frames", "30000", "--stage3-frames", "60000"]
     runs = {}
-    for name, schedule, pretrain in (("single", SINGLE, 8000), ("vector", VECTOR, 1000)):  # equal samples
+    for name, schedule, pretrain in (("single", SINGLE, 8000), ("vector", VECTOR, 8000),
+                                     ("vector-b400", VECTOR_BIG_BATCH, 1000)):  # equal samples
         for seed in seeds:
             runs[(name, seed)] = (out / f"{name}-s{seed}", [
                 sys.executable, "-m", "services.dqn.vector_train", "--out", str(out / f"{name}-s{seed}"),
@@ -114,7 +119,7 @@ def main() -> int:
     fast = speed(ns.frames, start / "pretrained.pt", ns.history)
     base = fast["single in-process stack"]["frames_per_s"]
     for name, r in fast.items():
-        print(f"{name:26s} {r['frames_per_s']:7.0f} env frames/s  x{r['frames_per_s'] / base:.2f}  "
+        print(f"{name:30s} {r['frames_per_s']:7.0f} env frames/s  x{r['frames_per_s'] / base:.2f}  "
               f"gradient steps/frame {r['gradient_steps_per_frame']:.3f}  batch {r['batch']}")
     result = {"speed": fast}
     if ns.learning:
