@@ -117,3 +117,23 @@ def test_train_writes_the_stages_resumes_and_its_policy_loads_as_the_service_loa
     agent = agent_for(controller, DqnConfig(**ROBOT_DQN_DEFAULTS), tmp_path / "stage3.pt")
     assert agent.updates == report["stage3"]["updates"]
     assert json.loads((tmp_path / "train.json").read_text())["config"]["envs"] == 2
+
+
+def test_bus_stack_learns_what_the_in_process_stack_learns_on_a_short_run(udpm_url, tmp_path):
+    """Shared control, fresh seeded weights, learning online: the bus stack in lockstep (every service its
+    own process) ends with the weights the in-process stack ends with for the same seed, to float
+    rounding: the bus curriculum and the trainers learn alike."""
+    seed, frames = 5, 400
+    policy = tmp_path / "bus.pt"
+    subprocess.run([sys.executable, "-m", "services.launcher", "--lcm-url", udpm_url, "--quiet", "--no-record",
+                    "--mode", "shared", "--policy", "none", "--training", "true", "--save-policy", str(policy),
+                    "--frames", str(frames), "--seed", str(seed), "--report-dir", str(tmp_path / "run")],
+                   check=True, timeout=180)
+    controller = ControllerConfig(history=20, training=True)
+    dqn = DqnConfig(**{**ROBOT_DQN_DEFAULTS, "seed": seed})
+    cfg = stack_config(controller, dqn, MuxConfig(mode="shared"), PidConfig(), "random", seed)
+    in_process = single_run(cfg, frames)
+    bus = agent_for(controller, dqn, policy)
+    assert bus.steps == in_process.steps and bus.updates == in_process.updates > 100
+    for p, q in zip(bus.q_current.parameters(), in_process.q_current.parameters()):
+        assert torch.allclose(p, q, atol=1e-6)
