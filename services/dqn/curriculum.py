@@ -47,7 +47,9 @@ def main(argv=None) -> int:
     ns = p.parse_args(argv)
     ns.out.mkdir(parents=True, exist_ok=True)
     py = sys.executable
-    launch = [py, "-m", "services.launcher", "--quiet", "--scenario", ns.scenario, "--history", str(ns.history),
+    # on a terminal each stage shows the launcher's progress line (frame k/N, rate, reward); quiet in logs
+    quiet = [] if sys.stdout.isatty() else ["--quiet"]
+    launch = [py, "-m", "services.launcher", *quiet, "--scenario", ns.scenario, "--history", str(ns.history),
               "--extra", f"dqn:--learning-rate={ns.learning_rate}", *(["--tensorboard"] if ns.tensorboard else [])]
     t0 = time.perf_counter()
     stage1, pre, stage2, stage3 = (ns.out / n for n in ("stage1", "pretrained.pt", "stage2.pt", "stage3.pt"))

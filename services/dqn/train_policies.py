@@ -28,6 +28,7 @@ from services.dqn.vector_train import VALIDATION_SEED0, TrainerConfig, validate
 from services.launcher.statistics import column
 from services.runtime.config import HelpFormatter, add_config_args, config_from_args
 from services.runtime.modelfile import write_checksum
+from services.runtime.progress import progress_bar
 
 POLICIES = Path(__file__).with_name("policies")
 ROOT = Path(__file__).resolve().parents[2]
@@ -106,10 +107,19 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     runs = [(h, s) for h in ns.histories for s in ns.seeds]
     # processes, not threads: the trainings and the in-process validations are Python-bound
-    with ProcessPoolExecutor(ns.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-        folders = dict(zip(runs, pool.map(train_one, *zip(*[(ns.out, cfg, h, s) for h, s in runs]))))
-        results = dict(zip(runs, pool.map(validate_one, *zip(*[(folders[r], r[0], ns.validation_trials,
-                                                                ns.validation_frames) for r in runs]))))
+    with (ProcessPoolExecutor(ns.workers, mp_context=multiprocessing.get_context("spawn")) as pool,
+          progress_bar(2 * len(runs), "train + validate", "job") as bar):
+        trainings = {r: pool.submit(train_one, ns.out, cfg, *r) for r in runs}
+        folders = {}
+        for r in runs:
+            folders[r] = trainings[r].result()
+            bar.update()
+        validations = {r: pool.submit(validate_one, folders[r], r[0], ns.validation_trials, ns.validation_frames)
+                       for r in runs}
+        results = {}
+        for r in runs:
+            results[r] = validations[r].result()
+            bar.update()
     wall = time.perf_counter() - t0
     lines = [f"# DQN policies: {len(ns.seeds)} training seeds per history size, chosen on validation seeds", "",
              f"- command: `python -m services.dqn.train_policies {' '.join(argv if argv is not None else sys.argv[1:])}`",

@@ -46,6 +46,7 @@ from services.launcher.trial_policy import lost_beyond_recovery_now, reset_seed
 from services.mux.core import MuxConfig
 from services.pid.core import PidConfig
 from services.runtime.config import HelpFormatter, add_config_args, config_from_args, config_to_json, param, replace
+from services.runtime.progress import progress_bar
 from sim.core import SimConfig, WorldParams
 
 STAGE1_REPLAY_SIZE = 200_000
@@ -145,11 +146,12 @@ def agent_for(controller: ControllerConfig, dqn: DqnConfig, checkpoint: Path | N
     return core.agent
 
 
-def run_stage(name: str, vec: VectorStacks, frames: int, progress) -> dict:
+def run_stage(name: str, vec: VectorStacks, frames: int) -> dict:
     t0 = time.perf_counter()
-    while vec.frames < frames:
-        vec.step()
-        progress(name, vec.frames, frames, time.perf_counter() - t0)
+    with progress_bar(frames, name, "frame") as bar:
+        while vec.frames < frames:
+            vec.step()
+            bar.update(len(vec.stacks))
     wall = time.perf_counter() - t0
     lengths = [e["tracking_length"] for e in vec.episodes]
     return {"frames": vec.frames, "wall_s": round(wall, 1), "frames_per_s": round(vec.frames / wall, 1),
@@ -164,7 +166,7 @@ def stage_configs(cfg: TrainerConfig, stage: int, controller: ControllerConfig, 
             for i in range(cfg.envs)]
 
 
-def train(cfg: TrainerConfig, out: Path, progress=lambda *a: None, tensorboard: bool = False) -> dict:
+def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False) -> dict:
     """Runs the stages not yet done under ``out``; returns the report (also written to out/train.json).
     ``tensorboard``: event files of stages 2 and 3 under out/tensorboard/."""
     out.mkdir(parents=True, exist_ok=True)
@@ -183,13 +185,14 @@ def train(cfg: TrainerConfig, out: Path, progress=lambda *a: None, tensorboard: 
         agent = agent_for(controller, collect, None)
         vec = VectorStacks(stage_configs(cfg, 1, controller, collect, MuxConfig(mode="pid_only"),
                                          PidConfig(random_setpoints=True)), agent, learn=False)
-        report["stage1"] = run_stage("stage1", vec, cfg.stage1_frames, progress)
+        report["stage1"] = run_stage("stage1", vec, cfg.stage1_frames)
         episodes += [{"stage": 1, **e} for e in vec.episodes]
         vec.close()
         t0 = time.perf_counter()
-        for k in range(cfg.pretrain_steps):
-            agent.learn_step()
-            progress("pretrain", k + 1, cfg.pretrain_steps, time.perf_counter() - t0)
+        with progress_bar(cfg.pretrain_steps, "pretrain", "step") as bar:
+            for _ in range(cfg.pretrain_steps):
+                agent.learn_step()
+                bar.update()
         report["pretrain"] = {"steps": cfg.pretrain_steps, "transitions": agent.memory.size,
                               "loss": agent.last_loss, "wall_s": round(time.perf_counter() - t0, 1)}
         agent.save(pre, meta=DqnCore(controller, dqn, StackConfig().reward, agent).meta)
@@ -203,7 +206,7 @@ def train(cfg: TrainerConfig, out: Path, progress=lambda *a: None, tensorboard: 
         agent = agent_for(controller, dqn, previous)
         vec = VectorStacks(stage_configs(cfg, stage, controller, dqn, mux), agent,
                            log=LearningLog(out / "tensorboard" / f"stage{stage}") if tensorboard else None)
-        report[f"stage{stage}"] = run_stage(f"stage{stage}", vec, frames, progress)
+        report[f"stage{stage}"] = run_stage(f"stage{stage}", vec, frames)
         episodes += [{"stage": stage, **e} for e in vec.episodes]
         vec.close()
         agent.save(checkpoint, meta=vec.stacks[0].dqn.meta)
@@ -248,23 +251,6 @@ def greedy_trials(make_agent, history: int, trials: int, frames: int, seed0: int
     return summaries
 
 
-class Progress:
-    """One line per stage on a terminal, rewritten in place (frames, rate, ETA); silent otherwise."""
-
-    def __init__(self, stream=sys.stderr, every_s: float = 1.0):
-        self.stream, self.every_s, self.last = stream, every_s, 0.0
-        self.enabled = stream.isatty()
-
-    def __call__(self, stage: str, done: int, total: int, elapsed_s: float) -> None:
-        if not self.enabled or (elapsed_s - self.last < self.every_s and done < total):
-            return
-        self.last = elapsed_s if done < total else 0.0
-        rate = done / max(elapsed_s, 1e-9)
-        eta = (total - done) / max(rate, 1e-9)
-        self.stream.write(f"\r{stage}: {done}/{total} ({rate:.0f}/s, ETA {eta:.0f} s)" + ("\n" if done >= total else ""))
-        self.stream.flush()
-
-
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m services.dqn.vector_train", description=__doc__,
                                      formatter_class=HelpFormatter)
@@ -275,7 +261,7 @@ def main(argv=None) -> int:
     ns = parser.parse_args(argv)
     cfg = config_from_args(TrainerConfig, ns)
     try:
-        report = train(cfg, ns.out, Progress(), ns.tensorboard)
+        report = train(cfg, ns.out, ns.tensorboard)
     except TensorBoardMissing as exc:
         print(f"vector_train: {exc}", file=sys.stderr)
         return 2

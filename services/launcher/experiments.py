@@ -42,6 +42,7 @@ import numpy as np
 from services.launcher.metrics import HIST_BINS, SENSITIVITY_LOST_LIMITS
 from services.launcher.statistics import column
 from services.runtime.modelfile import sha256_of
+from services.runtime.progress import progress_bar
 from sim.params import HYDRO_MODELS, SwimmerParams
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -357,6 +358,31 @@ def models(ns, out: Path, pool: ThreadPoolExecutor) -> str:
 EXPERIMENTS = {"table": table, "study2": study2, "study3": study3, "models": models}
 
 
+class ProgressPool:
+    """The trial pool with a progress bar: jobs submitted and done, frames run, ETA (a terminal only)."""
+
+    def __init__(self, pool: ThreadPoolExecutor, desc: str):
+        self.pool, self.frames = pool, 0
+        self.bar = progress_bar(0, desc, "job")
+
+    def submit(self, fn, *args):
+        future = self.pool.submit(fn, *args)
+        self.bar.total += 1
+        self.bar.refresh()
+        future.add_done_callback(self._done)
+        return future
+
+    def _done(self, future) -> None:
+        if future.exception() is None:
+            result = future.result()
+            self.frames += sum(s["metrics"]["frames"] for s in (result if isinstance(result, list) else [result]))
+        self.bar.set_postfix(frames=self.frames, refresh=False)
+        self.bar.update()
+
+    def close(self) -> None:
+        self.bar.close()
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m services.launcher.experiments", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -378,7 +404,11 @@ def main(argv=None) -> int:
             out = ns.out / name
             out.mkdir(parents=True, exist_ok=True)
             trials = max(2, ns.trials) if (name in ("study2", "study3") and ns.quick) else ns.trials
-            body = EXPERIMENTS[name](argparse.Namespace(**{**vars(ns), "trials": trials}), out, pool)
+            jobs = ProgressPool(pool, name)
+            try:
+                body = EXPERIMENTS[name](argparse.Namespace(**{**vars(ns), "trials": trials}), out, jobs)
+            finally:
+                jobs.close()
             wall = time.perf_counter() - t0
             trial_s = sum(json.loads(f.read_text())["wall_s"] for f in out.rglob("summary.json"))
             cmd = (f"python -m services.launcher.experiments {name} --trials {trials} --frames {ns.frames} "
