@@ -14,17 +14,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing
 import shutil
 import subprocess
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 from services.dqn.vector_train import VALIDATION_SEED0, TrainerConfig, validate
+from services.launcher.backends import BACKENDS, BackendError, open_pool
 from services.launcher.statistics import column
 from services.runtime.config import HelpFormatter, add_config_args, config_from_args
 from services.runtime.modelfile import write_checksum
@@ -36,7 +35,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def trainer_args(cfg: TrainerConfig, history: int, seed: int) -> list[str]:
     values = {**vars(cfg), "history": history, "seed": seed}
-    return [x for k, v in values.items() for x in (f"--{k.replace('_', '-')}", str(v))]
+    return [x for k, v in values.items()
+            for x in (f"--{k.replace('_', '-')}", *(map(str, v) if isinstance(v, tuple) else [str(v)]))]
 
 
 def train_one(out: Path, cfg: TrainerConfig, history: int, seed: int) -> Path:
@@ -98,6 +98,8 @@ def main(argv=None) -> int:
     p.add_argument("--histories", type=int, nargs="+", default=[5, 10, 20, 30])
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds per history size")
     p.add_argument("--workers", type=int, default=2, help="trainings side by side (one core each)")
+    p.add_argument("--backend", default="local", choices=BACKENDS, help="local processes, or Ray tasks")
+    p.add_argument("--ray-address", default=None, help="Ray cluster to join; not given: a local Ray")
     p.add_argument("--validation-trials", type=int, default=5)
     p.add_argument("--validation-frames", type=int, default=9000)
     p.add_argument("--ship", action="store_true", help="copy each chosen policy to services/dqn/policies/dqn_h<H>.pt")
@@ -107,8 +109,12 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     runs = [(h, s) for h in ns.histories for s in ns.seeds]
     # processes, not threads: the trainings and the in-process validations are Python-bound
-    with (ProcessPoolExecutor(ns.workers, mp_context=multiprocessing.get_context("spawn")) as pool,
-          progress_bar(2 * len(runs), "train + validate", "job") as bar):
+    try:
+        pool = open_pool(ns.backend, ns.workers, ns.ray_address, processes=True)
+    except BackendError as exc:
+        print(f"train_policies: {exc}", file=sys.stderr)
+        return 2
+    with progress_bar(2 * len(runs), "train + validate", "job") as bar:
         trainings = {r: pool.submit(train_one, ns.out, cfg, *r) for r in runs}
         folders = {}
         for r in runs:
@@ -120,6 +126,7 @@ def main(argv=None) -> int:
         for r in runs:
             results[r] = validations[r].result()
             bar.update()
+    pool.shutdown()
     wall = time.perf_counter() - t0
     lines = [f"# DQN policies: {len(ns.seeds)} training seeds per history size, chosen on validation seeds", "",
              f"- command: `python -m services.dqn.train_policies {' '.join(argv if argv is not None else sys.argv[1:])}`",

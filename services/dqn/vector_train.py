@@ -66,6 +66,9 @@ class TrainerConfig:
                                 "fewer, larger steps did not match (tests/benchmarks/bench_vector_train.py)")
     gradient_steps: int = param(1, "gradient steps per learning phase [-]")
     learning_rate: float = param(1e-4, "Adam step size of every stage, as the bus curriculum's default [-]")
+    gamma: float = param(ROBOT_DQN_DEFAULTS["gamma"], "discount [-] (the robot default)")
+    hidden_sizes: tuple[int, ...] = param(DqnConfig.hidden_sizes, "widths of the shared trunk [-] (the service's "
+                                          "default; another width needs --hidden-sizes where the policy is loaded)")
     stage1_frames: int = param(20_000, "PID with random setpoints, all stacks together [frames]")
     pretrain_steps: int = param(20_000, "offline gradient steps on the stage-1 data set [steps]")
     stage2_frames: int = param(60_000, "shared control, outer margin 20% -> 0, all stacks together [frames]")
@@ -166,13 +169,15 @@ def stage_configs(cfg: TrainerConfig, stage: int, controller: ControllerConfig, 
             for i in range(cfg.envs)]
 
 
-def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False) -> dict:
-    """Runs the stages not yet done under ``out``; returns the report (also written to out/train.json).
-    ``tensorboard``: event files of stages 2 and 3 under out/tensorboard/."""
+def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: int = 3) -> dict:
+    """Runs the stages not yet done under ``out``, up to ``last_stage`` (2: stop after shared control);
+    returns the report (also written to out/train.json). ``tensorboard``: event files of stages 2 and 3
+    under out/tensorboard/."""
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
     dqn = DqnConfig(**{**ROBOT_DQN_DEFAULTS, "learning_rate": cfg.learning_rate, "batch_size": cfg.batch_size,
-                       "train_every": cfg.train_every, "gradient_steps": cfg.gradient_steps, "seed": cfg.seed})
+                       "train_every": cfg.train_every, "gradient_steps": cfg.gradient_steps, "seed": cfg.seed,
+                       "gamma": cfg.gamma, "hidden_sizes": cfg.hidden_sizes})
     report_path = out / "train.json"
     report = json.loads(report_path.read_text()) if report_path.is_file() else {}
     report["config"] = dataclasses.asdict(cfg)
@@ -200,7 +205,7 @@ def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False) -> dict:
             (2, stage2, pre, MuxConfig(mode="shared", outer_margin_decay_frames=cfg.stage2_frames // cfg.envs),
              cfg.stage2_frames),
             (3, stage3, stage2, MuxConfig(mode="rl_only"), cfg.stage3_frames)):
-        if checkpoint.is_file():
+        if checkpoint.is_file() or stage > last_stage:
             continue
         controller = ControllerConfig(history=cfg.history, training=True, stage=stage)
         agent = agent_for(controller, dqn, previous)
@@ -232,8 +237,9 @@ def validate(policy: Path, history: int, trials: int, frames: int, seed0: int = 
     on the validation seeds: one TrialMetrics summary each, ended at ``frames`` or at the loss beyond
     recovery."""
     controller = ControllerConfig(history=history, training=False, stage=3)
-    return greedy_trials(lambda: agent_for(controller, DqnConfig(**ROBOT_DQN_DEFAULTS), policy), history, trials,
-                         frames, seed0)
+    hidden = tuple(DoubleDqnAgent.read_checkpoint(policy)["config"]["hidden_sizes"])  # a sweep's other widths
+    dqn = DqnConfig(**{**ROBOT_DQN_DEFAULTS, "hidden_sizes": hidden})
+    return greedy_trials(lambda: agent_for(controller, dqn, policy), history, trials, frames, seed0)
 
 
 def greedy_trials(make_agent, history: int, trials: int, frames: int, seed0: int) -> list[dict]:

@@ -29,16 +29,19 @@ mean, and the trials censored at the frame limit (services/launcher/statistics.p
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import os
+import signal
+import socket
 import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
+from services.launcher.backends import BACKENDS, BackendError, open_pool
 from services.launcher.metrics import HIST_BINS, SENSITIVITY_LOST_LIMITS
 from services.launcher.statistics import column
 from services.runtime.modelfile import sha256_of
@@ -46,6 +49,8 @@ from services.runtime.progress import progress_bar
 from sim.params import HYDRO_MODELS, SwimmerParams
 
 ROOT = Path(__file__).resolve().parents[2]
+PR_SET_PDEATHSIG = 1
+"""prctl option: the signal a process gets when its parent dies (linux/prctl.h)."""
 POLICIES = ROOT / "services" / "dqn" / "policies"
 AXES = ("cumulative_reward_yaw", "cumulative_reward_pitch", "tracking_length", "immediate_reward_yaw",
         "immediate_reward_pitch")
@@ -76,13 +81,23 @@ def run_trial(out: Path, args: list[str]) -> dict:
     command = " ".join(["python -m services.launcher", *launcher_args])
     if summary_path.is_file():
         summary = json.loads(summary_path.read_text())
-        if summary.get("command") == command and summary["config"].get("policy_sha256") == policy_sha256(args):
-            return summary  # resumed: this trial already ran with these arguments and the same policy file
+        if (summary.get("command") == command and summary["config"].get("policy_sha256") == policy_sha256(args)
+                and not summary.get("stopped_early")):
+            return summary  # resumed: this trial ran to its end with these arguments and the same policy file
     env = {k: v for k, v in os.environ.items() if k != "AQUATRACK_ISOLATED"}  # force a new namespace
     cmd = [str(ROOT / "deploy" / "isolated-bus.sh"), sys.executable, "-m", "services.launcher", *launcher_args]
+    (out / "worker.json").write_text(json.dumps({"host": socket.gethostname(), "pid": os.getpid()}))
     with open(out / "launcher.log", "w") as log:
-        subprocess.run(cmd, check=True, env=env, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
+        # the stack stops (SIGTERM: the launcher ends its services) if the process that runs the trial dies,
+        # e.g. a Ray worker killed mid-trial, whose retry then runs the trial again from the start
+        subprocess.run(cmd, check=True, env=env, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT,
+                       preexec_fn=stop_with_parent)
     return json.loads(summary_path.read_text())
+
+
+def stop_with_parent() -> None:
+    """In the trial's child before exec: SIGTERM when the parent dies (Linux prctl PR_SET_PDEATHSIG)."""
+    ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 def stats(summaries: list[dict]) -> dict:
@@ -114,7 +129,7 @@ def pid_args(gains: dict) -> list[str]:
     return [f"--extra=pid:--{k.replace('_', '-')}={v}" for k, v in gains.items()]
 
 
-def table(ns, out: Path, pool: ThreadPoolExecutor) -> str:
+def table(ns, out: Path, pool) -> str:
     configs = {f"DQN H={h}": ["--mode", "rl_only", *policy_args(h), *GREEDY] for h in (5, 10, 20, 30)}
     tuned = json.loads(PID_SEARCH.read_text()) if PID_SEARCH.is_file() else None
     configs["PID tuned" if tuned else "PID configured"] = ["--mode", "pid_only", "--policy", "none",
@@ -170,7 +185,7 @@ def sequential(out: Path, base: list[str], trials: int, frames: int, dqn_args: l
     return summaries
 
 
-def study2(ns, out: Path, pool: ThreadPoolExecutor) -> str:
+def study2(ns, out: Path, pool) -> str:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -225,7 +240,7 @@ def fog_share(hist: np.ndarray, centres: np.ndarray) -> float:
     return float(hist[centres < FOG_X_C].sum() / max(1, hist.sum()))
 
 
-def study3(ns, out: Path, pool: ThreadPoolExecutor) -> str:
+def study3(ns, out: Path, pool) -> str:
     """Two policies trained from the shipped H = 20 one over sequential online trials in the fog, one
     with the confidence term in its reward and one without; then each evaluated greedily (RL alone,
     no learning) on evaluation seeds: mean x_c with its CI and the x histograms."""
@@ -333,7 +348,7 @@ def plot_columns(data: dict, path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def models(ns, out: Path, pool: ThreadPoolExecutor) -> str:
+def models(ns, out: Path, pool) -> str:
     """The existing PID and the shipped H = 20 policy (greedy) on both hydrodynamic models."""
     controllers = {"PID": ["--mode", "pid_only", "--policy", "none"],
                    "DQN H=20 greedy": ["--mode", "rl_only", *policy_args(20), *GREEDY]}
@@ -361,7 +376,7 @@ EXPERIMENTS = {"table": table, "study2": study2, "study3": study3, "models": mod
 class ProgressPool:
     """The trial pool with a progress bar: jobs submitted and done, frames run, ETA (a terminal only)."""
 
-    def __init__(self, pool: ThreadPoolExecutor, desc: str):
+    def __init__(self, pool, desc: str):
         self.pool, self.frames = pool, 0
         self.bar = progress_bar(0, desc, "job")
 
@@ -394,11 +409,19 @@ def main(argv=None) -> int:
     p.add_argument("--study3-backend", default="oracle", choices=("oracle", "cnn"), help="detector of study 3")
     p.add_argument("--quick", action="store_true", help="CI size: 1 trial (studies 2 and 3: 2 in sequence) of 300 frames")
     p.add_argument("--out", type=Path, default=ROOT / "results")
+    p.add_argument("--backend", default="local", choices=BACKENDS,
+                   help="local: --workers trials side by side here; ray: each trial (or chain of trials) a Ray task")
+    p.add_argument("--ray-address", default=None, help="Ray cluster to join (ray start --head ...); not given: a local Ray")
     ns = p.parse_args(argv)
     if ns.quick:
         ns.trials, ns.frames = 1, 300
     names = list(EXPERIMENTS) if ns.experiment == "all" else [ns.experiment]
-    with ThreadPoolExecutor(max_workers=ns.workers) as pool:
+    try:
+        pool = open_pool(ns.backend, ns.workers, ns.ray_address)
+    except BackendError as exc:
+        print(f"experiments: {exc}", file=sys.stderr)
+        return 2
+    try:
         for name in names:
             t0 = time.perf_counter()
             out = ns.out / name
@@ -412,11 +435,13 @@ def main(argv=None) -> int:
             wall = time.perf_counter() - t0
             trial_s = sum(json.loads(f.read_text())["wall_s"] for f in out.rglob("summary.json"))
             cmd = (f"python -m services.launcher.experiments {name} --trials {trials} --frames {ns.frames} "
-                   f"--workers {ns.workers} --hydro {ns.hydro}")
+                   f"--workers {ns.workers} --hydro {ns.hydro}" + (" --backend ray" if ns.backend == "ray" else ""))
             (out / "report.md").write_text(f"# {name}\n\n- command: `{cmd}`\n- wall time: {wall:.0f} s "
                                            f"({ns.workers} workers); the trials' own run time: {trial_s:.0f} s in all "
                                            f"(trials already run with the same command are reused)\n\n{body}")
             print(f"{name}: {out / 'report.md'} ({wall:.0f} s)", flush=True)
+    finally:
+        pool.shutdown()
     return 0
 
 

@@ -1,0 +1,88 @@
+"""The Ray backend: the same per-trial results as the local one, a killed worker retried, the sweep,
+and a clear message without Ray. Each test starts a local Ray of 2 CPUs (through the command)."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import ROOT
+
+pytest.importorskip("ray")
+
+METRICS = ("frames", "tracking_length", "cumulative_reward_yaw", "cumulative_reward_pitch", "mux_share")
+
+
+def experiments(out: Path, *extra: str, wait: bool = True):
+    cmd = [sys.executable, "-m", "services.launcher.experiments", "table", "--quick", "--workers", "2", "--out",
+           str(out), *extra]
+    if not wait:
+        return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
+    return run
+
+
+def trial_metrics(out: Path) -> dict:
+    return {str(p.parent.relative_to(out)): {k: json.loads(p.read_text())["metrics"][k] for k in METRICS}
+            for p in sorted((out / "table").rglob("summary.json"))}
+
+
+def test_quick_table_on_ray_gives_the_local_backends_trials(tmp_path):
+    experiments(tmp_path / "local", "--backend", "local")
+    experiments(tmp_path / "ray", "--backend", "ray")
+    local, on_ray = trial_metrics(tmp_path / "local"), trial_metrics(tmp_path / "ray")
+    assert len(local) == 6 and on_ray == local  # lockstep trials are deterministic under their seeds
+
+
+def test_a_worker_killed_mid_trial_is_retried_and_every_trial_runs_once(tmp_path):
+    out = tmp_path / "ray"
+    proc = experiments(out, "--backend", "ray", wait=False)
+    killed = None
+    deadline = time.monotonic() + 300
+    while killed is None and proc.poll() is None and time.monotonic() < deadline:
+        for record in (out / "table").rglob("worker.json") if (out / "table").is_dir() else []:
+            log = record.parent / "launcher.log"
+            if not (record.parent / "summary.json").is_file() and log.is_file() and "run:" in log.read_text():
+                killed = json.loads(record.read_text())["pid"]  # the Ray worker running this trial
+                os.kill(killed, signal.SIGKILL)
+                killed = (killed, record.parent)
+                break
+        time.sleep(0.2)
+    out_text = proc.communicate(timeout=600)[0]
+    assert killed is not None, "no trial was seen running"
+    assert proc.returncode == 0, out_text[-3000:]
+    summary = json.loads((killed[1] / "summary.json").read_text())
+    assert summary["stopped_early"] is None and summary["metrics"]["frames"] == 300  # the retry ran it whole
+    assert json.loads((killed[1] / "worker.json").read_text())["pid"] != killed[0]
+    table = json.loads((out / "table" / "table.json").read_text())
+    assert all(column["tracking_length"]["n"] == 1 for column in table.values())  # once each
+    assert len(trial_metrics(out)) == 6
+
+
+def test_sweep_runs_four_tiny_trials_and_writes_its_report(tmp_path):
+    run = subprocess.run([sys.executable, "-m", "services.dqn.sweep", "--out", str(tmp_path), "--samples", "4",
+                          "--workers", "2", "--envs", "2", "--stage1-frames", "200", "--pretrain-steps", "20",
+                          "--stage2-frames", "300", "--stage3-frames", "300", "--validation-trials", "1",
+                          "--validation-frames", "100"], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-3000:]
+    rows = (tmp_path / "trials.csv").read_text().strip().splitlines()
+    assert len(rows) == 5 and "learning_rate" in rows[0]
+    report = (tmp_path / "report.md").read_text()
+    assert "Best settings:" in report and (tmp_path / "sweep.png").stat().st_size > 5000
+    assert len(list((tmp_path / "trials").glob("*/stage2.pt"))) == 4
+
+
+def test_ray_backend_without_ray_is_one_clear_line():
+    script = ("import sys; sys.modules['ray'] = None\n"
+              "from services.launcher.experiments import main\n"
+              "sys.exit(main(['table', '--quick', '--backend', 'ray', '--out', '/tmp/unused']))\n")
+    run = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 2 and run.stderr.strip().count("\n") == 0
+    assert "pip install -e '.[cluster]'" in run.stderr
