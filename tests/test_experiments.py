@@ -21,6 +21,9 @@ def test_trial_metrics_by_hand():
         status = aquatrack.mux_status_t()
         status.source = aquatrack.mux_status_t.SOURCE_DQN if k < 2 else aquatrack.mux_status_t.SOURCE_PID
         m.on_mux(status)
+    stale = aquatrack.mux_status_t()
+    stale.frame_seq, stale.source = -1, aquatrack.mux_status_t.SOURCE_STOP  # sent by wall time, no frame
+    m.on_mux(stale)
     for k in range(3, 6):
         m.on_tracks(tracks_msg(k, lost=True))
     s = m.summary()
@@ -29,7 +32,7 @@ def test_trial_metrics_by_hand():
     assert s["immediate_reward_yaw"] == pytest.approx((1.0 + 0.1 / 0.22 + 0.1 / 0.42) / 3)
     assert s["immediate_reward_pitch"] == pytest.approx(1.0)
     assert s["confidence_mean"] == pytest.approx(0.6)
-    assert s["mux_share"] == pytest.approx({"dqn": 2 / 3, "pid": 1 / 3})
+    assert s["mux_share"] == pytest.approx({"dqn": 2 / 3, "pid": 1 / 3}) and s["stale_tracks_stops"] == 1
     hist = s["target_x_hist"]
     assert sum(hist) == 3 and hist[20] == 1 and hist[22] == 1 and hist[13] == 1
 

@@ -6,7 +6,8 @@
   frames), from the same frames, for the sensitivity row of the reports;
 - cumulative reward per axis: the sum of the reward's x (yaw) and y (pitch) terms over the trial;
 - immediate reward average per axis: their mean over the frames with the target visible;
-- share of frames per mux source, the target's x_c values (for the study-3 histogram) and the mean
+- share of frames per mux source (each frame's decision; the stops the mux sends by wall time while
+  TRACKS are late are counted apart), the target's x_c values (for the study-3 histogram) and the mean
   detection confidence over the visible frames.
 
 Everything is kept as running sums and counts (and block means of 250 frames for the report's plot),
@@ -55,6 +56,10 @@ class TrialMetrics:
     """(yaw, pitch) mean reward term of each finished block of BLOCK_FRAMES frames."""
     _block: list = field(default_factory=lambda: [0.0, 0.0])
     sources: Counter = field(default_factory=Counter)
+    """Who drove, one count per frame's decision (MUX_STATUS with a frame_seq)."""
+    stale_stops: int = 0
+    """Stops the mux sent by wall time while TRACKS were late (frame_seq -1): a loaded machine's or a
+    hung detector's, not the controllers'; counted apart so that the shares depend on the frames only."""
     closed: bool = False
     """Set when the trial has ended: later messages (the stack winding down) are not counted."""
 
@@ -88,7 +93,11 @@ class TrialMetrics:
                 self.target_x_hist[min(HIST_BINS - 1, int(np.searchsorted(HIST_EDGES, xc, side="right")) - 1)] += 1
 
     def on_mux(self, msg: aquatrack.mux_status_t) -> None:
-        if self.frames and not self.closed:  # the stops before the first frame (the stack starting up) are not the trial's
+        if not self.frames or self.closed:  # the stops before the first frame (the stack starting up) are not the trial's
+            return
+        if msg.frame_seq < 0:  # a stop the mux sends by wall time while no TRACKS come: not a frame's decision
+            self.stale_stops += 1
+        else:
             self.sources[SOURCE_NAMES.get(msg.source, str(msg.source))] += 1
 
     def summary(self) -> dict:
@@ -108,6 +117,7 @@ class TrialMetrics:
             "immediate_reward_yaw": float(self.visible_yaw / n_vis),
             "immediate_reward_pitch": float(self.visible_pitch / n_vis),
             "mux_share": {k: v / total_src for k, v in sorted(self.sources.items())},
+            "stale_tracks_stops": self.stale_stops,
             "confidence_mean": float(self.confidence_sum / self.visible_frames) if self.visible_frames else 0.0,
             "target_x_hist": self.target_x_hist.tolist(),
         }
