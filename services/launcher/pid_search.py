@@ -17,15 +17,17 @@ import csv
 import dataclasses
 import itertools
 import json
+import sys
 import time
-from multiprocessing import Pool
 from pathlib import Path
 
 import numpy as np
 
+from services.launcher.backends import BACKENDS, BackendError, open_pool
 from services.launcher.inprocess import InProcessStack, StackConfig
 from services.mux.core import MuxConfig
 from services.pid.core import PidConfig
+from services.runtime.progress import progress_bar
 from sim.core import SimConfig, WorldParams
 from sim.params import HYDRO_MODELS, SwimmerParams
 
@@ -68,15 +70,27 @@ def main(argv=None) -> int:
     p.add_argument("--frames", type=int, default=3000, help="frame limit per run")
     p.add_argument("--seeds", type=int, nargs="+", default=[1000, 1001, 1002], help="training seeds")
     p.add_argument("--hydro", default=SwimmerParams.hydro, choices=HYDRO_MODELS, help="simulator hydrodynamics")
-    p.add_argument("--workers", type=int, default=2, help="processes")
+    p.add_argument("--workers", type=int, default=2, help="processes (or local Ray CPUs)")
+    p.add_argument("--backend", default="local", choices=BACKENDS, help="local processes, or Ray tasks")
+    p.add_argument("--ray-address", default=None, help="Ray cluster to join; not given: a local Ray")
     p.add_argument("--out", type=Path, default=Path("results/pid_search"), help="output folder")
     ns = p.parse_args(argv)
     ns.out.mkdir(parents=True, exist_ok=True)
     candidates = [dict(zip(GRID, values)) for values in itertools.product(*GRID.values())]
     jobs = [(c, s, ns.frames, ns.hydro) for c in candidates for s in ns.seeds]
     t0 = time.perf_counter()
-    with Pool(ns.workers) as pool:
-        rows = pool.map(evaluate, jobs, chunksize=1)
+    try:
+        pool = open_pool(ns.backend, ns.workers, ns.ray_address, processes=True)
+    except BackendError as exc:
+        print(f"pid_search: {exc}", file=sys.stderr)
+        return 2
+    futures = [pool.submit(evaluate, job) for job in jobs]
+    rows = []
+    with progress_bar(len(jobs), "gain search", "run") as bar:
+        for future in futures:
+            rows.append(future.result())
+            bar.update()
+    pool.shutdown()
     wall = time.perf_counter() - t0
     with open(ns.out / "search.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
