@@ -32,7 +32,7 @@ class MuxShell:
             bus.subscribe(name, lambda msg, name=name: self.on_input(name, msg))
         bus.subscribe(ch.TRACKS, self.on_tracks)
         self.runner.set_poll(self.poll)
-        self.runner.shell = self  # the replay harness decides the log's last frame through it
+        self.runner.add_end_of_input(self.flush)
 
     def on_input(self, name: str, msg) -> None:
         self.core.submit(name, msg)
@@ -46,6 +46,11 @@ class MuxShell:
         self.pending, self.pending_since = msg, time.monotonic()
         self.last_tracks_wall, self.last_tracks_utime = self.pending_since, msg.utime
         if self.core.ready(msg):
+            self.publish_decision()
+
+    def flush(self) -> None:
+        """The decision still waiting for a late controller (a replay's last frame): made now."""
+        if self.pending is not None:
             self.publish_decision()
 
     def publish_decision(self) -> None:

@@ -89,6 +89,7 @@ class ServiceRunner:
         self._next_due = 0.0
         self._poll: Callable[[], float] | None = None
         self._shutdown: list[Callable[[], None]] = []
+        self._end_of_input: list[Callable[[], None]] = []
         self.duration_s: float | None = None
         """Run length from --duration-s (None: until a signal), set by the service's create()."""
         self._started = time.monotonic()
@@ -106,6 +107,28 @@ class ServiceRunner:
     def add_shutdown(self, callback: Callable[[], None]) -> None:
         """Runs ``callback`` once the loop has ended (checkpoints, closing devices)."""
         self._shutdown.append(callback)
+
+    def add_end_of_input(self, callback: Callable[[], None]) -> None:
+        """``callback`` publishes what still waits for more input (the mux's decision of the last frame)
+        when a replay's input has ended."""
+        self._end_of_input.append(callback)
+
+    # -- the public seam for replay and tests (openpilot's daemons take sm/pm): drive a service built by
+    # its create() without run(): publish inputs on runner.bus, then handle / poll_once, end_of_input, close
+    def poll_once(self) -> float | None:
+        """Runs the service's poll once (a service with its own clock: the lockstep simulator); returns
+        how long it may sleep, or None when it has no poll."""
+        return self._poll() if self._poll is not None else None
+
+    def end_of_input(self) -> None:
+        for callback in self._end_of_input:
+            callback()
+
+    def close(self) -> None:
+        """Runs the shutdown callbacks, once."""
+        callbacks, self._shutdown = self._shutdown, []
+        for callback in callbacks:
+            callback()
 
     def stop(self, *_args) -> None:
         self._stop = True
@@ -151,8 +174,7 @@ class ServiceRunner:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
             self.beat()
-            for callback in self._shutdown:
-                callback()
+            self.close()
             self.log.info("%s stopped: %s", self.name, self.bus.counters)
         return 0
 

@@ -160,7 +160,6 @@ def create(argv=None) -> ServiceRunner:
     shell = SimShell(bus_from_args(ns), world, ns.clock, ns.lockstep_timeout_s, ns.max_frames)
     shell.runner.add_shutdown(shell.core.close)
     shell.runner.duration_s = ns.duration_s
-    shell.runner.shell = shell  # the replay harness drives the lockstep poll through it
     return shell.runner
 
 

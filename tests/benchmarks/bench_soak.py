@@ -41,7 +41,7 @@ def main() -> int:
         bus.handle(0.05)
         if time.monotonic() - last >= ns.every_s and len(pids) >= 6:
             last = time.monotonic()
-            for name, pid in pids.items():
+            for name, pid in {**pids, "launcher": proc.pid}.items():
                 mb = rss_mb(pid)
                 if mb > 0:
                     samples.setdefault(name, []).append((frame[0], mb))

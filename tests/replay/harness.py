@@ -35,13 +35,10 @@ def replay(service: str, log_path: Path, argv: list[str], inputs: tuple[str, ...
     outputs: list[tuple[str, dict]] = []
     for name in proc.outputs:
         bus.subscribe(name, lambda msg, name=name: outputs.append((name, to_plain(msg))), validate=False)
-    # a service with its own clock (the simulator in lockstep) is driven through its poll
-    poll = runner._poll if proc.trigger is None else None
-
     def drain() -> None:
         while True:
-            if poll is not None:
-                poll()
+            if proc.trigger is None:  # a service with its own clock (the simulator in lockstep)
+                runner.poll_once()
             if not bus.handle(0.0):
                 break
 
@@ -50,12 +47,9 @@ def replay(service: str, log_path: Path, argv: list[str], inputs: tuple[str, ...
         if event.channel in inputs:
             bus.lcm.publish(event.channel, event.data)
             drain()
-    shell = getattr(runner, "shell", None)
-    if shell is not None and getattr(shell, "pending", None) is not None:
-        shell.publish_decision()  # the log's last frame
-        drain()
-    for callback in runner._shutdown:
-        callback()
+    runner.end_of_input()  # the log's last frame
+    drain()
+    runner.close()
     return outputs
 
 
