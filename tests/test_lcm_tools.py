@@ -113,7 +113,7 @@ def test_spy_jar_builds_when_a_jdk_is_present(tmp_path):
 def test_launcher_stops_the_logger_with_the_last_packet_on_disk(udpm_url, tmp_path):
     """lcm-logger 1.5.3 ignores SIGINT while no packet arrives; the launcher's stop must still end it by
     itself (exit 0, not killed), at once, with the run's last message in the log."""
-    from services.launcher.__main__ import stop_logger
+    from services.launcher.supervisor import stop_logger
 
     log_path = tmp_path / "run.lcmlog"
     logger = subprocess.Popen([str(BIN / "lcm-logger"), "-q", "-f", "-l", udpm_url, str(log_path)])

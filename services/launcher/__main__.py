@@ -15,177 +15,32 @@ plot and the log.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
-import os
 import shutil
 import signal
 import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import aquatrack
-from services.dqn.defaults import ROBOT_DQN_DEFAULTS
 from services.launcher.dryrun import DryRunError, DryRunMonitor, pick_backend
-from services.launcher.metrics import BLOCK_FRAMES, HIST_EDGES, TrialMetrics
+from services.launcher.metrics import TrialMetrics
+from services.launcher.report import write_report
+from services.launcher.stack import resolve_policy, resolved_config, service_args
+from services.launcher.supervisor import Child, StartupFailure, Supervisor, stop_logger
 from services.launcher.trial_policy import lost_beyond_recovery_now, reset_seed
-from services.mux.core import MuxConfig
 from services.runtime import channels as ch
 from services.runtime.bus import Bus, BusKeyError, read_key, write_key
 from services.runtime.freshness import FrameOrder
-from services.runtime.modelfile import sha256_of
-from services.runtime.processes import PROCESSES, Process
-from services.runtime.service import heartbeat_message, setup_logging
+from services.runtime.processes import PROCESSES
+from services.runtime.service import setup_logging
 from sim.diver import SCENARIOS
 from sim.params import FLIPPERS, FOG_REGIONS, HYDRO_MODELS, SwimmerParams
 
 log = logging.getLogger("aquatrack.launcher")
-SHIPPED_POLICIES = Path(__file__).resolve().parents[1] / "dqn" / "policies"
 BACKENDS = ("oracle", "cnn", "color", "yolo")
-QUICK_CRASH_S = 5.0
-"""A service that exits non-zero within this long of its start has crashed at start [s]."""
-QUICK_CRASHES_MAX = 3
-"""Quick crashes in a row after which the launcher gives up: the stack stops with the reason."""
-
-
-@dataclass
-class Child:
-    proc: Process
-    args: list[str]
-    popen: subprocess.Popen | None = None
-    restarts: int = 0
-    next_start: float = 0.0
-    backoff_s: float = 0.5
-    started_at: float = 0.0
-    quick_crashes: int = 0
-    """Exits within QUICK_CRASH_S of the start, in a row."""
-    watchdog_kills: int = 0
-
-
-class StartupFailure(RuntimeError):
-    """A service keeps crashing right after it starts: a bad argument, file or device, not bad luck."""
-
-    def __init__(self, child: Child, code: int, log_path: Path):
-        lines = log_path.read_text(errors="replace").splitlines() if log_path.is_file() else []
-        self.service, self.code, self.log_tail = child.proc.name, code, lines[-12:]
-        super().__init__(f"{self.service} exited with {code} within {QUICK_CRASH_S:.0f} s of starting, "
-                         f"{child.quick_crashes} times in a row; stopping the stack. Last lines of {log_path}:")
-
-
-class Supervisor:
-    """Keeps every child running: a crash restarts it after a backoff that doubles up to 8 s."""
-
-    def __init__(self, children: list[Child], url: str, log_dir: Path, watchdog_s: float = 0.0):
-        self.children, self.url, self.log_dir = children, url, log_dir
-        self.watchdog_s = watchdog_s
-        self.events: list[dict] = []
-        self.last_beat: dict[str, float] = {}
-        """Monotonic time of each running child's last heartbeat (from its own pid)."""
-        self.foreign: dict[str, int] = {}
-        """Foreign messages (second sender, replayed, failed authentication) each service dropped, from
-        its last heartbeat that had any."""
-
-    def on_heartbeat(self, msg: aquatrack.heartbeat_t) -> None:
-        if msg.foreign:
-            self.foreign[msg.service] = msg.foreign
-        for child in self.children:
-            if child.proc.name == msg.service and child.popen is not None and child.popen.pid == msg.pid:
-                self.last_beat[msg.service] = time.monotonic()
-
-    def watchdog(self) -> None:
-        """Kills a child whose heartbeat stopped for watchdog_s (hung, or stopped with SIGSTOP); poll()
-        then restarts it like a crashed one. Watches a child only once it has beaten."""
-        if self.watchdog_s <= 0:
-            return
-        now = time.monotonic()
-        for child in self.children:
-            beat = self.last_beat.get(child.proc.name)
-            if child.popen is None or beat is None or now - beat <= self.watchdog_s:
-                continue
-            log.warning("%s sent no heartbeat for %.1f s: killed by the watchdog, to be restarted", child.proc.name,
-                        now - beat)
-            self.events.append({"t": time.time(), "event": "watchdog", "service": child.proc.name,
-                                "pid": child.popen.pid, "silent_s": round(now - beat, 2)})
-            child.popen.kill()
-            child.watchdog_kills += 1
-            del self.last_beat[child.proc.name]
-
-    def start(self, child: Child) -> None:
-        env = dict(os.environ, AQUATRACK_RESTARTS=str(child.restarts), PYTHONUNBUFFERED="1")
-        out = open(self.log_dir / f"{child.proc.name}.log", "a")
-        child.popen = subprocess.Popen([sys.executable, "-m", child.proc.module, "--lcm-url", self.url, *child.args],
-                                       env=env, stdout=out, stderr=subprocess.STDOUT)
-        out.close()
-        child.started_at = time.monotonic()
-        self.last_beat.pop(child.proc.name, None)
-        self.events.append({"t": time.time(), "event": "start", "service": child.proc.name, "pid": child.popen.pid,
-                            "restarts": child.restarts})
-
-    def start_all(self, bus: Bus, last: str = "sim", timeout_s: float = 60.0, should_stop=lambda: False) -> None:
-        """Starts every child, ``last`` only once all the others beat: in lockstep no frame is
-        simulated before the whole pipeline listens. Returns early when ``should_stop()``."""
-        alive: set[str] = set()
-        sub = bus.subscribe(ch.HEARTBEAT, lambda hb: alive.add(hb.service))
-        others = [c for c in self.children if c.proc.name != last]
-        for child in others:
-            self.start(child)
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline and not {c.proc.name for c in others} <= alive and not should_stop():
-            bus.handle(0.05)
-            self.poll(finished=set())  # restarts a crashed service; raises StartupFailure on repeated quick crashes
-        bus.lcm.unsubscribe(sub)
-        if should_stop():
-            return
-        missing = {c.proc.name for c in others} - alive
-        if missing:
-            log.warning("no heartbeat from %s after %.0f s; starting %s anyway", sorted(missing), timeout_s, last)
-        for child in self.children:
-            if child.proc.name == last:
-                self.start(child)
-
-    def poll(self, finished: set[str]) -> list[str]:
-        """Restarts crashed children; returns the names that exited by themselves with code 0 and are
-        in ``finished`` (their exit ends the run)."""
-        done = []
-        now = time.monotonic()
-        for child in self.children:
-            if child.popen is None:
-                if child.started_at and now >= child.next_start:  # crashed earlier: its restart is due
-                    self.start(child)
-                continue
-            code = child.popen.poll()
-            if code is None:
-                continue
-            if code == 0 and child.proc.name in finished:
-                done.append(child.proc.name)
-                continue
-            self.events.append({"t": time.time(), "event": "exit", "service": child.proc.name, "code": code})
-            child.quick_crashes = child.quick_crashes + 1 if now - child.started_at < QUICK_CRASH_S else 0
-            if child.quick_crashes >= QUICK_CRASHES_MAX:
-                child.popen = None
-                raise StartupFailure(child, code, self.log_dir / f"{child.proc.name}.log")
-            log.warning("%s exited with %s; restart in %.1f s", child.proc.name, code, child.backoff_s)
-            child.popen = None
-            child.restarts += 1
-            child.next_start = now + child.backoff_s
-            child.backoff_s = min(8.0, child.backoff_s * 2)
-        return done
-
-    def stop_all(self, timeout_s: float = 3.0) -> None:
-        for child in self.children:
-            if child.popen is not None and child.popen.poll() is None:
-                child.popen.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + timeout_s
-        for child in self.children:
-            if child.popen is not None:
-                try:
-                    child.popen.wait(timeout=max(0.1, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    child.popen.kill()
-                    child.popen.wait()
 
 
 class OneLineErrors(argparse.ArgumentParser):
@@ -256,175 +111,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"),
                    help="the launcher's logging level (the services log at INFO to their own files)")
     return p
-
-
-def resolve_policy(ns: argparse.Namespace) -> Path | None:
-    """--policy, else the shipped policy for this history size when there is one; None: fresh weights."""
-    if ns.policy is None:
-        shipped = SHIPPED_POLICIES / f"dqn_h{ns.history}.pt"
-        return shipped if shipped.is_file() else None
-    return None if str(ns.policy) == "none" else ns.policy
-
-
-def service_args(ns: argparse.Namespace) -> dict[str, list[str]]:
-    policy = resolve_policy(ns)
-    # frames older than this are stale where time is real (the robot, the realtime simulator); lockstep
-    # and dry runs (replays) keep only the order checks
-    frame_lag_s = 0.2 if (ns.clock == "realtime" or ns.target == "robot") and ns.replay is None else 0.0
-    faulty = ["true" if f in ns.faulty_flipper else "false" for f in FLIPPERS]
-    args = {
-        "sim": ["--clock", ns.clock, "--max-frames", str(ns.frames), "--scenario", ns.scenario, "--seed", str(ns.seed),
-                "--mode", "oracle" if ns.backend == "oracle" else "render", "--flipper-faulty", *faulty, "--hydro", ns.hydro,
-                "--angular-damping-scale", str(ns.angular_damping_scale), "--buoyancy-coef", str(ns.buoyancy_coef),
-                "--fog-region", ns.fog_region, "--log-level", "INFO"],
-        "detector": ["--backend", ns.backend, "--log-level", "INFO", "--max-frame-lag-s", str(frame_lag_s)],
-        "pid": ["--random-setpoints", str(ns.random_setpoints).lower(), "--seed", str(ns.seed), "--log-level", "INFO"],
-        "dqn": ["--history", str(ns.history), "--training", ns.training, "--seed", str(ns.seed),
-                "--confidence-weight", str(ns.confidence_weight), "--log-level", "INFO"]
-               + ([("--onnx" if policy.suffix == ".onnx" else "--checkpoint"), str(policy)] if policy else [])
-               + (["--save-path", str(ns.save_policy)] if ns.save_policy else [])
-               + (["--tensorboard-dir", str(ns.report_dir / "tensorboard")] if ns.tensorboard else []),
-        "spiral": ["--log-level", "INFO"],
-        "camera": ["--source", ns.camera_source, "--log-level", "INFO"],
-        "mux": ["--mode", ns.mode, "--seed", str(ns.seed), "--outer-margin-start", str(ns.outer_margin_start),
-                "--outer-margin-decay-frames", str(ns.outer_margin_decay_frames), "--log-level", "INFO",
-                # lockstep: wait for every live controller (a dead one is skipped after 3 misses), so a
-                # loaded machine slows the run instead of changing it; realtime: a frame's budget
-                "--input-wait-s", "0.5" if ns.clock == "lockstep" else "0.03", "--max-frame-lag-s", str(frame_lag_s)],
-    }
-    for item in ns.extra:
-        name, _, arg = item.partition(":")
-        if name not in args:
-            raise SystemExit(f"--extra {item!r}: unknown service {name!r}; valid: {', '.join(args)}")
-        args[name].append(arg)
-    return args
-
-
-MUX_SOURCES = {"dqn": "the DQN drove", "pid": "the PID drove (pid_only, or the outer region in shared mode)",
-               "spiral": "the spiral search, looking for a lost target", "random": "the shield's random "
-               "exploration in the outer region (shared mode)", "stop": "no command: stale inputs or a safety stop"}
-"""What each mux source in the report means."""
-
-
-def extra_value(ns: argparse.Namespace, service: str, flag: str, default):
-    """The last --extra SERVICE:--flag=value for a flag, else the default."""
-    value = default
-    for item in ns.extra:
-        name, _, arg = item.partition(":")
-        key, _, text = arg.partition("=")
-        if name == service and key == "--" + flag.replace("_", "-"):
-            value = type(default)(text)
-    return value
-
-
-def resolved_config(ns: argparse.Namespace, policy: Path | None) -> dict:
-    """The settings that decide what a run means, for the top of its report."""
-    dqn_runs = ns.mode != "pid_only"
-    learning = dqn_runs and ns.training == "true"
-    eps = {k: extra_value(ns, "dqn", k, ROBOT_DQN_DEFAULTS[k]) for k in ("epsilon_start", "epsilon_end",
-                                                                        "epsilon_decay_steps")}
-    random_p = extra_value(ns, "mux", "random_action_prob", MuxConfig().random_action_prob)
-    config = {"target": ns.target, "mode": ns.mode, "backend": ns.backend, "seed": ns.seed,
-              "policy": (str(policy) if policy else "fresh weights") if dqn_runs else "none (PID only)",
-              "policy_sha256": sha256_of(policy) if dqn_runs and policy and policy.is_file() else None,
-              "history": ns.history if dqn_runs else None, "dqn_learning": learning,
-              "dqn_exploration": (f"epsilon {eps['epsilon_start']} -> {eps['epsilon_end']} over "
-                                  f"{eps['epsilon_decay_steps']} steps" if learning else "none (greedy)")
-              if dqn_runs else "none",
-              "shield_exploration": f"random actions with p = {random_p} in the outer region"
-              if ns.mode == "shared" and random_p > 0 else "none",
-              "confidence_weight": ns.confidence_weight, "extra": list(ns.extra),
-              "bus": {"1": "private network namespace", "ttl0": "host network, ttl=0"}.get(
-                  os.environ.get("AQUATRACK_ISOLATED", ""), "host network")}
-    if ns.target == "sim":
-        config.update({"scenario": ns.scenario, "frames": ns.frames, "clock": ns.clock, "hydro": ns.hydro,
-                       "faulty_flippers": list(ns.faulty_flipper), "angular_damping_scale": ns.angular_damping_scale,
-                       "buoyancy_coef": ns.buoyancy_coef, "fog_region": ns.fog_region,
-                       "lost_limit_frames": ns.lost_limit_frames, "on_lost": ns.on_lost})
-    if ns.replay is not None:
-        config.update({"replay": str(ns.replay), "replay_speed": ns.replay_speed})
-    return config
-
-
-def write_report(report_dir: Path, summary: dict, metrics: TrialMetrics) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    (report_dir / "summary.json").write_text(json.dumps(summary, indent=2))
-    cfg = summary["config"]
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4.2))
-    blocks = np.asarray(metrics.block_means).reshape(-1, 2)
-    frames_at = (np.arange(len(blocks)) + 0.5) * BLOCK_FRAMES
-    for column, label in ((0, "yaw (x) term"), (1, "pitch (y) term")):
-        axes[0].plot(frames_at, blocks[:, column], marker="." if len(blocks) < 20 else None, label=label)
-    axes[0].set(title=f"reward term, mean per {BLOCK_FRAMES} frames (lost: 0)", xlabel="frame",
-                ylabel="reward term [0..1]", ylim=(0, 1.05))
-    axes[0].legend()
-    share = summary["metrics"]["mux_share"]
-    axes[1].bar(list(share), [100 * v for v in share.values()])
-    axes[1].set(title="who drove: share of frames per mux source", ylabel="% of frames")
-    axes[2].stairs(metrics.target_x_hist, HIST_EDGES, fill=True)
-    axes[2].set(title="target x_c while visible", xlabel="x_c (-1 left edge, +1 right edge)", ylabel="frames")
-    where = (f"{cfg.get('scenario', 'robot')} scenario, seed {cfg['seed']}, {cfg.get('hydro', '')} model, "
-             if cfg["target"] == "sim" else f"robot{' dry run' if cfg.get('replay') else ''}, ")
-    fig.suptitle(f"aquatrack run: {where}{cfg['mode']} mode, {cfg['backend']} detector, DQN learning "
-                 f"{'on' if cfg['dqn_learning'] else 'off'}; policy {cfg['policy']}", fontsize=10)
-    fig.text(0.5, 0.01, "mux sources: " + "; ".join(f"{k}: {v}" for k, v in MUX_SOURCES.items() if k in share),
-             ha="center", fontsize=7, wrap=True)
-    fig.tight_layout(rect=(0, 0.05, 1, 0.95))
-    fig.savefig(report_dir / "summary.png", dpi=100)
-    plt.close(fig)
-    m = summary["metrics"]
-    lines = ["# aquatrack run", "", "| setting | value |", "|---|---|"]
-    lines += [f"| {k} | {v} |" for k, v in cfg.items() if v not in (None, [], "")]
-    lines += ["", f"- command: `{summary['command']}`", f"- wall time: {summary['wall_s']:.1f} s",
-              f"- frames: {m['frames']} (tracking length {m['tracking_length']}, "
-              f"lost beyond recovery: {m['lost_beyond_recovery']})",
-              f"- cumulative reward: yaw {m['cumulative_reward_yaw']:.1f}, pitch {m['cumulative_reward_pitch']:.1f}",
-              f"- immediate reward average: yaw {m['immediate_reward_yaw']:.3f}, pitch {m['immediate_reward_pitch']:.3f}",
-              "- mux share: " + ", ".join(f"{k} {v:.1%} ({MUX_SOURCES.get(k, k)})" for k, v in m["mux_share"].items()),
-              f"- restarts: {summary['restarts']}" + (f" (after a silent heartbeat, by the watchdog: "
-                                                       f"{summary['watchdog_restarts']})"
-                                                       if summary.get("watchdog_restarts") else ""),
-              "", "![summary](summary.png)", ""]
-    if summary.get("stopped_early"):
-        lines.insert(lines.index("| setting | value |") - 1,
-                     f"- **stopped early** ({summary['stopped_early']}): the figures cover the frames run until then")
-    dry = summary.get("dry_run")
-    if dry:
-        latency = dry["frame_to_cmd_latency_ms_median"]
-        lines[-3:-3] = ["", "## Dry run (open loop)", "",
-                        "The recorded frames came as recorded: the commands moved nothing, so the reward above is "
-                        "the recorded run's, not this stack's result.", "",
-                        f"- ROBOT_CMD: {dry['robot_cmd_count']} commands, {dry['robot_cmd_hz']:.1f} Hz",
-                        f"- frame -> ROBOT_CMD latency: median {latency:.1f} ms, p99 "
-                        f"{dry['frame_to_cmd_latency_ms_p99']:.1f} ms" if latency is not None else
-                        "- frame -> ROBOT_CMD latency: no command matched a frame",
-                        "- mux reasons: " + ", ".join(f"{r} ({n})" for r, n in dry["mux_reasons"].items())]
-    (report_dir / "summary.md").write_text("\n".join(lines))
-
-
-def stop_logger(logger: subprocess.Popen, bus: Bus, restarts: int, started: float, timeout_s: float = 5.0) -> None:
-    """Stops lcm-logger with every packet of the run on disk. lcm-logger 1.5.3 acts on SIGINT, and
-    writes a packet, only when a later packet arrives; with the stack stopped none would, so the
-    launcher's own heartbeat (total restarts) follows the signal until the logger has exited. A logger
-    that still does not stop is killed with a warning: the run's report is never lost to it."""
-    time.sleep(0.3)  # packets still in flight reach the logger first
-    logger.send_signal(signal.SIGINT)
-    deadline = time.monotonic() + timeout_s
-    while logger.poll() is None and time.monotonic() < deadline:
-        bus.publish(ch.HEARTBEAT, heartbeat_message("launcher", bus, restarts, started))
-        try:
-            logger.wait(timeout=0.1)
-        except subprocess.TimeoutExpired:
-            pass
-    if logger.poll() is None:
-        log.warning("lcm-logger did not stop within %.0f s of SIGINT: killed", timeout_s)
-        logger.kill()
-        logger.wait()
 
 
 def main(argv=None) -> int:

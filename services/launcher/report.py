@@ -1,0 +1,73 @@
+"""The run's report: summary.md (the resolved settings first) and summary.png."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from services.launcher.metrics import BLOCK_FRAMES, HIST_EDGES, TrialMetrics
+
+MUX_SOURCES = {"dqn": "the DQN drove", "pid": "the PID drove (pid_only, or the outer region in shared mode)",
+               "spiral": "the spiral search, looking for a lost target", "random": "the shield's random "
+               "exploration in the outer region (shared mode)", "stop": "no command: stale inputs or a safety stop"}
+"""What each mux source in the report means."""
+
+
+def write_report(report_dir: Path, summary: dict, metrics: TrialMetrics) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    (report_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    cfg = summary["config"]
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.2))
+    blocks = np.asarray(metrics.block_means).reshape(-1, 2)
+    frames_at = (np.arange(len(blocks)) + 0.5) * BLOCK_FRAMES
+    for column, label in ((0, "yaw (x) term"), (1, "pitch (y) term")):
+        axes[0].plot(frames_at, blocks[:, column], marker="." if len(blocks) < 20 else None, label=label)
+    axes[0].set(title=f"reward term, mean per {BLOCK_FRAMES} frames (lost: 0)", xlabel="frame",
+                ylabel="reward term [0..1]", ylim=(0, 1.05))
+    axes[0].legend()
+    share = summary["metrics"]["mux_share"]
+    axes[1].bar(list(share), [100 * v for v in share.values()])
+    axes[1].set(title="who drove: share of frames per mux source", ylabel="% of frames")
+    axes[2].stairs(metrics.target_x_hist, HIST_EDGES, fill=True)
+    axes[2].set(title="target x_c while visible", xlabel="x_c (-1 left edge, +1 right edge)", ylabel="frames")
+    where = (f"{cfg.get('scenario', 'robot')} scenario, seed {cfg['seed']}, {cfg.get('hydro', '')} model, "
+             if cfg["target"] == "sim" else f"robot{' dry run' if cfg.get('replay') else ''}, ")
+    fig.suptitle(f"aquatrack run: {where}{cfg['mode']} mode, {cfg['backend']} detector, DQN learning "
+                 f"{'on' if cfg['dqn_learning'] else 'off'}; policy {cfg['policy']}", fontsize=10)
+    fig.text(0.5, 0.01, "mux sources: " + "; ".join(f"{k}: {v}" for k, v in MUX_SOURCES.items() if k in share),
+             ha="center", fontsize=7, wrap=True)
+    fig.tight_layout(rect=(0, 0.05, 1, 0.95))
+    fig.savefig(report_dir / "summary.png", dpi=100)
+    plt.close(fig)
+    m = summary["metrics"]
+    lines = ["# aquatrack run", "", "| setting | value |", "|---|---|"]
+    lines += [f"| {k} | {v} |" for k, v in cfg.items() if v not in (None, [], "")]
+    lines += ["", f"- command: `{summary['command']}`", f"- wall time: {summary['wall_s']:.1f} s",
+              f"- frames: {m['frames']} (tracking length {m['tracking_length']}, "
+              f"lost beyond recovery: {m['lost_beyond_recovery']})",
+              f"- cumulative reward: yaw {m['cumulative_reward_yaw']:.1f}, pitch {m['cumulative_reward_pitch']:.1f}",
+              f"- immediate reward average: yaw {m['immediate_reward_yaw']:.3f}, pitch {m['immediate_reward_pitch']:.3f}",
+              "- mux share: " + ", ".join(f"{k} {v:.1%} ({MUX_SOURCES.get(k, k)})" for k, v in m["mux_share"].items()),
+              f"- restarts: {summary['restarts']}" + (f" (after a silent heartbeat, by the watchdog: "
+                                                       f"{summary['watchdog_restarts']})"
+                                                       if summary.get("watchdog_restarts") else ""),
+              "", "![summary](summary.png)", ""]
+    if summary.get("stopped_early"):
+        lines.insert(lines.index("| setting | value |") - 1,
+                     f"- **stopped early** ({summary['stopped_early']}): the figures cover the frames run until then")
+    dry = summary.get("dry_run")
+    if dry:
+        latency = dry["frame_to_cmd_latency_ms_median"]
+        lines[-3:-3] = ["", "## Dry run (open loop)", "",
+                        "The recorded frames came as recorded: the commands moved nothing, so the reward above is "
+                        "the recorded run's, not this stack's result.", "",
+                        f"- ROBOT_CMD: {dry['robot_cmd_count']} commands, {dry['robot_cmd_hz']:.1f} Hz",
+                        f"- frame -> ROBOT_CMD latency: median {latency:.1f} ms, p99 "
+                        f"{dry['frame_to_cmd_latency_ms_p99']:.1f} ms" if latency is not None else
+                        "- frame -> ROBOT_CMD latency: no command matched a frame",
+                        "- mux reasons: " + ", ".join(f"{r} ({n})" for r, n in dry["mux_reasons"].items())]
+    (report_dir / "summary.md").write_text("\n".join(lines))

@@ -1,0 +1,183 @@
+"""The launcher's supervisor: starts every service of the process list, restarts a crashed one with
+exponential backoff, kills and restarts a hung one (the watchdog), gives up on one that keeps crashing
+at start, and stops lcm-logger so that the log is complete."""
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import aquatrack
+from services.runtime import channels as ch
+from services.runtime.bus import Bus
+from services.runtime.processes import Process
+from services.runtime.service import heartbeat_message
+
+log = logging.getLogger("aquatrack.launcher")
+
+QUICK_CRASH_S = 5.0
+"""A service that exits non-zero within this long of its start has crashed at start [s]."""
+QUICK_CRASHES_MAX = 3
+"""Quick crashes in a row after which the launcher gives up: the stack stops with the reason."""
+
+
+@dataclass
+class Child:
+    proc: Process
+    args: list[str]
+    popen: subprocess.Popen | None = None
+    restarts: int = 0
+    next_start: float = 0.0
+    backoff_s: float = 0.5
+    started_at: float = 0.0
+    quick_crashes: int = 0
+    """Exits within QUICK_CRASH_S of the start, in a row."""
+    watchdog_kills: int = 0
+
+
+class StartupFailure(RuntimeError):
+    """A service keeps crashing right after it starts: a bad argument, file or device, not bad luck."""
+
+    def __init__(self, child: Child, code: int, log_path: Path):
+        lines = log_path.read_text(errors="replace").splitlines() if log_path.is_file() else []
+        self.service, self.code, self.log_tail = child.proc.name, code, lines[-12:]
+        super().__init__(f"{self.service} exited with {code} within {QUICK_CRASH_S:.0f} s of starting, "
+                         f"{child.quick_crashes} times in a row; stopping the stack. Last lines of {log_path}:")
+
+
+class Supervisor:
+    """Keeps every child running: a crash restarts it after a backoff that doubles up to 8 s."""
+
+    def __init__(self, children: list[Child], url: str, log_dir: Path, watchdog_s: float = 0.0):
+        self.children, self.url, self.log_dir = children, url, log_dir
+        self.watchdog_s = watchdog_s
+        self.events: list[dict] = []
+        self.last_beat: dict[str, float] = {}
+        """Monotonic time of each running child's last heartbeat (from its own pid)."""
+        self.foreign: dict[str, int] = {}
+        """Foreign messages (second sender, replayed, failed authentication) each service dropped, from
+        its last heartbeat that had any."""
+
+    def on_heartbeat(self, msg: aquatrack.heartbeat_t) -> None:
+        if msg.foreign:
+            self.foreign[msg.service] = msg.foreign
+        for child in self.children:
+            if child.proc.name == msg.service and child.popen is not None and child.popen.pid == msg.pid:
+                self.last_beat[msg.service] = time.monotonic()
+
+    def watchdog(self) -> None:
+        """Kills a child whose heartbeat stopped for watchdog_s (hung, or stopped with SIGSTOP); poll()
+        then restarts it like a crashed one. Watches a child only once it has beaten."""
+        if self.watchdog_s <= 0:
+            return
+        now = time.monotonic()
+        for child in self.children:
+            beat = self.last_beat.get(child.proc.name)
+            if child.popen is None or beat is None or now - beat <= self.watchdog_s:
+                continue
+            log.warning("%s sent no heartbeat for %.1f s: killed by the watchdog, to be restarted", child.proc.name,
+                        now - beat)
+            self.events.append({"t": time.time(), "event": "watchdog", "service": child.proc.name,
+                                "pid": child.popen.pid, "silent_s": round(now - beat, 2)})
+            child.popen.kill()
+            child.watchdog_kills += 1
+            del self.last_beat[child.proc.name]
+
+    def start(self, child: Child) -> None:
+        env = dict(os.environ, AQUATRACK_RESTARTS=str(child.restarts), PYTHONUNBUFFERED="1")
+        out = open(self.log_dir / f"{child.proc.name}.log", "a")
+        child.popen = subprocess.Popen([sys.executable, "-m", child.proc.module, "--lcm-url", self.url, *child.args],
+                                       env=env, stdout=out, stderr=subprocess.STDOUT)
+        out.close()
+        child.started_at = time.monotonic()
+        self.last_beat.pop(child.proc.name, None)
+        self.events.append({"t": time.time(), "event": "start", "service": child.proc.name, "pid": child.popen.pid,
+                            "restarts": child.restarts})
+
+    def start_all(self, bus: Bus, last: str = "sim", timeout_s: float = 60.0, should_stop=lambda: False) -> None:
+        """Starts every child, ``last`` only once all the others beat: in lockstep no frame is
+        simulated before the whole pipeline listens. Returns early when ``should_stop()``."""
+        alive: set[str] = set()
+        sub = bus.subscribe(ch.HEARTBEAT, lambda hb: alive.add(hb.service))
+        others = [c for c in self.children if c.proc.name != last]
+        for child in others:
+            self.start(child)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and not {c.proc.name for c in others} <= alive and not should_stop():
+            bus.handle(0.05)
+            self.poll(finished=set())  # restarts a crashed service; raises StartupFailure on repeated quick crashes
+        bus.lcm.unsubscribe(sub)
+        if should_stop():
+            return
+        missing = {c.proc.name for c in others} - alive
+        if missing:
+            log.warning("no heartbeat from %s after %.0f s; starting %s anyway", sorted(missing), timeout_s, last)
+        for child in self.children:
+            if child.proc.name == last:
+                self.start(child)
+
+    def poll(self, finished: set[str]) -> list[str]:
+        """Restarts crashed children; returns the names that exited by themselves with code 0 and are
+        in ``finished`` (their exit ends the run)."""
+        done = []
+        now = time.monotonic()
+        for child in self.children:
+            if child.popen is None:
+                if child.started_at and now >= child.next_start:  # crashed earlier: its restart is due
+                    self.start(child)
+                continue
+            code = child.popen.poll()
+            if code is None:
+                continue
+            if code == 0 and child.proc.name in finished:
+                done.append(child.proc.name)
+                continue
+            self.events.append({"t": time.time(), "event": "exit", "service": child.proc.name, "code": code})
+            child.quick_crashes = child.quick_crashes + 1 if now - child.started_at < QUICK_CRASH_S else 0
+            if child.quick_crashes >= QUICK_CRASHES_MAX:
+                child.popen = None
+                raise StartupFailure(child, code, self.log_dir / f"{child.proc.name}.log")
+            log.warning("%s exited with %s; restart in %.1f s", child.proc.name, code, child.backoff_s)
+            child.popen = None
+            child.restarts += 1
+            child.next_start = now + child.backoff_s
+            child.backoff_s = min(8.0, child.backoff_s * 2)
+        return done
+
+    def stop_all(self, timeout_s: float = 3.0) -> None:
+        for child in self.children:
+            if child.popen is not None and child.popen.poll() is None:
+                child.popen.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + timeout_s
+        for child in self.children:
+            if child.popen is not None:
+                try:
+                    child.popen.wait(timeout=max(0.1, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    child.popen.kill()
+                    child.popen.wait()
+
+
+def stop_logger(logger: subprocess.Popen, bus: Bus, restarts: int, started: float, timeout_s: float = 5.0) -> None:
+    """Stops lcm-logger with every packet of the run on disk. lcm-logger 1.5.3 acts on SIGINT, and
+    writes a packet, only when a later packet arrives; with the stack stopped none would, so the
+    launcher's own heartbeat (total restarts) follows the signal until the logger has exited. A logger
+    that still does not stop is killed with a warning: the run's report is never lost to it."""
+    time.sleep(0.3)  # packets still in flight reach the logger first
+    logger.send_signal(signal.SIGINT)
+    deadline = time.monotonic() + timeout_s
+    while logger.poll() is None and time.monotonic() < deadline:
+        bus.publish(ch.HEARTBEAT, heartbeat_message("launcher", bus, restarts, started))
+        try:
+            logger.wait(timeout=0.1)
+        except subprocess.TimeoutExpired:
+            pass
+    if logger.poll() is None:
+        log.warning("lcm-logger did not stop within %.0f s of SIGINT: killed", timeout_s)
+        logger.kill()
+        logger.wait()
