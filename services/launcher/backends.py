@@ -48,8 +48,9 @@ def init_ray(address: str | None, workers: int):
     try:
         if address:
             ray.init(address=address, runtime_env=runtime_env, log_to_driver=False)
-        else:  # a local Ray, for one machine and the tests
-            ray.init(num_cpus=workers, include_dashboard=False, runtime_env=runtime_env, log_to_driver=False)
+        else:  # a local Ray on loopback, for one machine and the tests (no probe of an outside address)
+            ray.init(num_cpus=workers, include_dashboard=False, runtime_env=runtime_env, log_to_driver=False,
+                     _node_ip_address="127.0.0.1")
     except ConnectionError as exc:
         raise BackendError(f"no Ray cluster at {address}: {exc}") from None
     return ray
