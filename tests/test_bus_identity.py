@@ -159,18 +159,20 @@ def launcher(udpm_url: str, tmp_path, name: str, *extra: str, during=None) -> tu
             json.loads(summary_path.read_text()) if summary_path.is_file() else {})
 
 
+def forge_stops(udpm_url: str) -> None:
+    """A foreign SIM_CONTROL stop every 0.5 s for 20 s, while a stack runs."""
+    bus = Bus(udpm_url)
+    stop = aquatrack.sim_control_t()
+    stop.command = aquatrack.sim_control_t.COMMAND_STOP
+    for _ in range(40):
+        time.sleep(0.5)
+        bus.publish(ch.SIM_CONTROL, stop)
+
+
 def test_authenticated_stack_runs_the_same_trial_and_ignores_a_foreign_stop(udpm_url, tmp_path):
     _plain, plain = launcher(udpm_url, tmp_path, "plain")
 
-    def forge_stop():  # a foreign SIM_CONTROL stop every 0.5 s while the stack runs
-        bus = Bus(udpm_url)
-        stop = aquatrack.sim_control_t()
-        stop.command = aquatrack.sim_control_t.COMMAND_STOP
-        for _ in range(40):
-            time.sleep(0.5)
-            bus.publish(ch.SIM_CONTROL, stop)
-
-    run, auth = launcher(udpm_url, tmp_path, "auth", "--bus-auth", during=forge_stop)
+    run, auth = launcher(udpm_url, tmp_path, "auth", "--bus-auth", during=lambda: forge_stops(udpm_url))
     assert run.returncode == 0, run.stderr[-2000:]
     assert auth["bus_auth"] and auth["metrics"]["frames"] == plain["metrics"]["frames"] == 250
     assert auth["metrics"]["tracking_length"] == plain["metrics"]["tracking_length"]
@@ -179,15 +181,7 @@ def test_authenticated_stack_runs_the_same_trial_and_ignores_a_foreign_stop(udpm
 
 
 def test_unauthenticated_stack_stopped_by_a_foreign_sender_exits_non_zero_saying_so(udpm_url, tmp_path):
-    def forge_stop():
-        bus = Bus(udpm_url)
-        stop = aquatrack.sim_control_t()
-        stop.command = aquatrack.sim_control_t.COMMAND_STOP
-        for _ in range(40):
-            time.sleep(0.5)
-            bus.publish(ch.SIM_CONTROL, stop)
-
-    run, summary = launcher(udpm_url, tmp_path, "plain", "--frames", "100000", during=forge_stop)
+    run, summary = launcher(udpm_url, tmp_path, "plain", "--frames", "100000", during=lambda: forge_stops(udpm_url))
     assert run.returncode == 1
     assert "SIM_CONTROL from another sender" in run.stderr and "--bus-auth" in run.stderr
     assert summary["foreign_sim_control"] and summary["metrics"]["frames"] < 100000

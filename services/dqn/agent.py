@@ -17,6 +17,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from services.dqn.acting import epsilon_greedy
 from services.dqn.defaults import DqnConfig
 from services.runtime.modelfile import ModelFileError, check_finite, verify_file, write_checksum
 
@@ -123,12 +124,7 @@ class DoubleDqnAgent:
         """``act`` for n states in one forward pass: actions [n, heads] and Q values per head [n, .].
         The exploration draws run state by state, head by head, so one state draws as ``act`` does."""
         qs = self.q_values(states)
-        actions = np.stack([q.argmax(axis=1) for q in qs], axis=1)
-        for row in actions:
-            for d, n in enumerate(self.n_actions):
-                if self.rng.random() < epsilon:
-                    row[d] = self.rng.integers(n)
-        return actions, qs
+        return epsilon_greedy(qs, self.n_actions, epsilon, self.rng), qs
 
     # -- learning -------------------------------------------------------------------------------------
     def td_targets(self, rewards: torch.Tensor, next_states: torch.Tensor, dones: torch.Tensor) -> list[torch.Tensor]:

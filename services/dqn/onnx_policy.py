@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from services.dqn.acting import epsilon_greedy
 from services.runtime.modelfile import ModelFileError, verify_file
 
 FORMAT = "aquatrack-dqn-onnx-v1"
@@ -55,12 +56,7 @@ class OnnxPolicy:
 
     def act_batch(self, states: np.ndarray, epsilon: float) -> tuple[np.ndarray, list[np.ndarray]]:
         qs = self.q_values(states)
-        actions = np.stack([q.argmax(axis=1) for q in qs], axis=1)
-        for row in actions:
-            for d, n in enumerate(self.n_actions):
-                if self.rng.random() < epsilon:
-                    row[d] = self.rng.integers(n)
-        return actions, qs
+        return epsilon_greedy(qs, self.n_actions, epsilon, self.rng), qs
 
     def store(self, *_transition) -> None:
         raise RuntimeError("an ONNX policy does not learn: run the DQN service with --training false")
