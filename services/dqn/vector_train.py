@@ -62,8 +62,8 @@ class TrainerConfig:
     envs: int = param(8, "stacks stepped side by side [count]")
     batch_size: int = param(50, "learner minibatch [transitions] (the paper's 50)")
     train_every: int = param(1, "env frames (stored transitions) between learning phases [frames]; 1 with "
-                                "batch 50 is the single stack's schedule, whose learning per frame of experience "
-                                "fewer, larger steps did not match (tests/benchmarks/bench_vector_train.py)")
+                                "batch 50 is the single stack's schedule: fewer, larger steps learned worse per "
+                                "frame of experience (results/vector_train/README.md)")
     gradient_steps: int = param(1, "gradient steps per learning phase [-]")
     learning_rate: float = param(1e-4, "Adam step size of every stage, as the bus curriculum's default [-]")
     gamma: float = param(ROBOT_DQN_DEFAULTS["gamma"], "discount [-] (the robot default)")
@@ -113,7 +113,7 @@ class VectorStacks:
             rate, stats = stack.dqn.respond(t, *chosen.get(i, (None, None)))
             if self.log is not None:
                 self.log.on_frame(self.frames + i + 1, stats, rate)
-            cmd, status = stack.actuate(t, rate)
+            _cmd, status = stack.actuate(t, rate)
             self._count(i, t, status)
         self.frames += len(self.stacks)
         self.steps += 1
