@@ -10,16 +10,16 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 import aquatrack
 from services.runtime import channels as ch
 from services.runtime.config import param, replace
+from services.runtime.messages import detection_list, image_message
 from sim.camera import Camera
 from sim.diver import SCENARIOS, Diver, DiverParams
 from sim.oracle import OracleDetector, OracleParams
-from sim.params import CameraParams, SwimmerParams, WaterParams
+from sim.params import PHYSICS_RATE_HZ, CameraParams, SwimmerParams, WaterParams
 from sim.swimmer import SwimmerSim
 
 MODES = ("oracle", "render", "both")
@@ -30,7 +30,7 @@ class SimConfig:
     scenario: str = param("random", f"diver scenario: {', '.join(sorted(SCENARIOS))}")
     seed: int = param(0, "seed of the scenario, the oracle noise and the render noise [-]")
     mode: str = param("oracle", "oracle: publish noisy ground-truth detections, no images; render: images; both")
-    physics_rate_hz: float = param(100.0, "physics rate; the camera rate must divide it [Hz]")
+    physics_rate_hz: float = param(PHYSICS_RATE_HZ, "physics rate; the camera rate must divide it [Hz]")
     start_depth_m: float = param(9.0, "robot (and diver) depth at reset: the middle of the diver's 6-12 m band [m]")
     command_timeout_s: float = param(0.2, "robot stops (zero command) when no command came for this long [s]")
     jpeg: bool = param(False, "publish images JPEG-encoded instead of rgb8")
@@ -141,19 +141,11 @@ class SimCore:
         cam = self.world.camera
         out: dict[str, object] = {}
         if self.world.sim.mode in ("oracle", "both"):
-            dets = aquatrack.detection_list_t()
-            dets.utime, dets.frame_seq = utime, seq
-            dets.image_width, dets.image_height = cam.width_px, cam.height_px
-            dets.source = aquatrack.detection_list_t.SOURCE_ORACLE
-            for x1, y1, x2, y2, conf in self.oracle.detect(view):
-                d = aquatrack.detection_t()
-                d.x1, d.y1, d.x2, d.y2, d.confidence, d.class_id = x1, y1, x2, y2, conf, 0
-                dets.detections.append(d)
-            dets.num_detections = len(dets.detections)
-            out[ch.ORACLE_DETECTIONS] = dets
+            out[ch.ORACLE_DETECTIONS] = detection_list(self.oracle.detect(view), utime, seq, cam.width_px, cam.height_px,
+                                                       aquatrack.detection_list_t.SOURCE_ORACLE)
         if self.world.sim.mode in ("render", "both"):
             rgb, _mask = self.camera.render(state, diver, self.render_rng)
-            out[ch.CAMERA_IMAGE] = self.image_msg(rgb, utime, seq)
+            out[ch.CAMERA_IMAGE] = image_message(rgb, utime, seq, self.world.sim.jpeg_quality if self.world.sim.jpeg else None)
         rs = aquatrack.robot_state_t()
         rs.utime, rs.source = utime, aquatrack.robot_state_t.SOURCE_SIM_TRUTH
         rs.position_m = state.position_m.tolist()
@@ -171,19 +163,6 @@ class SimCore:
         tick.command_age_s, tick.command_timed_out = self.command_age_s, self.command_timed_out
         out[ch.SIM_TICK] = tick
         return out
-
-    def image_msg(self, rgb: np.ndarray, utime: int, seq: int) -> aquatrack.image_t:
-        msg = aquatrack.image_t()
-        msg.utime, msg.frame_seq = utime, seq
-        msg.height, msg.width = rgb.shape[:2]
-        if self.world.sim.jpeg:
-            ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
-                                   [cv2.IMWRITE_JPEG_QUALITY, self.world.sim.jpeg_quality])
-            msg.encoding, msg.data = aquatrack.image_t.ENCODING_JPEG, buf.tobytes()
-        else:
-            msg.encoding, msg.data = aquatrack.image_t.ENCODING_RGB8, rgb.tobytes()
-        msg.data_size = len(msg.data)
-        return msg
 
     def close(self) -> None:
         self.swimmer.close()

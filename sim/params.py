@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from services.runtime import channels as ch
 from services.runtime.config import param
 
 FLIPPERS = ("left_front", "left_mid", "left_rear", "right_front", "right_mid", "right_rear")
@@ -22,6 +23,8 @@ FOG_REGIONS = {"none": (0.0, 0.0), "left": (0.0, 1 / 3), "left_half": (0.0, 0.5)
 """Fog regions as fractions of the image width [from, to): the left or right third, or the left half
 (study 3: a weakness that reaches the image centre, where the controllers hold the target)."""
 WATER_MODES = ("auto", "on", "off")
+PHYSICS_RATE_HZ = 100.0
+"""Physics steps per second [Hz]: 4 per 25 Hz frame (this project's choice; the frame rate must divide it)."""
 
 
 @dataclass(frozen=True)
@@ -109,7 +112,7 @@ class WaterParams:
 class CameraParams:
     width_px: int = param(320, "image width [px]")
     height_px: int = param(240, "image height [px]")
-    rate_hz: float = param(25.0, "frame rate = control rate [Hz]")
+    rate_hz: float = param(ch.FRAME_RATE_HZ, "frame rate = control rate; the bus registry's frame rate [Hz]")
     vfov_deg: float = param(60.0, "vertical field of view [deg]")
     mount_x_m: float = param(0.33, "camera position ahead of the centre of mass [m]")
     near_m: float = param(0.1, "near clip plane [m]")

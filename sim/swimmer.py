@@ -55,7 +55,7 @@ import pybullet
 
 from services.runtime.config import replace
 from sim.hydro import ellipsoid_added_mass
-from sim.params import HYDRO_MODELS, WATER_MODES, SwimmerParams, WaterParams
+from sim.params import HYDRO_MODELS, PHYSICS_RATE_HZ, WATER_MODES, CameraParams, SwimmerParams, WaterParams
 
 
 def flipper_mounts(p: SwimmerParams) -> np.ndarray:
@@ -278,7 +278,7 @@ class SwimmerSim:
     """Owns one PyBullet DIRECT client with the swimmer's rigid body; steps physics at a fixed rate."""
 
     def __init__(self, params: SwimmerParams = SwimmerParams(), water: WaterParams = WaterParams(),
-                 physics_rate_hz: float = 100.0, control_rate_hz: float = 25.0, seed: int = 0):
+                 physics_rate_hz: float = PHYSICS_RATE_HZ, control_rate_hz: float = CameraParams.rate_hz, seed: int = 0):
         ratio = physics_rate_hz / control_rate_hz
         if abs(ratio - round(ratio)) > 1e-9 or ratio < 1:
             raise ValueError(f"the control rate ({control_rate_hz} Hz) must divide the physics rate "

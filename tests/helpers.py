@@ -64,6 +64,14 @@ def valid_message(channel: str, seq: int):
     spec = ch.channel(channel)
     if channel == ch.TRACKS:
         return tracks_msg(seq)
+    if channel == ch.CAMERA_IMAGE:  # a 320x240 JPEG (small packets) with the diver's orange suit in view
+        import numpy as np
+
+        from services.runtime.messages import image_message
+
+        rgb = np.full((240, 320, 3), (20, 85, 110), np.uint8)
+        rgb[100:130, 140 + seq % 7:200 + seq % 7] = (230, 140, 30)
+        return image_message(rgb, 1_000_000 + seq * 40_000, seq, jpeg_quality=80)
     msg = spec.msg_type()
     msg.utime = 1_000_000 + seq * 40_000
     if "frame_seq" in msg.__slots__:
@@ -77,6 +85,8 @@ def valid_message(channel: str, seq: int):
         d = aquatrack.detection_t()
         d.x1, d.y1, d.x2, d.y2, d.confidence = 150.0 + seq % 7, 100.0, 190.0 + seq % 7, 130.0, 0.9
         msg.detections, msg.num_detections = [d], 1
+    if channel == ch.SIM_CONTROL:  # a command cheap to apply (a reset re-renders the frame: at ~200 Hz the
+        msg.command = msg.COMMAND_SET_FAULTS  # rendering simulator falls behind and the kernel drops packets)
     if channel == ch.ROBOT_CMD:
         msg.frame_seq = -1  # not frame-driven: a lockstep simulator applies it without stepping
     return msg

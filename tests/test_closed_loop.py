@@ -69,8 +69,15 @@ def test_killed_service_is_restarted_and_the_command_stays_fresh(udpm_url, tmp_p
     for _, tick in ticks[5:]:
         assert tick.command_age_s <= 0.2 + 0.041 or tick.command_timed_out, tick.command_age_s
     if victim != "mux":
-        times = [t for t, _ in cmds if t > ticks[5][0]]
-        assert max(b - a for a, b in zip(times, times[1:])) < 0.2
+        # ROBOT_CMD gaps as lcm-logger (native, one thread on the socket) received them: this Python
+        # listener shares the 2 cores with the stack and can be descheduled for longer than a gap
+        start_us = min(ev.timestamp for ev in lcm.EventLog(str(report / "run.lcmlog"), "r") if ev.channel == ch.SIM_TICK)
+        logged_cmds = [(ev.timestamp * 1e-6, aquatrack.robot_cmd_t.decode(ev.data))
+                       for ev in lcm.EventLog(str(report / "run.lcmlog"), "r")
+                       if ev.channel == ch.ROBOT_CMD and ev.timestamp > start_us + 0.2e6]
+        gap, at = max((b[0] - a[0], i) for i, (a, b) in enumerate(zip(logged_cmds, logged_cmds[1:])))
+        around = [(round(t - logged_cmds[at][0], 3), m.frame_seq, m.source) for t, m in logged_cmds[at - 3:at + 4]]
+        assert gap < 0.2, f"{gap:.3f} s without ROBOT_CMD; (s, frame, source) around it: {around}"
 
 
 def test_killing_the_dqn_switches_to_pid_within_200_ms(udpm_url, tmp_path):

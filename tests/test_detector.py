@@ -1,27 +1,19 @@
 """Detector core: bad input counted and skipped, target selection, colour baseline, ONNX decoding."""
 import math
 
-import cv2
 import numpy as np
 import pytest
 
 import aquatrack
 from services.detector.backends import ColorDetector, OnnxYoloDetector
-from services.detector.core import DetectorConfig, DetectorCore, decode_image
+from services.detector.core import DetectorConfig, DetectorCore
 from services.detector.sort import SortConfig
 from services.runtime.errors import InputError
+from services.runtime.messages import decode_image, image_message
 
 
 def image_msg(rgb, encoding=aquatrack.image_t.ENCODING_RGB8, seq=0):
-    msg = aquatrack.image_t()
-    msg.utime, msg.frame_seq, msg.height, msg.width = seq * 40_000, seq, rgb.shape[0], rgb.shape[1]
-    msg.encoding = encoding
-    if encoding == aquatrack.image_t.ENCODING_JPEG:
-        msg.data = cv2.imencode(".jpg", rgb)[1].tobytes()
-    else:
-        msg.data = rgb.tobytes()
-    msg.data_size = len(msg.data)
-    return msg
+    return image_message(rgb, seq * 40_000, seq, 95 if encoding == aquatrack.image_t.ENCODING_JPEG else None)
 
 
 def scene(box=(140, 100, 200, 130)):

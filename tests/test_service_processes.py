@@ -1,4 +1,5 @@
-"""Every service process: --help, garbage flood on every input at ~1 kHz, clean SIGTERM exit."""
+"""Every service process: --help, garbage flood on every input of every variant (the detector's image
+path included) at ~1 kHz, clean SIGTERM exit."""
 import math
 import random
 import signal
@@ -9,13 +10,15 @@ import time
 import pytest
 
 import aquatrack
+from services.launcher.processes import PROCESSES, markdown_rows
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
-from services.runtime.processes import PROCESSES
 from tests.conftest import ROOT
 from tests.helpers import start_service, valid_message, wait_heartbeat
 
 NAMES = [p.name for p in PROCESSES]
+VARIANTS = [(p, v) for p in PROCESSES for v in p.variants if v.inputs]
+VARIANT_IDS = [" ".join((p.name, *v.args)) for p, v in VARIANTS]
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +38,12 @@ def test_video(tmp_path_factory):
 
 
 def process_args(proc, video) -> list[str]:
-    return [*proc.args, *(["--source", str(video), "--loop", "true"] if proc.name == "camera" else [])]
+    return [*proc.variants[0].args, *(["--source", str(video), "--loop", "true"] if proc.name == "camera" else [])]
+
+
+def test_readme_table_is_the_process_list():
+    readme = (ROOT / "README.md").read_text()
+    assert all(row in readme for row in markdown_rows())
 
 
 @pytest.mark.parametrize("proc", PROCESSES, ids=NAMES)
@@ -61,26 +69,26 @@ def float_fields(channel: str) -> list[str]:
     return [n for n, t in zip(msg.__slots__, msg.__typenames__) if t in ("float", "double")]
 
 
-@pytest.mark.parametrize("proc", [p for p in PROCESSES if p.inputs], ids=[p.name for p in PROCESSES if p.inputs])
-def test_garbage_flood_is_counted_and_valid_messages_still_handled(proc, udpm_url):
-    service = start_service(proc.module, udpm_url, *proc.args)
+@pytest.mark.parametrize(("proc", "variant"), VARIANTS, ids=VARIANT_IDS)
+def test_garbage_flood_is_counted_and_valid_messages_still_handled(proc, variant, udpm_url):
+    service = start_service(proc.module, udpm_url, *variant.args)
     bus = Bus(udpm_url)
     try:
         assert wait_heartbeat(bus, proc.name, 30) is not None, "service never beat"
-        outputs = {name: 0 for name in proc.outputs}
-        for name in proc.outputs:
+        outputs = {name: 0 for name in variant.outputs}
+        for name in variant.outputs:
             bus.subscribe(name, lambda m, name=name: outputs.__setitem__(name, outputs[name] + 1))
         rng = random.Random(1)
         sent_garbage = sent_nan = sent_valid = 0
-        valid_per_channel = {name: 0 for name in proc.inputs}
+        valid_per_channel = {name: 0 for name in variant.inputs}
         period_s = 1e-3  # ~1 kHz in all, the input channels in turn
         t0 = time.monotonic()
         next_t = t0
         seq = 0
         while time.monotonic() - t0 < 2.0:
             seq += 1
-            channel = proc.inputs[seq % len(proc.inputs)]
-            kind = (seq // len(proc.inputs)) % 5
+            channel = variant.inputs[seq % len(variant.inputs)]
+            kind = (seq // len(variant.inputs)) % 5
             if kind < 3:
                 bus.lcm.publish(channel, garbage_packets(channel, seq, rng)[kind])
                 sent_garbage += 1
@@ -99,15 +107,20 @@ def test_garbage_flood_is_counted_and_valid_messages_still_handled(proc, udpm_ur
             while bus.handle(max(0.0, next_t - time.monotonic())):
                 pass
         assert sent_garbage + sent_nan + sent_valid >= 1500  # ~1 kHz for 2 s
-        beat = wait_heartbeat(bus, proc.name, 5, lambda hb: hb.decode_errors >= sent_garbage)
-        assert beat is not None, "heartbeat never counted the decode errors"
-        assert beat.decode_errors == sent_garbage
-        assert beat.dropped == sent_nan
+        bad = sent_garbage + sent_nan
+        beat = wait_heartbeat(bus, proc.name, 5, lambda hb: hb.decode_errors + hb.dropped >= bad)
+        assert beat is not None, "heartbeat never counted the bad packets"
+        if ch.CAMERA_IMAGE in variant.inputs:
+            # a truncated image_t still decodes (LCM reads its byte array short): the size check drops it
+            assert beat.decode_errors + beat.dropped == bad and beat.decode_errors >= 2 * sent_garbage // 3 - 5
+        else:
+            assert beat.decode_errors == sent_garbage
+            assert beat.dropped == sent_nan
         assert beat.received >= sent_valid
         assert service.poll() is None, "service died under garbage"
-        if proc.trigger is not None:
-            valid_triggers = valid_per_channel[proc.trigger]
-            for name in proc.outputs:
+        if variant.trigger is not None:
+            valid_triggers = valid_per_channel[variant.trigger]
+            for name in variant.outputs:
                 assert outputs[name] >= 0.95 * valid_triggers, (name, outputs[name], valid_triggers)
     finally:
         service.send_signal(signal.SIGTERM)

@@ -54,7 +54,7 @@ def create(argv=None) -> ServiceRunner:
     cap = open_source(config.source)
     runner = build(bus_from_args(ns), config, cap)
     runner.add_shutdown(cap.release)
-    runner.duration_s = ns.duration_s
+    runner.apply_args(ns)
     return runner
 
 

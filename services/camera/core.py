@@ -7,14 +7,16 @@ import cv2
 import numpy as np
 
 import aquatrack
+from services.runtime import channels as ch
 from services.runtime.config import param
 from services.runtime.errors import InputError
+from services.runtime.messages import image_message
 
 
 @dataclass(frozen=True)
 class CameraConfig:
     source: str = param("0", "OpenCV source: a device index (V4L2), a GStreamer pipeline or RTSP URL, or a video file")
-    rate_hz: float = param(25.0, "publish rate [Hz]")
+    rate_hz: float = param(ch.FRAME_RATE_HZ, "publish rate [Hz]")
     width_px: int = param(320, "published width [px]")
     height_px: int = param(240, "published height [px]")
     encoding: str = param("rgb8", "published encoding: rgb8 or jpeg")
@@ -35,14 +37,7 @@ class CameraCore:
             raise InputError("camera returned no usable frame")
         if bgr.shape[:2] != (c.height_px, c.width_px):
             bgr = cv2.resize(bgr, (c.width_px, c.height_px), interpolation=cv2.INTER_AREA)
-        msg = aquatrack.image_t()
-        msg.utime, msg.frame_seq, msg.width, msg.height = utime, self.frame_seq, c.width_px, c.height_px
-        if c.encoding == "jpeg":
-            msg.encoding = aquatrack.image_t.ENCODING_JPEG
-            msg.data = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, c.jpeg_quality])[1].tobytes()
-        else:
-            msg.encoding = aquatrack.image_t.ENCODING_RGB8
-            msg.data = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB).tobytes()
-        msg.data_size = len(msg.data)
+        msg = image_message(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), utime, self.frame_seq,
+                            c.jpeg_quality if c.encoding == "jpeg" else None)
         self.frame_seq += 1
         return msg

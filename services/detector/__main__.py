@@ -15,9 +15,8 @@ from services.detector.core import DetectorConfig, DetectorCore
 from services.detector.sort import SortConfig
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
-from services.runtime.config import add_config_args, config_from_args, config_to_json
 from services.runtime.freshness import FrameOrder
-from services.runtime.service import ServiceRunner, bus_from_args, run_service, service_parser, setup_logging
+from services.runtime.service import ServiceRunner, bus_from_args, parse_config, run_service, service_parser
 
 NAME = "detector"
 log = logging.getLogger("aquatrack.detector")
@@ -51,20 +50,15 @@ def build(bus: Bus, core: DetectorCore, max_frame_lag_s: float = 0.0) -> Service
 
 
 def create(argv=None) -> ServiceRunner:
-    parser = service_parser(NAME, "Detector (oracle, colour, CNN or ONNX YOLO) + SORT to one target box.")
+    parser = service_parser(NAME, "Detector (oracle, colour, CNN or ONNX YOLO) + SORT to one target box.",
+                            (DetectorConfig, SortConfig, ColorConfig, YoloConfig))
     parser.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="CNN weights (cnn backend)")
     parser.add_argument("--max-frame-lag-s", type=float, default=0.0,
                         help="drop frames arriving later than this beyond the quickest (realtime); 0: order only [s]")
-    for cls in (DetectorConfig, SortConfig, ColorConfig, YoloConfig):
-        add_config_args(parser, cls)
-    ns = parser.parse_args(argv)
-    setup_logging(ns.log_level)
-    config, sort, color, yolo = (config_from_args(cls, ns) for cls in (DetectorConfig, SortConfig, ColorConfig, YoloConfig))
-    for cfg in (config, sort):
-        log.info("config %s %s", type(cfg).__name__, config_to_json(cfg))
+    ns, (config, sort, color, yolo) = parse_config(parser, (DetectorConfig, SortConfig, ColorConfig, YoloConfig), argv)
     core = DetectorCore(config, sort, make_detector(config, color, yolo, ns.weights))  # bad weights: clear error here
     runner = build(bus_from_args(ns), core, ns.max_frame_lag_s)
-    runner.duration_s = ns.duration_s
+    runner.apply_args(ns)
     return runner
 
 

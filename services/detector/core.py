@@ -10,13 +10,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 import aquatrack
 from services.detector.sort import Sort, SortConfig, Track, box_of
 from services.runtime.config import param
 from services.runtime.errors import InputError
+from services.runtime.messages import decode_image, detection_list
 
 BACKENDS = ("oracle", "color", "cnn", "yolo")
 SOURCES = {"oracle": aquatrack.detection_list_t.SOURCE_ORACLE, "color": aquatrack.detection_list_t.SOURCE_COLOR,
@@ -29,24 +29,6 @@ class DetectorConfig:
     width_px: int = param(320, "expected image width [px]; other sizes are rejected")
     height_px: int = param(240, "expected image height [px]")
     min_confidence: float = param(0.3, "detections below this confidence are not tracked [-]")
-
-
-def decode_image(msg: aquatrack.image_t, width: int, height: int) -> np.ndarray:
-    """RGB (H, W, 3) uint8 of an image message, or InputError saying what is wrong with it."""
-    if (msg.width, msg.height) != (width, height):
-        raise InputError(f"image is {msg.width}x{msg.height}, expected {width}x{height}")
-    if msg.data_size != len(msg.data) or not msg.data:
-        raise InputError(f"empty or inconsistent image data ({len(msg.data)} bytes, data_size {msg.data_size})")
-    if msg.encoding == aquatrack.image_t.ENCODING_RGB8:
-        if len(msg.data) != width * height * 3:
-            raise InputError(f"rgb8 image has {len(msg.data)} bytes, expected {width * height * 3}")
-        return np.frombuffer(msg.data, np.uint8).reshape(height, width, 3)
-    if msg.encoding == aquatrack.image_t.ENCODING_JPEG:
-        bgr = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_COLOR)
-        if bgr is None or bgr.shape[:2] != (height, width):
-            raise InputError("corrupt JPEG or JPEG of the wrong size")
-        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-    raise InputError(f"unknown image encoding {msg.encoding}")
 
 
 class DetectorCore:
@@ -82,14 +64,7 @@ class DetectorCore:
 
     def _track(self, raw: np.ndarray, utime: int, frame_seq: int, width: int, height: int):
         dets = self.clean(raw)
-        det_msg = aquatrack.detection_list_t()
-        det_msg.utime, det_msg.frame_seq, det_msg.image_width, det_msg.image_height = utime, frame_seq, width, height
-        det_msg.source = SOURCES[self.config.backend]
-        for x1, y1, x2, y2, conf in dets:
-            d = aquatrack.detection_t()
-            d.x1, d.y1, d.x2, d.y2, d.confidence, d.class_id = x1, y1, x2, y2, conf, 0
-            det_msg.detections.append(d)
-        det_msg.num_detections = len(det_msg.detections)
+        det_msg = detection_list(dets, utime, frame_seq, width, height, SOURCES[self.config.backend])
         reported = self.tracker.update(dets)
         tracks_msg = self.track_list(reported, utime, frame_seq, width, height)
         return det_msg, tracks_msg

@@ -10,11 +10,10 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-from services.dqn.core import DqnCore, add_controller_args, controller_configs, policy_meta
+from services.dqn.core import CONTROLLER_CONFIGS, DqnCore, add_controller_args, policy_meta
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
-from services.runtime.config import config_to_json
-from services.runtime.service import ServiceRunner, bus_from_args, run_service, service_parser, setup_logging
+from services.runtime.service import ServiceRunner, bus_from_args, parse_config, run_service, service_parser
 
 NAME = "dqn"
 log = logging.getLogger("aquatrack.dqn")
@@ -69,11 +68,7 @@ def create(argv=None) -> ServiceRunner:
     parser.add_argument("--tensorboard-dir", type=Path, default=None,
                         help="write TensorBoard event files (loss, mean Q per head, epsilon, reward per axis) here")
     add_controller_args(parser)
-    ns = parser.parse_args(argv)
-    setup_logging(ns.log_level)
-    configs = controller_configs(ns)
-    for cfg in configs:
-        log.info("config %s %s", type(cfg).__name__, config_to_json(cfg))
+    ns, configs = parse_config(parser, CONTROLLER_CONFIGS, argv)
     if ns.onnx is not None:
         if configs[0].training or ns.checkpoint is not None or ns.save_path is not None:
             parser.error("--onnx acts from a fixed policy: give --training false and no --checkpoint/--save-path")
@@ -90,7 +85,7 @@ def create(argv=None) -> ServiceRunner:
         meta = core.agent.load(ns.checkpoint, expected_meta=core.meta)  # raises a clear error on mismatch
         log.info("loaded %s (%d steps, meta %s)", ns.checkpoint, core.agent.steps, meta)
     runner = build(bus_from_args(ns), core, ns.save_path, ns.save_every_steps, ns.save_replay, ns.tensorboard_dir)
-    runner.duration_s = ns.duration_s
+    runner.apply_args(ns)
     return runner
 
 

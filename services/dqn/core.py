@@ -32,16 +32,19 @@ class ControllerConfig:
     stage: int = param(2, "curriculum stage reported in LEARNER_STATS (1 PID, 2 shared, 3 RL alone) [-]")
 
 
+CONTROLLER_CONFIGS = (ControllerConfig, DqnConfig, RewardConfig)
+
+
 def add_controller_args(parser) -> None:
     """The controller's three configs (ControllerConfig, DqnConfig, RewardConfig) as command-line flags,
     with the robot defaults; ``controller_configs`` reads them back."""
-    for cls in (ControllerConfig, DqnConfig, RewardConfig):
+    for cls in CONTROLLER_CONFIGS:
         add_config_args(parser, cls)
     parser.set_defaults(**ROBOT_DQN_DEFAULTS)
 
 
 def controller_configs(ns) -> tuple[ControllerConfig, DqnConfig, RewardConfig]:
-    return tuple(config_from_args(cls, ns) for cls in (ControllerConfig, DqnConfig, RewardConfig))
+    return tuple(config_from_args(cls, ns) for cls in CONTROLLER_CONFIGS)
 
 
 def policy_meta(config: ControllerConfig) -> dict:

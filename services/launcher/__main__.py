@@ -27,14 +27,14 @@ from pathlib import Path
 import aquatrack
 from services.launcher.dryrun import DryRunError, DryRunMonitor, pick_backend
 from services.launcher.metrics import TrialMetrics
+from services.launcher.processes import PROCESSES, service_args
 from services.launcher.report import write_report
-from services.launcher.stack import resolve_policy, resolved_config, service_args
+from services.launcher.stack import resolve_policy, resolved_config
 from services.launcher.supervisor import Child, StartupFailure, Supervisor, stop_logger
 from services.launcher.trial_policy import lost_beyond_recovery_now, reset_seed
 from services.runtime import channels as ch
 from services.runtime.bus import Bus, BusKeyError, read_key, write_key
 from services.runtime.freshness import FrameOrder
-from services.runtime.processes import PROCESSES
 from services.runtime.service import setup_logging
 from sim.diver import SCENARIOS
 from sim.params import FLIPPERS, FOG_REGIONS, HYDRO_MODELS, SwimmerParams

@@ -9,7 +9,6 @@ from pathlib import Path
 from services.dqn.defaults import ROBOT_DQN_DEFAULTS
 from services.mux.core import MuxConfig
 from services.runtime.modelfile import sha256_of
-from sim.params import FLIPPERS
 
 SHIPPED_POLICIES = Path(__file__).resolve().parents[1] / "dqn" / "policies"
 
@@ -20,40 +19,6 @@ def resolve_policy(ns: argparse.Namespace) -> Path | None:
         shipped = SHIPPED_POLICIES / f"dqn_h{ns.history}.pt"
         return shipped if shipped.is_file() else None
     return None if str(ns.policy) == "none" else ns.policy
-
-
-def service_args(ns: argparse.Namespace) -> dict[str, list[str]]:
-    policy = resolve_policy(ns)
-    # frames older than this are stale where time is real (the robot, the realtime simulator); lockstep
-    # and dry runs (replays) keep only the order checks
-    frame_lag_s = 0.2 if (ns.clock == "realtime" or ns.target == "robot") and ns.replay is None else 0.0
-    faulty = ["true" if f in ns.faulty_flipper else "false" for f in FLIPPERS]
-    args = {
-        "sim": ["--clock", ns.clock, "--max-frames", str(ns.frames), "--scenario", ns.scenario, "--seed", str(ns.seed),
-                "--mode", "oracle" if ns.backend == "oracle" else "render", "--flipper-faulty", *faulty, "--hydro", ns.hydro,
-                "--angular-damping-scale", str(ns.angular_damping_scale), "--buoyancy-coef", str(ns.buoyancy_coef),
-                "--fog-region", ns.fog_region, "--log-level", "INFO"],
-        "detector": ["--backend", ns.backend, "--log-level", "INFO", "--max-frame-lag-s", str(frame_lag_s)],
-        "pid": ["--random-setpoints", str(ns.random_setpoints).lower(), "--seed", str(ns.seed), "--log-level", "INFO"],
-        "dqn": ["--history", str(ns.history), "--training", ns.training, "--seed", str(ns.seed),
-                "--confidence-weight", str(ns.confidence_weight), "--log-level", "INFO"]
-               + ([("--onnx" if policy.suffix == ".onnx" else "--checkpoint"), str(policy)] if policy else [])
-               + (["--save-path", str(ns.save_policy)] if ns.save_policy else [])
-               + (["--tensorboard-dir", str(ns.report_dir / "tensorboard")] if ns.tensorboard else []),
-        "spiral": ["--log-level", "INFO"],
-        "camera": ["--source", ns.camera_source, "--log-level", "INFO"],
-        "mux": ["--mode", ns.mode, "--seed", str(ns.seed), "--outer-margin-start", str(ns.outer_margin_start),
-                "--outer-margin-decay-frames", str(ns.outer_margin_decay_frames), "--log-level", "INFO",
-                # lockstep: wait for every live controller (a dead one is skipped after 3 misses), so a
-                # loaded machine slows the run instead of changing it; realtime: a frame's budget
-                "--input-wait-s", "0.5" if ns.clock == "lockstep" else "0.03", "--max-frame-lag-s", str(frame_lag_s)],
-    }
-    for item in ns.extra:
-        name, _, arg = item.partition(":")
-        if name not in args:
-            raise SystemExit(f"--extra {item!r}: unknown service {name!r}; valid: {', '.join(args)}")
-        args[name].append(arg)
-    return args
 
 
 def extra_value(ns: argparse.Namespace, service: str, flag: str, default):

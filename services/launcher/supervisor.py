@@ -13,9 +13,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import aquatrack
+from services.launcher.processes import Process
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
-from services.runtime.processes import Process
 from services.runtime.service import heartbeat_message
 
 log = logging.getLogger("aquatrack.launcher")
@@ -89,9 +89,10 @@ class Supervisor:
             del self.last_beat[child.proc.name]
 
     def start(self, child: Child) -> None:
-        env = dict(os.environ, AQUATRACK_RESTARTS=str(child.restarts), PYTHONUNBUFFERED="1")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
         out = open(self.log_dir / f"{child.proc.name}.log", "a")
-        child.popen = subprocess.Popen([sys.executable, "-m", child.proc.module, "--lcm-url", self.url, *child.args],
+        child.popen = subprocess.Popen([sys.executable, "-m", child.proc.module, "--lcm-url", self.url, *child.args,
+                                        "--restarts", str(child.restarts)],
                                        env=env, stdout=out, stderr=subprocess.STDOUT)
         out.close()
         child.started_at = time.monotonic()

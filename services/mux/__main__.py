@@ -3,7 +3,9 @@
 On TRACKS of frame k it waits until every live input it may use has arrived for frame k, or
 --input-wait-s of wall time has passed, then decides and publishes ROBOT_CMD and MUX_STATUS. When no
 TRACKS come for longer than tracks_timeout_s of wall time it publishes a stop at the frame rate: the robot
-never keeps an old command.
+never keeps an old command. In lockstep the launcher turns that off (--tracks-timeout-s 0): simulated
+time stands still while TRACKS are late, and a wall-time stop would change the run (its rate limiter
+starts again from 0) with the machine's load.
 """
 from __future__ import annotations
 
@@ -67,7 +69,8 @@ class MuxShell:
                 return 0.0
             return self.pending_since + self.input_wait_s - now
         period = 1.0 / ch.FRAME_RATE_HZ
-        if now - self.last_tracks_wall > self.core.config.tracks_timeout_s and now - self.last_stop_wall >= period:
+        timeout_s = self.core.config.tracks_timeout_s
+        if timeout_s > 0 and now - self.last_tracks_wall > timeout_s and now - self.last_stop_wall >= period:
             # message time carries on from the last frame at the wall clock's pace
             cmd, status = self.core.decide_without_tracks(self.last_tracks_utime + int((now - self.last_tracks_wall) * 1e6))
             self.bus.publish(ch.ROBOT_CMD, cmd)
@@ -85,7 +88,7 @@ def create(argv=None) -> ServiceRunner:
                         help="drop TRACKS arriving later than this beyond the quickest (realtime); 0: order only [s]")
     ns, config = parse_config(parser, MuxConfig, argv)
     runner = MuxShell(bus_from_args(ns), config, ns.input_wait_s, ns.max_frame_lag_s).runner
-    runner.duration_s = ns.duration_s
+    runner.apply_args(ns)
     return runner
 
 

@@ -38,7 +38,8 @@ class MuxConfig:
     random_action_prob: float = param(0.3, "probability of a random action in the outer region (shared mode) [-]")
     random_levels: int = param(9, "discrete levels of the random actions over [-max, max] [count]")
     stale_s: float = param(0.2, "inputs older than this (message time) are stale [s]")
-    tracks_timeout_s: float = param(0.1, "no TRACKS for this long (wall time): publish stops at the frame rate [s]")
+    tracks_timeout_s: float = param(0.1, "no TRACKS for this long (wall time): publish stops at the frame rate; 0: "
+                                   "off (lockstep, where the simulator waits for each frame's command) [s]")
     max_area: float = param(0.3, "box area fraction above which the target is too close: stop [-]")
     max_depth_m: float = param(25.0, "depth above which the robot rises [m]")
     rise_heave_m_s: float = param(0.3, "heave speed while too deep [m/s]")

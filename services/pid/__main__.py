@@ -27,7 +27,7 @@ def create(argv=None) -> ServiceRunner:
                             PidConfig)
     ns, config = parse_config(parser, PidConfig, argv)
     runner = build(bus_from_args(ns), config)
-    runner.duration_s = ns.duration_s
+    runner.apply_args(ns)
     return runner
 
 

@@ -24,7 +24,8 @@ POLL_S = 0.05
 """Longest wait in the bus before timers and the stop flag are looked at again [s]; bounds exit time."""
 
 
-def service_parser(name: str, description: str, config_cls: type | None = None) -> argparse.ArgumentParser:
+def service_parser(name: str, description: str, config_cls=None) -> argparse.ArgumentParser:
+    """The flags every service has, then those of its config class (or tuple of classes)."""
     parser = argparse.ArgumentParser(prog=f"python -m services.{name}", description=description,
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--lcm-url", default=None,
@@ -36,9 +37,15 @@ def service_parser(name: str, description: str, config_cls: type | None = None) 
                              "not given: unauthenticated")
     parser.add_argument("--duration-s", type=float, default=None,
                         help="stop by itself after this many seconds (None: run until SIGINT/SIGTERM)")
-    if config_cls is not None:
-        add_config_args(parser, config_cls)
+    parser.add_argument("--restarts", type=int, default=0,
+                        help="times the supervisor has restarted this service (reported in its heartbeat)")
+    for cls in config_classes(config_cls):
+        add_config_args(parser, cls)
     return parser
+
+
+def config_classes(config_cls) -> tuple[type, ...]:
+    return () if config_cls is None else tuple(config_cls) if isinstance(config_cls, (tuple, list)) else (config_cls,)
 
 
 def bus_from_args(ns: argparse.Namespace) -> Bus:
@@ -51,13 +58,16 @@ def setup_logging(level: str) -> None:
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
 
 
-def parse_config(parser: argparse.ArgumentParser, config_cls: type, argv=None):
-    """Parses argv, sets up logging and logs the resolved config; returns (namespace, config)."""
+def parse_config(parser: argparse.ArgumentParser, config_cls, argv=None):
+    """Parses argv, sets up logging and logs every resolved config; returns (namespace, config), or
+    (namespace, tuple of configs) for a tuple of config classes."""
     ns = parser.parse_args(argv)
     setup_logging(ns.log_level)
-    config = config_from_args(config_cls, ns)
-    logging.getLogger(f"aquatrack.{parser.prog.split('.')[-1]}").info("config %s", config_to_json(config))
-    return ns, config
+    log = logging.getLogger(f"aquatrack.{parser.prog.split('.')[-1]}")
+    configs = tuple(config_from_args(cls, ns) for cls in config_classes(config_cls))
+    for config in configs:
+        log.info("config %s %s", type(config).__name__, config_to_json(config))
+    return ns, configs if isinstance(config_cls, (tuple, list)) else configs[0]
 
 
 def heartbeat_message(name: str, bus: Bus, restarts: int, started_monotonic_s: float) -> aquatrack.heartbeat_t:
@@ -91,11 +101,17 @@ class ServiceRunner:
         self._shutdown: list[Callable[[], None]] = []
         self._end_of_input: list[Callable[[], None]] = []
         self.duration_s: float | None = None
-        """Run length from --duration-s (None: until a signal), set by the service's create()."""
+        """Run length from --duration-s (None: until a signal); see apply_args."""
+        self.restarts = 0
+        """Restarts so far, from --restarts (the supervisor's count), reported in the heartbeat."""
         self._started = time.monotonic()
-        self.restarts = int(os.environ.get("AQUATRACK_RESTARTS", "0"))
         self.add_timer(heartbeat_period_s, self.beat)
         self.log = logging.getLogger(f"aquatrack.{name}")
+
+    def apply_args(self, ns: argparse.Namespace) -> ServiceRunner:
+        """Takes the flags of service_parser that concern the runner (--duration-s, --restarts)."""
+        self.duration_s, self.restarts = ns.duration_s, ns.restarts
+        return self
 
     def add_timer(self, period_s: float, callback: Callable[[], None]) -> None:
         self._timers.append([period_s, time.monotonic() + period_s, callback])

@@ -152,14 +152,17 @@ def world_from_args(ns: argparse.Namespace) -> WorldParams:
 
 
 def create(argv=None) -> ServiceRunner:
-    ns = build_parser().parse_args(argv)
+    parser = build_parser()
+    ns = parser.parse_args(argv)
     setup_logging(ns.log_level)
     world = world_from_args(ns)
+    if world.camera.rate_hz != ch.FRAME_RATE_HZ:  # the mux's rate limits and every rate check assume it
+        parser.error(f"--rate-hz {world.camera.rate_hz:g}: the bus registry's frame rate is {ch.FRAME_RATE_HZ:g} Hz")
     for group in GROUPS:
         log.info("config %s %s", group, config_to_json(getattr(world, group)))
     shell = SimShell(bus_from_args(ns), world, ns.clock, ns.lockstep_timeout_s, ns.max_frames)
     shell.runner.add_shutdown(shell.core.close)
-    shell.runner.duration_s = ns.duration_s
+    shell.runner.apply_args(ns)
     return shell.runner
 
 

@@ -21,7 +21,7 @@ def create(argv=None) -> ServiceRunner:
                             SpiralConfig)
     ns, config = parse_config(parser, SpiralConfig, argv)
     runner = build(bus_from_args(ns), config)
-    runner.duration_s = ns.duration_s
+    runner.apply_args(ns)
     return runner
 
 

@@ -20,16 +20,8 @@ import numpy as np
 import aquatrack
 from services.runtime import channels as ch
 from services.runtime.config import HelpFormatter
-
-
-def decode_image(msg: aquatrack.image_t) -> np.ndarray | None:
-    if msg.encoding == aquatrack.image_t.ENCODING_JPEG:
-        bgr = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_COLOR)
-        return None if bgr is None else cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-    if len(msg.data) != msg.width * msg.height * 3:
-        return None
-    return np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.width, 3)
-
+from services.runtime.errors import InputError
+from services.runtime.messages import decode_image
 
 SOURCE_NAMES = {v: k[len("SOURCE_"):].lower() for k, v in vars(aquatrack.mux_status_t).items()
                 if k.startswith("SOURCE_")}
@@ -98,10 +90,12 @@ def main(argv=None) -> int:
             break
     frames = []
     for img in images:
-        rgb = decode_image(img)
-        if rgb is not None:
-            frames.append(draw(rgb, tracks.get(img.frame_seq), dets.get(img.frame_seq), img.frame_seq,
-                               statuses.get(img.frame_seq)))
+        try:
+            rgb = decode_image(img)
+        except InputError:
+            continue  # a corrupt frame is left out of the video
+        frames.append(draw(rgb, tracks.get(img.frame_seq), dets.get(img.frame_seq), img.frame_seq,
+                           statuses.get(img.frame_seq)))
     if not frames:
         if ch.CAMERA_IMAGE not in seen and ch.ORACLE_DETECTIONS in seen:
             print(f"record_video: {ns.log} has no camera images: it was recorded with the oracle backend, which "

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import lcm
 
-from services.runtime.processes import process
+from services.launcher.processes import process
 from services.tools.echo import to_plain
 
 HERE = Path(__file__).resolve().parent
@@ -26,18 +26,20 @@ IGNORED_FIELDS = {"utime", "real_time_factor", "sender_id", "sender_seq", "auth_
 
 
 def replay(service: str, log_path: Path, argv: list[str], inputs: tuple[str, ...] | None = None) -> list[tuple[str, dict]]:
-    """Outputs of ``service`` fed the log's messages on ``inputs`` (default: the process list's)."""
+    """Outputs of ``service`` fed the log's messages on ``inputs`` (default: the process list's, for the
+    variant ``argv`` selects)."""
     proc = process(service)
-    inputs = inputs or proc.inputs
+    variant = proc.variant(argv)
+    inputs = inputs or variant.inputs
     module = importlib.import_module(proc.module + ".__main__")
     runner = module.create([*argv, "--lcm-url", "memq://", "--log-level", "WARNING"])
     bus = runner.bus
     outputs: list[tuple[str, dict]] = []
-    for name in proc.outputs:
+    for name in variant.outputs:
         bus.subscribe(name, lambda msg, name=name: outputs.append((name, to_plain(msg))), validate=False)
     def drain() -> None:
         while True:
-            if proc.trigger is None:  # a service with its own clock (the simulator in lockstep)
+            if variant.trigger is None:  # a service with its own clock (the simulator in lockstep)
                 runner.poll_once()
             if not bus.handle(0.0):
                 break

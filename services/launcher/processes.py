@@ -1,0 +1,157 @@
+"""The one declarative list of processes (openpilot's process_config): what the launcher starts, what
+each service reads and writes by variant (the detector's backend, the simulator's mode), what makes it
+publish, and its arguments for a launcher run. The launcher, the replay harness, the process tests (a
+garbage flood on every input of every variant) and the README read it; nothing restates it."""
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from services.launcher.stack import resolve_policy
+from services.mux.core import MuxCore
+from services.runtime import channels as ch
+from sim.params import FLIPPERS
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One way to run a process: the flags that select it and the channels it then reads and writes."""
+
+    args: tuple[str, ...]
+    """Flags selecting this variant; alone, they run the service (tests, one-service debugging)."""
+    inputs: tuple[str, ...]
+    """Channels it subscribes to."""
+    outputs: tuple[str, ...]
+    """Channels it publishes (besides HEARTBEAT)."""
+    trigger: str | None
+    """Input channel each message of which makes one message on every output (None: own clock)."""
+
+
+@dataclass(frozen=True)
+class Process:
+    name: str
+    """Service name; runs as ``python -m <module>``."""
+    module: str
+    """Python module to run."""
+    variants: tuple[Variant, ...]
+    """Its variants; the first is the one its defaults select."""
+    launch_args: Callable[[argparse.Namespace], list[str]]
+    """Its arguments for a launcher run, from the launcher's namespace (the stack profile)."""
+    sim: bool = True
+    """Started by deploy/start-sim.sh."""
+    robot: bool = True
+    """Started by deploy/start-robot.sh."""
+
+    def variant(self, args: list[str] | tuple[str, ...]) -> Variant:
+        """The variant these arguments select: the last one whose selecting flags all appear in them
+        as consecutive pairs, else the first."""
+        pairs = set(zip(args, args[1:]))
+        chosen = self.variants[0]
+        for v in self.variants[1:]:
+            if set(zip(v.args[::2], v.args[1::2])) <= pairs:
+                chosen = v
+        return chosen
+
+
+def frame_lag_s(ns: argparse.Namespace) -> float:
+    """Frames older than this are stale where time is real (the robot, the realtime simulator); lockstep
+    and dry runs (replays) keep only the order checks [s]."""
+    return 0.2 if (ns.clock == "realtime" or ns.target == "robot") and ns.replay is None else 0.0
+
+
+def sim_args(ns: argparse.Namespace) -> list[str]:
+    faulty = ["true" if f in ns.faulty_flipper else "false" for f in FLIPPERS]
+    return ["--clock", ns.clock, "--max-frames", str(ns.frames), "--scenario", ns.scenario, "--seed", str(ns.seed),
+            "--mode", "oracle" if ns.backend == "oracle" else "render", "--flipper-faulty", *faulty, "--hydro", ns.hydro,
+            "--angular-damping-scale", str(ns.angular_damping_scale), "--buoyancy-coef", str(ns.buoyancy_coef),
+            "--fog-region", ns.fog_region]
+
+
+def detector_args(ns: argparse.Namespace) -> list[str]:
+    return ["--backend", ns.backend, "--max-frame-lag-s", str(frame_lag_s(ns))]
+
+
+def pid_args(ns: argparse.Namespace) -> list[str]:
+    return ["--random-setpoints", str(ns.random_setpoints).lower(), "--seed", str(ns.seed)]
+
+
+def dqn_args(ns: argparse.Namespace) -> list[str]:
+    policy = resolve_policy(ns)
+    return (["--history", str(ns.history), "--training", ns.training, "--seed", str(ns.seed),
+             "--confidence-weight", str(ns.confidence_weight)]
+            + ([("--onnx" if policy.suffix == ".onnx" else "--checkpoint"), str(policy)] if policy else [])
+            + (["--save-path", str(ns.save_policy)] if ns.save_policy else [])
+            + (["--tensorboard-dir", str(ns.report_dir / "tensorboard")] if ns.tensorboard else []))
+
+
+def mux_args(ns: argparse.Namespace) -> list[str]:
+    # the lockstep simulator: simulated time stands still until each frame's command
+    sim_waits = ns.target == "sim" and ns.clock == "lockstep" and ns.replay is None
+    return (["--mode", ns.mode, "--seed", str(ns.seed), "--outer-margin-start", str(ns.outer_margin_start),
+             "--outer-margin-decay-frames", str(ns.outer_margin_decay_frames),
+             # lockstep: wait for every live controller (a dead one is skipped after 3 misses), so a loaded
+             # machine slows the run instead of changing it; realtime: a frame's budget
+             "--input-wait-s", "0.5" if ns.clock == "lockstep" else "0.03", "--max-frame-lag-s", str(frame_lag_s(ns))]
+            # no wall-time stops while simulated time waits for late TRACKS (they would reset the rate
+            # limiter at moments set by the machine's load)
+            + (["--tracks-timeout-s", "0"] if sim_waits else []))
+
+
+PROCESSES: tuple[Process, ...] = (
+    Process("camera", "services.camera", (Variant((), (), (ch.CAMERA_IMAGE,), None),),
+            lambda ns: ["--source", ns.camera_source], sim=False),
+    Process("sim", "services.sim", (
+        Variant(("--mode", "oracle"), (ch.ROBOT_CMD, ch.SIM_CONTROL),
+                (ch.ORACLE_DETECTIONS, ch.ROBOT_STATE, ch.DEPTH, ch.SIM_TICK), None),
+        Variant(("--mode", "render"), (ch.ROBOT_CMD, ch.SIM_CONTROL),
+                (ch.CAMERA_IMAGE, ch.ROBOT_STATE, ch.DEPTH, ch.SIM_TICK), None)),
+            sim_args, robot=False),
+    Process("detector", "services.detector", (
+        Variant(("--backend", "oracle"), (ch.ORACLE_DETECTIONS,), (ch.DETECTIONS, ch.TRACKS), ch.ORACLE_DETECTIONS),
+        # every image backend reads the same channel; color needs no model file
+        Variant(("--backend", "color"), (ch.CAMERA_IMAGE,), (ch.DETECTIONS, ch.TRACKS), ch.CAMERA_IMAGE)),
+            detector_args),
+    Process("pid", "services.pid", (Variant((), (ch.TRACKS,), (ch.PID_RATE, ch.PID_SPEED), ch.TRACKS),), pid_args),
+    Process("dqn", "services.dqn", (Variant((), (ch.TRACKS, ch.PID_SPEED, ch.ROBOT_CMD), (ch.DQN_RATE, ch.LEARNER_STATS),
+                                            ch.TRACKS),), dqn_args),
+    Process("spiral", "services.spiral", (Variant((), (ch.TRACKS,), (ch.SPIRAL_RATE,), ch.TRACKS),),
+            lambda ns: []),
+    Process("mux", "services.mux", (Variant((), (ch.TRACKS, *MuxCore.INPUTS), (ch.ROBOT_CMD, ch.MUX_STATUS), ch.TRACKS),),
+            mux_args),
+)
+
+
+def process(name: str) -> Process:
+    for p in PROCESSES:
+        if p.name == name:
+            return p
+    raise KeyError(f"unknown process {name!r}; known: {', '.join(p.name for p in PROCESSES)}")
+
+
+def service_args(ns: argparse.Namespace) -> dict[str, list[str]]:
+    """Every process's arguments for this launcher run, then its --extra SERVICE:ARG ones."""
+    args = {p.name: [*p.launch_args(ns), "--log-level", "INFO"] for p in PROCESSES}
+    for item in ns.extra:
+        name, _, arg = item.partition(":")
+        if name not in args:
+            raise SystemExit(f"--extra {item!r}: unknown service {name!r}; valid: {', '.join(args)}")
+        args[name].append(arg)
+    return args
+
+
+def markdown_rows() -> list[str]:
+    """The README's table of services, one row per process; channels that differ by variant are
+    given per variant."""
+    def channels(p: Process, pick) -> str:
+        lists = [pick(v) for v in p.variants]
+        if len(set(lists)) == 1:
+            return ", ".join(lists[0]) or "(none)"
+        return " or ".join(f"{', '.join(names)} (`{' '.join(v.args)}`)" for v, names in zip(p.variants, lists))
+
+    return [f"| {p.name} | `{p.module}` | {channels(p, lambda v: v.inputs)} | {channels(p, lambda v: v.outputs)} |"
+            for p in PROCESSES]
+
+
+if __name__ == "__main__":
+    print("\n".join(["| service | module | in | out |", "|---|---|---|---|", *markdown_rows()]))
