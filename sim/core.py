@@ -54,7 +54,9 @@ class SimCore:
             raise ValueError(f"unknown sim mode {world.sim.mode!r}; valid: {', '.join(MODES)}")
         self.world = world
         self.swimmer = SwimmerSim(world.swimmer, world.water, world.sim.physics_rate_hz, world.camera.rate_hz)
-        self.rejected_commands = 0
+        self.frame_seq = -1
+        """Number of the current frame; -1 until the first reset."""
+        self._utime_base = 0
         self.reset(world.sim.seed, world.sim.scenario)
 
     # -- control -------------------------------------------------------------------------------------
@@ -68,15 +70,15 @@ class SimCore:
         self.seed, self.scenario = seed, scenario
         # frame numbers and time keep growing across resets, so logs stay traceable and monotonic:
         # the next frame after a reset comes one control period after the last one
-        self._utime_base = (self.utime + int(round(1e6 / self.swimmer.control_rate_hz))
-                            if hasattr(self, "frame_seq") else 0)
+        if self.frame_seq >= 0:
+            self._utime_base = self.utime + int(round(1e6 / self.swimmer.control_rate_hz))
         self.swimmer.reset(position_m=(0.0, 0.0, -w.sim.start_depth_m), seed=seed,
                            water_on=self.swimmer.water_active(scenario))
         self.camera = Camera(w.camera, self.swimmer.client)
         self.diver = Diver(scenario, seed, w.diver, start_m=(w.diver.start_distance_m, 0.0, -w.sim.start_depth_m))
         self.oracle = OracleDetector(w.oracle, w.camera.width_px, w.camera.height_px, seed + 1, w.camera.turbidity)
         self.render_rng = np.random.default_rng(seed + 2)
-        self.frame_seq = getattr(self, "frame_seq", -1) + 1
+        self.frame_seq += 1
         self.last_command_t_s = 0.0
         self.command_timed_out = False
 
@@ -107,8 +109,6 @@ class SimCore:
         if ok:
             self.last_command_t_s = self.swimmer.t_s
             self.command_timed_out = False
-        else:
-            self.rejected_commands += 1
         return ok
 
     def advance(self) -> None:

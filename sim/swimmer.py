@@ -290,6 +290,10 @@ class SwimmerSim:
         self.client = pybullet.connect(pybullet.DIRECT)
         self.extra_force_body_n = (0.0, 0.0, 0.0)
         """Constant external force in the body frame [N]: disturbances and analytic tests."""
+        self.body: int | None = None
+        """PyBullet body id; made by reset."""
+        self.rejected_commands = 0
+        """Commands with NaN or inf, rejected, since the simulator started (across resets) [count]."""
         self.configure(params, water)
         self.reset(seed=seed)
 
@@ -321,7 +325,7 @@ class SwimmerSim:
         self._cmd_low = np.array([-p.speed_max_m_s, -p.rate_max_rad_s, -p.rate_max_rad_s, -p.rate_max_rad_s,
                                   -p.heave_max_m_s])
         self._cmd_high = -self._cmd_low
-        if hasattr(self, "body"):
+        if self.body is not None:
             self._set_body_dynamics()
 
     def _set_body_dynamics(self) -> None:
@@ -366,7 +370,6 @@ class SwimmerSim:
         self.imu_rng = np.random.default_rng(seed + 7)
         self.nu = [0.0] * 6  # coupled model: body-frame velocity (u, v, w, p, q, r) [m/s, rad/s]
         self.last_thrusts = [[0.0, 0.0] for _ in range(6)]
-        self.rejected_commands = 0
         self.clamped_commands = 0
 
     def set_faults(self, faulty) -> None:

@@ -8,10 +8,11 @@ import pytest
 import torch
 
 from services.detector.cnn import DEFAULT_WEIGHTS, load_weights
+from services.dqn.defaults import shipped_policy
 from services.runtime.modelfile import ModelFileError, checksum_path, sha256_of
 from tests.conftest import ROOT
 
-POLICY = ROOT / "services" / "dqn" / "policies" / "dqn_h20.pt"
+POLICY = shipped_policy(20)
 
 
 def copy_with_checksum(src, dst):

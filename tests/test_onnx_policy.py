@@ -11,7 +11,7 @@ import pytest
 
 from services.dqn.agent import DoubleDqnAgent, DqnConfig
 from services.dqn.core import ControllerConfig, DqnCore, policy_meta
-from services.dqn.defaults import ROBOT_DQN_DEFAULTS
+from services.dqn.defaults import ROBOT_DQN_DEFAULTS, shipped_policy
 from services.dqn.pretrain import replay_logs
 from services.dqn.reward import RewardConfig
 from services.runtime.modelfile import ModelFileError
@@ -22,7 +22,7 @@ pytest.importorskip("onnxruntime")
 from services.dqn.export import export  # noqa: E402  (needs onnx, present when onnxruntime is)
 from services.dqn.onnx_policy import OnnxPolicy  # noqa: E402
 
-POLICY = ROOT / "services" / "dqn" / "policies" / "dqn_h20.pt"
+POLICY = shipped_policy(20)
 
 
 @pytest.fixture(scope="module")

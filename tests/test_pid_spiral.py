@@ -34,10 +34,10 @@ def test_pid_saturation_and_anti_windup():
 
 def test_pid_core_signs_and_lost_target():
     core = PidCore(PidConfig())
-    speed, rate = core.step(tracks_msg(0, xc=0.4, yc=-0.2, area=0.01), 0.0)
+    speed, rate = core.step(tracks_msg(0, xc=0.4, yc=-0.2, area=0.01))
     assert rate.valid and rate.yaw_rate_rad_s > 0 and rate.pitch_rate_rad_s < 0  # right -> turn right; above -> nose up
     assert speed.speed_m_s > PidConfig().speed_base_m_s  # small target: speed up
-    speed, rate = core.step(tracks_msg(1, lost=True), 0.04)
+    speed, rate = core.step(tracks_msg(1, lost=True))
     assert not rate.valid and not speed.valid and core.yaw.integral == 0.0
 
 
@@ -46,9 +46,8 @@ def test_random_setpoints_move_on_their_period_and_repeat_under_seed():
     a, b = PidCore(cfg), PidCore(cfg)
     seen = []
     for k in range(150):
-        t = k * 0.04
-        a.step(tracks_msg(k), t)
-        b.step(tracks_msg(k), t)
+        a.step(tracks_msg(k))
+        b.step(tracks_msg(k))
         seen.append(a.setpoint)
         assert a.setpoint == b.setpoint
         assert max(abs(v) for v in a.setpoint) <= cfg.random_setpoint_max
@@ -60,7 +59,7 @@ def run_spiral(core, first_frame, frames, lost_from):
     for k in range(first_frame, first_frame + frames):
         lost = k >= lost_from
         msg = tracks_msg(k, xc=-0.7, yc=0.3, lost=lost)
-        out.append(core.step(msg, msg.utime * 1e-6))
+        out.append(core.step(msg))
     return out
 
 
@@ -131,11 +130,15 @@ def test_spiral_survives_a_forged_far_future_utime_at_once():
     from tests.helpers import tracks_msg
 
     core = SpiralCore(SpiralConfig())
-    core.step(tracks_msg(0, xc=0.3), 0.0)
+    core.step(tracks_msg(0, xc=0.3))
     for k in range(1, 30):
-        core.step(tracks_msg(k, lost=True), k * 0.04)
+        core.step(tracks_msg(k, lost=True))
+    later = tracks_msg(30, lost=True)
+    later.utime = 3 * 10**15  # about 95 years later
     t0 = time.perf_counter()
-    cmd = core.step(tracks_msg(30, lost=True), 3.0e9)  # about 95 years later
+    cmd = core.step(later)
     assert time.perf_counter() - t0 < 0.01
     assert cmd.valid and cmd.yaw_rate_rad_s == SpiralConfig().yaw_rate_rad_s  # a fresh search: first segment
-    assert core.step(tracks_msg(31, lost=True), 3.0e9 + 0.04).valid
+    after = tracks_msg(31, lost=True)
+    after.utime = later.utime + 40_000
+    assert core.step(after).valid

@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-POLICIES = Path(__file__).with_name("policies")
+from services.dqn.defaults import SHIPPED_POLICIES, shipped_policy
 
 
 def run(cmd: list[str]) -> None:
@@ -73,9 +73,9 @@ def main(argv=None) -> int:
     (ns.out / "curriculum.json").write_text(json.dumps({"argv": argv if argv is not None else sys.argv[1:],
                                                         "wall_s": time.perf_counter() - t0, "stages": summary}, indent=2))
     if ns.ship:
-        POLICIES.mkdir(exist_ok=True)
-        shutil.copy(stage3, POLICIES / f"dqn_h{ns.history}.pt")
-        print(f"shipped {POLICIES / f'dqn_h{ns.history}.pt'}")
+        SHIPPED_POLICIES.mkdir(exist_ok=True)
+        shutil.copy(stage3, shipped_policy(ns.history))
+        print(f"shipped {shipped_policy(ns.history)}")
     print(json.dumps({k: {m: v[m] for m in ("tracking_length", "immediate_reward_yaw", "immediate_reward_pitch")}
                       for k, v in summary.items()}))
     return 0

@@ -3,6 +3,7 @@ launcher can report them, and the ONNX policy run, without importing torch."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 from services.runtime.config import param
 
@@ -32,3 +33,12 @@ class DqnConfig:
     max_grad_norm: float = param(10.0, "gradient norm clip [-]; 0 disables")
     lr_decay_steps: int = param(0, "environment steps over which the step size falls linearly to 0; 0 keeps it [steps]")
     seed: int = param(0, "seed of torch, exploration and replay sampling [-]")
+
+
+SHIPPED_POLICIES = Path(__file__).with_name("policies")
+"""Where the trained policies the project ships live (services/dqn/policies)."""
+
+
+def shipped_policy(history: int) -> Path:
+    """The shipped policy file for this history size (it may not exist)."""
+    return SHIPPED_POLICIES / f"dqn_h{history}.pt"

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from services.dqn.defaults import SHIPPED_POLICIES, shipped_policy
 from services.dqn.vector_train import VALIDATION_SEED0, TrainerConfig, validate
 from services.launcher.backends import BACKENDS, BackendError, open_pool
 from services.launcher.statistics import column
@@ -29,7 +30,6 @@ from services.runtime.config import HelpFormatter, add_config_args, config_from_
 from services.runtime.modelfile import write_checksum
 from services.runtime.progress import progress_bar
 
-POLICIES = Path(__file__).with_name("policies")
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -159,9 +159,9 @@ def main(argv=None) -> int:
     lines += [f"| {h} | {v['mean']:.0f} | {v['std']:.0f} | {v['min']:.0f} | {v['max']:.0f} |" for h, v in spread.items()]
     lines += ["", "![training curves](curves.png)", ""]
     if ns.ship:
-        POLICIES.mkdir(exist_ok=True)
+        SHIPPED_POLICIES.mkdir(exist_ok=True)
         for h, s in chosen.items():
-            target = POLICIES / f"dqn_h{h}.pt"
+            target = shipped_policy(h)
             shutil.copy(folders[(h, s)] / "stage3.pt", target)
             write_checksum(target)
         lines.append(f"Shipped: {', '.join(f'H = {h}: seed {s}' for h, s in chosen.items())} -> services/dqn/policies/.")

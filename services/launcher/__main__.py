@@ -28,9 +28,9 @@ import aquatrack
 from services.launcher.dryrun import DryRunError, DryRunMonitor, pick_backend
 from services.launcher.metrics import TrialMetrics
 from services.launcher.processes import PROCESSES, service_args
-from services.launcher.report import write_report
+from services.launcher.report import cpu_report, write_report
 from services.launcher.stack import resolve_policy, resolved_config
-from services.launcher.supervisor import Child, StartupFailure, Supervisor, stop_logger
+from services.launcher.supervisor import Child, StartupFailure, Supervisor, cpu_seconds, stop_logger
 from services.launcher.trial_policy import lost_beyond_recovery_now, reset_seed
 from services.runtime import channels as ch
 from services.runtime.bus import Bus, BusKeyError, read_key, write_key
@@ -173,7 +173,26 @@ def main(argv=None) -> int:
     bus.subscribe(ch.MUX_STATUS, metrics.on_mux)
     ticks: list = []  # the simulator's last tick only: memory stays flat over any run length
 
+    cpu_marks: list[tuple[float, dict[str, float]]] = []
+    """(monotonic time, CPU seconds of each process so far) at the run's first frame and at its end."""
+
+    def mark_cpu() -> None:
+        cpu = supervisor.sample_cpu(force=True)
+        if logger is not None:
+            cpu["lcm-logger"] = cpu_seconds(logger.pid) or 0.0
+        cpu["launcher"] = time.process_time()
+        cpu_marks.append((time.monotonic(), cpu))
+
+    first_tick: list = []
+    tick_times = [0.0, 0.0]
+    """Monotonic times of the first and the last SIM_TICK."""
+
     def on_tick(msg) -> None:
+        if not ticks:
+            mark_cpu()
+            first_tick.append(msg)
+            tick_times[0] = time.monotonic()
+        tick_times[1] = time.monotonic()
         ticks[:] = [msg]
 
     bus.subscribe(ch.SIM_TICK, on_tick)
@@ -216,6 +235,8 @@ def main(argv=None) -> int:
         else:
             supervisor.start_all(bus, last="sim" if ns.target == "sim" else "camera",
                                  should_stop=lambda: bool(stopping))
+        if ns.target != "sim":
+            mark_cpu()  # no simulated frames to start from: from the stack's start
         while not stopping:
             if bus.handle(0.05):  # drain what is queued, so heartbeats are seen when they arrive (bounded)
                 for _ in range(2000):
@@ -234,6 +255,8 @@ def main(argv=None) -> int:
                       f"{'/' + str(ns.frames) if ns.target == 'sim' else ''}  x{rtf:.1f} real time  visible "
                       f"{s['visible_frames']}  reward yaw {s['immediate_reward_yaw']:.2f} pitch "
                       f"{s['immediate_reward_pitch']:.2f}  mux {mux}", flush=True)
+        if cpu_marks:
+            mark_cpu()
         if stopping:  # the trial ended here (signal or target lost): count nothing the stack does after
             metrics.closed = True
         else:  # the simulator finished: take in what is still on its way (bounded)
@@ -243,6 +266,8 @@ def main(argv=None) -> int:
     except StartupFailure as exc:
         failure = exc
     finally:
+        if len(cpu_marks) == 1:  # ended by an exception: the end is now
+            mark_cpu()
         if player is not None and player.poll() is None:
             player.terminate()
             player.wait()
@@ -265,11 +290,15 @@ def main(argv=None) -> int:
                "lockstep_timeouts": ticks[-1].lockstep_timeouts if ticks else None,
                "frames_simulated": ticks[-1].frame_seq + 1 if ticks else 0,
                "frames_per_s": (ticks[-1].frame_seq + 1) / (time.monotonic() - t0) if ticks else 0.0,
+               # from the first frame to the end, without the stack's start (process starts, imports)
+               "frames_per_s_running": (ticks[-1].frame_seq - first_tick[0].frame_seq) / (tick_times[-1] - tick_times[0])
+               if ticks and tick_times[-1] > tick_times[0] else None,
                "bus_auth": key_file is not None,
                "foreign_messages_dropped": {**supervisor.foreign, **({"launcher": bus.counters.foreign}
                                                                      if bus.counters.foreign else {})},
                "foreign_sim_control": foreign_control,
-               "dry_run": monitor.summary() if monitor else None}
+               "dry_run": monitor.summary() if monitor else None,
+               "cpu": cpu_report(cpu_marks)}
     if ns.mcap and logger is not None and (report_dir / "run.lcmlog").is_file():
         from services.tools.to_mcap import convert
 

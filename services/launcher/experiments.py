@@ -41,6 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
+from services.dqn.defaults import shipped_policy
 from services.launcher.backends import BACKENDS, BackendError, open_pool
 from services.launcher.metrics import HIST_BINS, SENSITIVITY_LOST_LIMITS
 from services.launcher.statistics import column
@@ -51,7 +52,6 @@ from sim.params import HYDRO_MODELS, SwimmerParams
 ROOT = Path(__file__).resolve().parents[2]
 PR_SET_PDEATHSIG = 1
 """prctl option: the signal a process gets when its parent dies (linux/prctl.h)."""
-POLICIES = ROOT / "services" / "dqn" / "policies"
 AXES = ("cumulative_reward_yaw", "cumulative_reward_pitch", "tracking_length", "immediate_reward_yaw",
         "immediate_reward_pitch")
 LABELS = {"cumulative_reward_yaw": "Yaw cumulative reward", "cumulative_reward_pitch": "Pitch cumulative reward",
@@ -111,7 +111,7 @@ def fmt(mean_std: tuple[float, float], key: str) -> str:
 
 
 def policy_args(history: int) -> list[str]:
-    path = POLICIES / f"dqn_h{history}.pt"
+    path = shipped_policy(history)
     return ["--history", str(history), "--policy", rel(path) if path.is_file() else "none"]
 
 
@@ -153,7 +153,7 @@ def table(ns, out: Path, pool) -> str:
     (out / "table.json").write_text(json.dumps(data, indent=2))
     plot_columns(data, out / "table.png", f"{ns.hydro} model, {ns.trials} trials x {ns.frames} frames, "
                                           f"seeds {EVAL_SEED0}-{EVAL_SEED0 + ns.trials - 1}, DQN greedy")
-    missing = [h for h in (5, 10, 20, 30) if not (POLICIES / f"dqn_h{h}.pt").is_file()]
+    missing = [h for h in (5, 10, 20, 30) if not shipped_policy(h).is_file()]
     note = (f"\nNo shipped policy for H = {missing}: those columns use fresh weights.\n" if missing else "")
     gains = (f"PID tuned: the gains of the recorded search ({PID_SEARCH.relative_to(ROOT)}: {tuned})"
              if tuned else "no PID search found: the PID column uses the configured gains")
@@ -172,7 +172,7 @@ def table(ns, out: Path, pool) -> str:
 def sequential(out: Path, base: list[str], trials: int, frames: int, dqn_args: list[str] | None) -> list[dict]:
     """Trials one after another. With ``dqn_args`` (the DQN's mode and options) the DQN, starting from
     the shipped H = 20 policy, carries its weights from each trial to the next; None: the PIDs alone."""
-    summaries, policy = [], POLICIES / "dqn_h20.pt"
+    summaries, policy = [], shipped_policy(20)
     for t in range(trials):
         trial_dir = out / f"trial{t}"
         if dqn_args is not None:

@@ -67,11 +67,10 @@ class InProcessStack:
             _dets, tracks = self.detector.step_detections(out[ch.ORACLE_DETECTIONS])
         else:
             _dets, tracks = self.detector.step_image(out[ch.CAMERA_IMAGE])
-        t_s = tracks.utime * 1e-6
-        self._speed, pid_rate = self.pid.step(tracks, t_s)
+        self._speed, pid_rate = self.pid.step(tracks)
         self.mux.submit(ch.PID_RATE, pid_rate)
         self.mux.submit(ch.PID_SPEED, self._speed)
-        self.mux.submit(ch.SPIRAL_RATE, self.spiral.step(tracks, t_s))
+        self.mux.submit(ch.SPIRAL_RATE, self.spiral.step(tracks))
         self.mux.submit(ch.DEPTH, out[ch.DEPTH])
         return tracks
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 from services.launcher.metrics import BLOCK_FRAMES, HIST_EDGES, TrialMetrics
@@ -10,6 +11,19 @@ MUX_SOURCES = {"dqn": "the DQN drove", "pid": "the PID drove (pid_only, or the o
                "spiral": "the spiral search, looking for a lost target", "random": "the shield's random "
                "exploration in the outer region (shared mode)", "stop": "no command: stale inputs or a safety stop"}
 """What each mux source in the report means."""
+
+
+def cpu_report(marks: list[tuple[float, dict[str, float]]]) -> dict | None:
+    """CPU seconds each process spent between two marks (the first simulated frame and the end), the
+    cores they kept busy on average, and the machine's cores: whether the CPU set the pace."""
+    if len(marks) < 2:
+        return None
+    (t_start, start), (t_end, end) = marks[0], marks[-1]
+    wall_s = t_end - t_start
+    per_process = {name: round(cpu - start.get(name, 0.0), 3) for name, cpu in end.items()}
+    total = sum(per_process.values())
+    return {"wall_s": round(wall_s, 3), "cpu_s": per_process, "total_cpu_s": round(total, 3),
+            "cores_busy": round(total / wall_s, 3) if wall_s > 0 else None, "cores": os.cpu_count()}
 
 
 def write_report(report_dir: Path, summary: dict, metrics: TrialMetrics) -> None:
@@ -55,6 +69,10 @@ def write_report(report_dir: Path, summary: dict, metrics: TrialMetrics) -> None
               f"- restarts: {summary['restarts']}" + (f" (after a silent heartbeat, by the watchdog: "
                                                        f"{summary['watchdog_restarts']})"
                                                        if summary.get("watchdog_restarts") else ""),
+              *([f"- CPU from the first frame to the end: {summary['cpu']['cores_busy']} of "
+                 f"{summary['cpu']['cores']} cores busy on average; seconds by process: "
+                 + ", ".join(f"{k} {v:.2f}" for k, v in sorted(summary["cpu"]["cpu_s"].items(), key=lambda kv: -kv[1]))]
+                if summary.get("cpu") else []),
               "", "![summary](summary.png)", ""]
     if summary.get("stopped_early"):
         lines.insert(lines.index("| setting | value |") - 1,

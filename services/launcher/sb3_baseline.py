@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from services.dqn.core import ControllerConfig
-from services.dqn.defaults import ROBOT_DQN_DEFAULTS, DqnConfig
+from services.dqn.defaults import ROBOT_DQN_DEFAULTS, DqnConfig, shipped_policy
 from services.dqn.vector_train import TrainerConfig, agent_for, greedy_trials
 from services.launcher.experiments import EVAL_SEED0
 from services.launcher.statistics import column
@@ -105,7 +105,7 @@ def main(argv=None) -> int:
     ns.out.mkdir(parents=True, exist_ok=True)
     n_levels = (ControllerConfig().n_yaw_levels, ControllerConfig().n_pitch_levels)
     columns, info = {}, {}
-    shipped = ROOT / "services" / "dqn" / "policies" / f"dqn_h{ns.history}.pt"
+    shipped = shipped_policy(ns.history)
     controller = ControllerConfig(history=ns.history, training=False)
     if shipped.is_file():
         columns[f"project DQN H={ns.history} (shipped)"] = greedy_trials(

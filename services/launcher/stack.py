@@ -6,17 +6,15 @@ import argparse
 import os
 from pathlib import Path
 
-from services.dqn.defaults import ROBOT_DQN_DEFAULTS
+from services.dqn.defaults import ROBOT_DQN_DEFAULTS, shipped_policy
 from services.mux.core import MuxConfig
 from services.runtime.modelfile import sha256_of
-
-SHIPPED_POLICIES = Path(__file__).resolve().parents[1] / "dqn" / "policies"
 
 
 def resolve_policy(ns: argparse.Namespace) -> Path | None:
     """--policy, else the shipped policy for this history size when there is one; None: fresh weights."""
     if ns.policy is None:
-        shipped = SHIPPED_POLICIES / f"dqn_h{ns.history}.pt"
+        shipped = shipped_policy(ns.history)
         return shipped if shipped.is_file() else None
     return None if str(ns.policy) == "none" else ns.policy
 

@@ -24,6 +24,18 @@ QUICK_CRASH_S = 5.0
 """A service that exits non-zero within this long of its start has crashed at start [s]."""
 QUICK_CRASHES_MAX = 3
 """Quick crashes in a row after which the launcher gives up: the stack stops with the reason."""
+CPU_SAMPLE_S = 0.2
+"""Period of the CPU-time samples of the children [s]: a child that exits loses at most this much."""
+CLOCK_TICKS_PER_S = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """User + system CPU time of a live (or not yet reaped) process, from /proc/PID/stat [s]."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS_PER_S  # utime, stime: fields 14 and 15 of stat
 
 
 @dataclass
@@ -38,6 +50,14 @@ class Child:
     quick_crashes: int = 0
     """Exits within QUICK_CRASH_S of the start, in a row."""
     watchdog_kills: int = 0
+    cpu_s_ended: float = 0.0
+    """CPU time of its processes that have ended (crashed, killed) [s]."""
+    cpu_s_current: float = 0.0
+    """CPU time of its running process at the last sample [s]."""
+
+    @property
+    def cpu_s(self) -> float:
+        return self.cpu_s_ended + self.cpu_s_current
 
 
 class StartupFailure(RuntimeError):
@@ -59,6 +79,7 @@ class Supervisor:
         self.events: list[dict] = []
         self.last_beat: dict[str, float] = {}
         """Monotonic time of each running child's last heartbeat (from its own pid)."""
+        self.last_cpu_sample = 0.0
         self.foreign: dict[str, int] = {}
         """Foreign messages (second sender, replayed, failed authentication) each service dropped, from
         its last heartbeat that had any."""
@@ -96,6 +117,8 @@ class Supervisor:
                                        env=env, stdout=out, stderr=subprocess.STDOUT)
         out.close()
         child.started_at = time.monotonic()
+        child.cpu_s_ended += child.cpu_s_current
+        child.cpu_s_current = 0.0
         self.last_beat.pop(child.proc.name, None)
         self.events.append({"t": time.time(), "event": "start", "service": child.proc.name, "pid": child.popen.pid,
                             "restarts": child.restarts})
@@ -122,9 +145,23 @@ class Supervisor:
             if child.proc.name == last:
                 self.start(child)
 
+    def sample_cpu(self, force: bool = False) -> dict[str, float]:
+        """Samples the children's CPU times (at most every CPU_SAMPLE_S unless forced); returns the
+        CPU seconds of each service so far, over all its processes."""
+        now = time.monotonic()
+        if force or now - self.last_cpu_sample >= CPU_SAMPLE_S:
+            self.last_cpu_sample = now
+            for child in self.children:
+                reaped = child.popen is None or child.popen.returncode is not None  # its pid may be reused
+                cpu = None if reaped else cpu_seconds(child.popen.pid)
+                if cpu is not None:
+                    child.cpu_s_current = cpu
+        return {c.proc.name: c.cpu_s for c in self.children}
+
     def poll(self, finished: set[str]) -> list[str]:
         """Restarts crashed children; returns the names that exited by themselves with code 0 and are
         in ``finished`` (their exit ends the run)."""
+        self.sample_cpu()  # before any exit is reaped: a reaped process's times are gone
         done = []
         now = time.monotonic()
         for child in self.children:
@@ -151,6 +188,7 @@ class Supervisor:
         return done
 
     def stop_all(self, timeout_s: float = 3.0) -> None:
+        self.sample_cpu(force=True)
         for child in self.children:
             if child.popen is not None and child.popen.poll() is None:
                 child.popen.send_signal(signal.SIGTERM)

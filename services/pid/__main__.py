@@ -14,7 +14,7 @@ def build(bus: Bus, config: PidConfig) -> ServiceRunner:
     runner = ServiceRunner(NAME, bus)
 
     def on_tracks(msg) -> None:
-        speed_cmd, rate_cmd = core.step(msg, msg.utime * 1e-6)
+        speed_cmd, rate_cmd = core.step(msg)
         bus.publish(ch.PID_SPEED, speed_cmd)
         bus.publish(ch.PID_RATE, rate_cmd)
 

@@ -120,8 +120,9 @@ class PidCore:
             self.setpoint = (float(x), float(y))
             self._next_setpoint_t_s = t_s + c.random_setpoint_period_s
 
-    def step(self, tracks: aquatrack.track_list_t, t_s: float):
-        """Returns (speed_cmd_t, rate_cmd_t) for the frame of ``tracks`` at time ``t_s`` [s]."""
+    def step(self, tracks: aquatrack.track_list_t):
+        """Returns (speed_cmd_t, rate_cmd_t) for the frame of ``tracks`` (time: its utime)."""
+        t_s = tracks.utime * 1e-6
         speed_cmd = aquatrack.speed_cmd_t()
         rate_cmd = aquatrack.rate_cmd_t()
         for msg in (speed_cmd, rate_cmd):

@@ -96,7 +96,7 @@ class SimShell:
         wall = time.monotonic() - self._wall_start
         tick.real_time_factor = (self.core.utime - self._sim_start_utime) * 1e-6 / wall if wall > 0 else 0.0
         tick.lockstep_timeouts = self.lockstep_timeouts
-        tick.rejected_commands = self.core.rejected_commands
+        tick.rejected_commands = self.core.swimmer.rejected_commands
         for name, msg in outputs.items():  # the frame (image / detections) first, the tick last
             self.bus.publish(name, msg)
         self.frames_published += 1

@@ -12,7 +12,7 @@ NAME = "spiral"
 def build(bus: Bus, config: SpiralConfig) -> ServiceRunner:
     core = SpiralCore(config)
     runner = ServiceRunner(NAME, bus)
-    bus.subscribe(ch.TRACKS, lambda msg: bus.publish(ch.SPIRAL_RATE, core.step(msg, msg.utime * 1e-6)))
+    bus.subscribe(ch.TRACKS, lambda msg: bus.publish(ch.SPIRAL_RATE, core.step(msg)))
     return runner
 
 

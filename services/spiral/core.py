@@ -56,7 +56,8 @@ class SpiralCore:
         self._segment: Segment | None = None
         self._segment_end_us = 0
 
-    def step(self, tracks: aquatrack.track_list_t, t_s: float) -> aquatrack.rate_cmd_t:
+    def step(self, tracks: aquatrack.track_list_t) -> aquatrack.rate_cmd_t:
+        """The search's rate for the frame of ``tracks`` (time: its utime); invalid while the target is seen."""
         cmd = aquatrack.rate_cmd_t()
         cmd.utime, cmd.frame_seq, cmd.source = tracks.utime, tracks.frame_seq, aquatrack.rate_cmd_t.SOURCE_SPIRAL
         cmd.yaw_action = cmd.pitch_action = -1
@@ -69,7 +70,7 @@ class SpiralCore:
             self._search = None  # re-acquired: the next loss starts a fresh search
             cmd.valid = False
             return cmd
-        t_us = round(t_s * 1e6)  # whole microseconds: segment ends fall exactly on frame times
+        t_us = tracks.utime  # whole microseconds: segment ends fall exactly on frame times
         if self._search is not None and (
                 t_us < self._segment_end_us - round(self._segment.duration_s * 1e6)
                 or t_us > self._segment_end_us + round(2e6 * self.config.max_duration_s)):

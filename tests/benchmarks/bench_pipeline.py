@@ -2,8 +2,11 @@
 
     deploy/isolated-bus.sh .venv/bin/python -m tests.benchmarks.bench_pipeline [--frames 3000]
 
-1. lockstep, oracle detections, DQN learning online: frames/s, beside the same cores in one process
-   (services.launcher.inprocess, no bus) and the bus stack with learning off, measured in the same run;
+1. lockstep, oracle detections, DQN learning online: frames/s from the first frame to the last (the
+   stack's start, process starts and imports, left out as the in-process stack's construction is),
+   beside the same cores in one process (services.launcher.inprocess, no bus) and the bus stack with
+   learning off, measured in the same run; and where the bus stack's CPU went (seconds per process
+   per frame, cores busy on average);
 2. lockstep, rendering 320x240 and the CNN detector: frames/s;
    the same with the command channels authenticated (--bus-auth, HMAC-SHA256), and the cost of one
    tag (sign or verify) beside encoding the message;
@@ -106,22 +109,29 @@ def main() -> int:
     render = launcher(max(300, ns.frames // 6), "--mode", "shared", "--backend", "cnn")
     latency = realtime_latency(20.0, "oracle")
     latency_cnn = realtime_latency(20.0, "cnn")
-    print(f"lockstep oracle + online learning, bus:  {bus_oracle['frames_per_s']:6.0f} frames/s (target >= 300)")
-    print(f"same cores in one process (baseline):    {inproc:6.0f} frames/s   "
-          f"bus/in-process {bus_oracle['frames_per_s'] / inproc:.2f}")
-    print(f"bus, learning off (the chain alone):     {bus_no_learning['frames_per_s']:6.0f} frames/s")
-    print(f"bus + online learning, --bus-auth:       {bus_auth['frames_per_s']:6.0f} frames/s   "
-          f"auth/plain {bus_auth['frames_per_s'] / bus_oracle['frames_per_s']:.2f}")
+    bus_fps = bus_oracle["frames_per_s_running"]
+    print(f"lockstep oracle + online learning, bus:  {bus_fps:6.0f} frames/s (target >= 300; "
+          f"{bus_oracle['frames_per_s']:.0f} with the stack's start)")
+    print(f"same cores in one process (baseline):    {inproc:6.0f} frames/s   bus/in-process {bus_fps / inproc:.2f}"
+          f" (target >= 0.8)")
+    cpu = bus_oracle["cpu"]
+    per_frame = {k: 1e3 * v / ns.frames for k, v in sorted(cpu["cpu_s"].items(), key=lambda kv: -kv[1])}
+    print(f"  bus CPU per frame: {sum(per_frame.values()):.2f} ms in all (in one process: {1e3 / inproc:.2f} ms); "
+          f"{cpu['cores_busy']:.2f} of {cpu['cores']} cores busy; "
+          + ", ".join(f"{k} {v:.2f}" for k, v in per_frame.items()))
+    print(f"bus, learning off (the chain alone):     {bus_no_learning['frames_per_s_running']:6.0f} frames/s")
+    print(f"bus + online learning, --bus-auth:       {bus_auth['frames_per_s_running']:6.0f} frames/s   "
+          f"auth/plain {bus_auth['frames_per_s_running'] / bus_fps:.2f}")
     print(f"HMAC-SHA256 tag of one ROBOT_CMD:        {tag_us:6.1f} us   (encoding it: {encode_us:.1f} us)")
-    print(f"lockstep render 320x240 + CNN, bus:      {render['frames_per_s']:6.0f} frames/s (target >= 40)")
+    print(f"lockstep render 320x240 + CNN, bus:      {render['frames_per_s_running']:6.0f} frames/s (target >= 40)")
     print(f"realtime frame -> ROBOT_CMD (oracle):    median {latency['median_ms']:.1f} ms  p99 {latency['p99_ms']:.1f} ms")
     print(f"realtime frame -> ROBOT_CMD (CNN):       median {latency_cnn['median_ms']:.1f} ms  p99 {latency_cnn['p99_ms']:.1f} ms"
           "  (target median <= 15, p99 <= 40)")
     print(f"stack resident memory (CNN run):         {latency_cnn['stack_rss_mb']:.0f} MB (target < 2048)")
-    print(json.dumps({"bus_oracle_fps": bus_oracle["frames_per_s"], "inprocess_fps": inproc,
-                      "bus_no_learning_fps": bus_no_learning["frames_per_s"],
-                      "bus_auth_fps": bus_auth["frames_per_s"], "hmac_tag_us": tag_us, "encode_us": encode_us,
-                      "render_cnn_fps": render["frames_per_s"], "latency_oracle": latency, "latency_cnn": latency_cnn}))
+    print(json.dumps({"bus_oracle_fps": bus_fps, "inprocess_fps": inproc, "bus_cpu": cpu,
+                      "bus_no_learning_fps": bus_no_learning["frames_per_s_running"],
+                      "bus_auth_fps": bus_auth["frames_per_s_running"], "hmac_tag_us": tag_us, "encode_us": encode_us,
+                      "render_cnn_fps": render["frames_per_s_running"], "latency_oracle": latency, "latency_cnn": latency_cnn}))
     return 0
 
 
