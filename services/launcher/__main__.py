@@ -24,17 +24,14 @@ import tempfile
 import time
 from pathlib import Path
 
-import aquatrack
 from services.launcher.dryrun import DryRunError, DryRunMonitor, pick_backend
-from services.launcher.metrics import TrialMetrics
 from services.launcher.processes import PROCESSES, service_args
-from services.launcher.report import cpu_report, write_report
+from services.launcher.report import write_report
 from services.launcher.stack import resolve_policy, resolved_config
-from services.launcher.supervisor import Child, StartupFailure, Supervisor, cpu_seconds, stop_logger
-from services.launcher.trial_policy import lost_beyond_recovery_now, reset_seed
+from services.launcher.supervisor import Child, StartupFailure, Supervisor, stop_logger
+from services.launcher.watch import RunWatch
 from services.runtime import channels as ch
 from services.runtime.bus import Bus, BusKeyError, read_key, write_key
-from services.runtime.freshness import FrameOrder
 from services.runtime.service import setup_logging
 from sim.diver import SCENARIOS
 from sim.params import FLIPPERS, FOG_REGIONS, HYDRO_MODELS, SwimmerParams
@@ -153,64 +150,8 @@ def main(argv=None) -> int:
     if not ns.no_record:
         logger = subprocess.Popen([str(Path(sys.executable).parent / "lcm-logger"), "-q", "-f", "-l", bus.url,
                                    str(report_dir / "run.lcmlog")])
-    metrics = TrialMetrics(lost_limit_frames=ns.lost_limit_frames)
-    stopping: list[bool] = []
-    tracks_order = FrameOrder()  # forged or repeated TRACKS are not counted as frames
-
-    def count_tracks(msg) -> None:
-        tracks_order.check(msg.frame_seq, msg.utime, time.monotonic())  # InputError: the bus drops and counts
-        metrics.on_tracks(msg)
-
-    bus.subscribe(ch.TRACKS, count_tracks)
-    foreign_control: list[str] = []
-
-    def on_control(msg) -> None:  # every authentic SIM_CONTROL; the launcher is its only legitimate sender
-        if msg.sender_id != bus.sender_id:
-            foreign_control.append(f"command {msg.command} from sender {msg.sender_id:x}")
-            log.warning("SIM_CONTROL %s: not sent by this launcher", foreign_control[-1])
-
-    bus.subscribe(ch.SIM_CONTROL, on_control, one_sender=False)
-    bus.subscribe(ch.MUX_STATUS, metrics.on_mux)
-    ticks: list = []  # the simulator's last tick only: memory stays flat over any run length
-
-    cpu_marks: list[tuple[float, dict[str, float]]] = []
-    """(monotonic time, CPU seconds of each process so far) at the run's first frame and at its end."""
-
-    def mark_cpu() -> None:
-        cpu = supervisor.sample_cpu(force=True)
-        if logger is not None:
-            cpu["lcm-logger"] = cpu_seconds(logger.pid) or 0.0
-        cpu["launcher"] = time.process_time()
-        cpu_marks.append((time.monotonic(), cpu))
-
-    first_tick: list = []
-    tick_times = [0.0, 0.0]
-    """Monotonic times of the first and the last SIM_TICK."""
-
-    def on_tick(msg) -> None:
-        if not ticks:
-            mark_cpu()
-            first_tick.append(msg)
-            tick_times[0] = time.monotonic()
-        tick_times[1] = time.monotonic()
-        ticks[:] = [msg]
-
-    bus.subscribe(ch.SIM_TICK, on_tick)
-    resets = []
-
-    def after_tracks(msg) -> None:
-        if ns.target == "sim" and lost_beyond_recovery_now(metrics) and ns.on_lost != "continue":
-            if ns.on_lost == "stop":
-                stopping.append(True)
-                return
-            reset = aquatrack.sim_control_t()
-            reset.utime, reset.command = msg.utime, aquatrack.sim_control_t.COMMAND_RESET
-            reset.seed = reset_seed(ns.seed, len(resets))
-            bus.publish(ch.SIM_CONTROL, reset)
-            resets.append(msg.frame_seq)
-            log.info("target lost beyond recovery at frame %d: scenario reset", msg.frame_seq)
-
-    bus.subscribe(ch.TRACKS, after_tracks)
+    watch = RunWatch(bus, ns, supervisor, logger)
+    stopping = watch.stopping
     signals: list[str] = []
 
     def on_signal(signum, _frame) -> None:  # Ctrl-C or SIGTERM: stop now, keep the report
@@ -236,7 +177,7 @@ def main(argv=None) -> int:
             supervisor.start_all(bus, last="sim" if ns.target == "sim" else "camera",
                                  should_stop=lambda: bool(stopping))
         if ns.target != "sim":
-            mark_cpu()  # no simulated frames to start from: from the stack's start
+            watch.mark_cpu()  # no simulated frames to start from: from the stack's start
         while not stopping:
             if bus.handle(0.05):  # drain what is queued, so heartbeats are seen when they arrive (bounded)
                 for _ in range(2000):
@@ -248,17 +189,18 @@ def main(argv=None) -> int:
             now = time.monotonic()
             if not ns.quiet and now - last_progress >= 2.0:
                 last_progress = now
-                rtf = ticks[-1].real_time_factor if ticks else 0.0
-                s = metrics.summary()
+                tick = watch.last_tick
+                rtf = tick.real_time_factor if tick else 0.0
+                s = watch.metrics.summary()
                 mux = ", ".join(f"{k} {v:.0%}" for k, v in s["mux_share"].items())
-                print(f"[{now - t0:6.1f} s] frame {ticks[-1].frame_seq if ticks else s['frames']}"
+                print(f"[{now - t0:6.1f} s] frame {tick.frame_seq if tick else s['frames']}"
                       f"{'/' + str(ns.frames) if ns.target == 'sim' else ''}  x{rtf:.1f} real time  visible "
                       f"{s['visible_frames']}  reward yaw {s['immediate_reward_yaw']:.2f} pitch "
                       f"{s['immediate_reward_pitch']:.2f}  mux {mux}", flush=True)
-        if cpu_marks:
-            mark_cpu()
+        if watch.cpu_marks:
+            watch.mark_cpu()
         if stopping:  # the trial ended here (signal or target lost): count nothing the stack does after
-            metrics.closed = True
+            watch.metrics.closed = True
         else:  # the simulator finished: take in what is still on its way (bounded)
             deadline = time.monotonic() + 2.0
             while bus.handle(0.05) and time.monotonic() < deadline:
@@ -266,8 +208,8 @@ def main(argv=None) -> int:
     except StartupFailure as exc:
         failure = exc
     finally:
-        if len(cpu_marks) == 1:  # ended by an exception: the end is now
-            mark_cpu()
+        if len(watch.cpu_marks) == 1:  # ended by an exception: the end is now
+            watch.mark_cpu()
         if player is not None and player.poll() is None:
             player.terminate()
             player.wait()
@@ -282,28 +224,19 @@ def main(argv=None) -> int:
             print(f"    {line}", file=sys.stderr)
         return 2
     summary = {"command": " ".join(["python -m services.launcher", *(argv if argv is not None else sys.argv[1:])]),
-               "config": config, "wall_s": time.monotonic() - t0, "metrics": metrics.summary(),
+               "config": config, "wall_s": time.monotonic() - t0,
                "restarts": {c.proc.name: c.restarts for c in children}, "events": supervisor.events,
                "watchdog_restarts": {c.proc.name: c.watchdog_kills for c in children if c.watchdog_kills},
-               "scenario_resets_at_frames": resets,
                "stopped_early": f"by {signals[0]}" if signals else None,
-               "lockstep_timeouts": ticks[-1].lockstep_timeouts if ticks else None,
-               "frames_simulated": ticks[-1].frame_seq + 1 if ticks else 0,
-               "frames_per_s": (ticks[-1].frame_seq + 1) / (time.monotonic() - t0) if ticks else 0.0,
-               # from the first frame to the end, without the stack's start (process starts, imports)
-               "frames_per_s_running": (ticks[-1].frame_seq - first_tick[0].frame_seq) / (tick_times[-1] - tick_times[0])
-               if ticks and tick_times[-1] > tick_times[0] else None,
                "bus_auth": key_file is not None,
                "foreign_messages_dropped": {**supervisor.foreign, **({"launcher": bus.counters.foreign}
                                                                      if bus.counters.foreign else {})},
-               "foreign_sim_control": foreign_control,
-               "dry_run": monitor.summary() if monitor else None,
-               "cpu": cpu_report(cpu_marks)}
+               "dry_run": monitor.summary() if monitor else None, **watch.summary(t0)}
     if ns.mcap and logger is not None and (report_dir / "run.lcmlog").is_file():
         from services.tools.to_mcap import convert
 
         summary["mcap"] = convert(report_dir / "run.lcmlog", report_dir / "run.mcap")
-    write_report(report_dir, summary, metrics)
+    write_report(report_dir, summary, watch.metrics)
     m = summary["metrics"]
     mux = ", ".join(f"{k} {v:.1%}" for k, v in m["mux_share"].items())
     print(f"\n== summary ({report_dir}) ==\n" + ", ".join(f"{k} {v}" for k, v in config.items()
@@ -321,8 +254,8 @@ def main(argv=None) -> int:
     if summary["foreign_messages_dropped"]:
         print(f"foreign messages dropped (second sender, replayed or unauthenticated): "
               f"{summary['foreign_messages_dropped']}")
-    if foreign_control:
-        print(f"launcher: the simulator obeyed SIM_CONTROL from another sender ({'; '.join(foreign_control[:3])}); "
+    if watch.foreign_control:
+        print(f"launcher: the simulator obeyed SIM_CONTROL from another sender ({'; '.join(watch.foreign_control[:3])}); "
               "rerun with --bus-auth", file=sys.stderr)
         return 1
     if ns.target == "sim" and m["frames"] == 0 and not signals:
