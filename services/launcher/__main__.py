@@ -246,7 +246,8 @@ def main(argv=None) -> int:
           f"reward yaw {m['cumulative_reward_yaw']:.0f} pitch {m['cumulative_reward_pitch']:.0f}  "
           f"(immediate {m['immediate_reward_yaw']:.3f} / {m['immediate_reward_pitch']:.3f})\n"
           f"mux share {mux}\nrestarts {summary['restarts']}  wall {summary['wall_s']:.1f} s  "
-          f"{summary['frames_per_s']:.0f} frames/s")
+          + (f"{summary['frames_per_s_running']:.0f} frames/s from the first frame, " if summary["frames_per_s_running"]
+             else "") + f"{summary['frames_per_s']:.0f} frames/s with the stack's start")
     if summary["dry_run"]:
         d = summary["dry_run"]
         print(f"dry run, open loop (the reward is the recorded run's): ROBOT_CMD {d['robot_cmd_hz']:.1f} Hz, latency "
