@@ -10,7 +10,7 @@ import time
 import pytest
 
 import aquatrack
-from services.launcher.processes import PROCESSES, markdown_rows
+from services.launcher.processes import PROCESSES, markdown_rows, process, service_args
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
 from tests.conftest import ROOT
@@ -39,6 +39,27 @@ def test_video(tmp_path_factory):
 
 def process_args(proc, video) -> list[str]:
     return [*proc.variants[0].args, *(["--source", str(video), "--loop", "true"] if proc.name == "camera" else [])]
+
+
+@pytest.mark.parametrize("backend", ["oracle", "cnn", "color", "yolo"])
+def test_the_launchers_arguments_select_variants_that_connect(backend):
+    """The launcher's arguments pick each process's variant: what the simulator then publishes is what
+    the detector then reads, for every backend, and every input of every process has a publisher."""
+    from services.launcher.__main__ import build_parser
+
+    args = service_args(build_parser().parse_args(["--backend", backend]))
+    chosen = {p.name: p.variant(args[p.name]) for p in PROCESSES if p.sim}
+    frame = ch.ORACLE_DETECTIONS if backend == "oracle" else ch.CAMERA_IMAGE
+    assert chosen["detector"].inputs == (frame,) and frame in chosen["sim"].outputs
+    published = {name for v in chosen.values() for name in v.outputs} | {ch.SIM_CONTROL}  # the launcher's
+    assert all(name in published for v in chosen.values() for name in v.inputs)
+
+
+def test_variant_flags_in_either_form():
+    detector = process("detector")
+    assert detector.variant(["--backend=yolo"]).inputs == (ch.CAMERA_IMAGE,)
+    assert detector.variant(["--backend", "color", "--backend", "oracle"]).inputs == (ch.ORACLE_DETECTIONS,)
+    assert detector.variant([]).inputs == (ch.ORACLE_DETECTIONS,)  # the default backend
 
 
 def test_readme_table_is_the_process_list():

@@ -26,6 +26,11 @@ class Variant:
     """Channels it publishes (besides HEARTBEAT)."""
     trigger: str | None
     """Input channel each message of which makes one message on every output (None: own clock)."""
+    also_selected_by: tuple[tuple[str, str], ...] = ()
+    """Other (flag, value) pairs that select this variant (the image backends besides the one in args)."""
+
+    def selected_by(self) -> set[tuple[str, str]]:
+        return set(zip(self.args[::2], self.args[1::2])) | set(self.also_selected_by)
 
 
 @dataclass(frozen=True)
@@ -44,13 +49,12 @@ class Process:
     """Started by deploy/start-robot.sh."""
 
     def variant(self, args: list[str] | tuple[str, ...]) -> Variant:
-        """The variant these arguments select: the last one whose selecting flags all appear in them
-        as consecutive pairs, else the first."""
-        pairs = set(zip(args, args[1:]))
+        """The variant that the last selecting flag in these arguments picks (``--flag value`` or
+        ``--flag=value``), else the first (the defaults')."""
+        tokens = [part for arg in args for part in (arg.split("=", 1) if arg.startswith("--") else [arg])]
         chosen = self.variants[0]
-        for v in self.variants[1:]:
-            if set(zip(v.args[::2], v.args[1::2])) <= pairs:
-                chosen = v
+        for pair in zip(tokens, tokens[1:]):
+            chosen = next((v for v in self.variants if pair in v.selected_by()), chosen)
         return chosen
 
 
@@ -109,8 +113,9 @@ PROCESSES: tuple[Process, ...] = (
             sim_args, robot=False),
     Process("detector", "services.detector", (
         Variant(("--backend", "oracle"), (ch.ORACLE_DETECTIONS,), (ch.DETECTIONS, ch.TRACKS), ch.ORACLE_DETECTIONS),
-        # every image backend reads the same channel; color needs no model file
-        Variant(("--backend", "color"), (ch.CAMERA_IMAGE,), (ch.DETECTIONS, ch.TRACKS), ch.CAMERA_IMAGE)),
+        # every image backend reads the same channel; the tests run color (it needs no model file)
+        Variant(("--backend", "color"), (ch.CAMERA_IMAGE,), (ch.DETECTIONS, ch.TRACKS), ch.CAMERA_IMAGE,
+                also_selected_by=(("--backend", "cnn"), ("--backend", "yolo")))),
             detector_args),
     Process("pid", "services.pid", (Variant((), (ch.TRACKS,), (ch.PID_RATE, ch.PID_SPEED), ch.TRACKS),), pid_args),
     Process("dqn", "services.dqn", (Variant((), (ch.TRACKS, ch.PID_SPEED, ch.ROBOT_CMD), (ch.DQN_RATE, ch.LEARNER_STATS),

@@ -20,8 +20,8 @@ CASES = {
     # name: (service, log, argv, rtol, atol[, inputs])
     "sim": ("sim", ORACLE_LOG, ["--scenario", "random", "--seed", "0", "--mode", "oracle"], 1e-6, 1e-7),
     "detector_oracle": ("detector", ORACLE_LOG, ["--backend", "oracle"], 1e-6, 1e-6),
-    "detector_cnn": ("detector", RENDER_LOG, ["--backend", "cnn"], 1e-3, 1e-3, (ch.CAMERA_IMAGE,)),
-    "detector_color": ("detector", RENDER_LOG, ["--backend", "color"], 1e-6, 1e-6, (ch.CAMERA_IMAGE,)),
+    "detector_cnn": ("detector", RENDER_LOG, ["--backend", "cnn"], 1e-3, 1e-3),
+    "detector_color": ("detector", RENDER_LOG, ["--backend", "color"], 1e-6, 1e-6),
     "pid": ("pid", ORACLE_LOG, [], 1e-6, 1e-7),
     "spiral": ("spiral", ORACLE_LOG, [], 1e-6, 1e-7),
     "dqn": ("dqn", ORACLE_LOG, ["--training", "false", "--seed", "0", "--threads", "1"], 1e-4, 1e-5),
