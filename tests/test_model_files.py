@@ -28,7 +28,7 @@ def flip_a_bit(path, at_fraction=0.6):
 
 
 def test_shipped_model_files_match_their_checksums():
-    for path in [POLICY.parent / f"dqn_h{h}.pt" for h in (5, 10, 20, 30)] + [DEFAULT_WEIGHTS]:
+    for path in [shipped_policy(h) for h in (5, 10, 20, 30)] + [DEFAULT_WEIGHTS]:
         assert checksum_path(path).read_text().split()[0] == sha256_of(path), path
 
 
