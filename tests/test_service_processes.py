@@ -130,7 +130,12 @@ def test_garbage_flood_is_counted_and_valid_messages_still_handled(proc, variant
         assert sent_garbage + sent_nan + sent_valid >= 1500  # ~1 kHz for 2 s
         bad = sent_garbage + sent_nan
         beat = wait_heartbeat(bus, proc.name, 5, lambda hb: hb.decode_errors + hb.dropped >= bad)
-        assert beat is not None, "heartbeat never counted the bad packets"
+        if beat is None:
+            last = wait_heartbeat(bus, proc.name, 2)
+            pytest.fail(f"heartbeat never counted the bad packets: sent {sent_garbage} garbage, {sent_nan} NaN, "
+                        f"{sent_valid} valid; last beat: " + (f"decode errors {last.decode_errors}, dropped "
+                        f"{last.dropped}, received {last.received}" if last else "none")
+                        + f"; service {'alive' if service.poll() is None else 'exited'}")
         if ch.CAMERA_IMAGE in variant.inputs:
             # a truncated image_t still decodes (LCM reads its byte array short): the size check drops it
             assert beat.decode_errors + beat.dropped == bad and beat.decode_errors >= 2 * sent_garbage // 3 - 5

@@ -196,12 +196,19 @@ class ServiceRunner:
 
 
 def run_service(create: Callable[..., ServiceRunner], argv=None) -> int:
-    """``python -m services.<name>``: build the service from argv with its create(), run it. A model
-    or key file that must not be used ends the service with one line naming the file and the problem,
-    exit 2."""
+    """``python -m services.<name>``: build the service from argv with its create(), run it, and end
+    the process with run()'s exit code. A model or key file that must not be used ends the service
+    with one line naming the file and the problem: returns 2."""
     try:
         runner = create(argv)
     except (ModelFileError, BusKeyError) as exc:
         print(f"{sys.argv[0].split('/')[-2] if '/' in sys.argv[0] else 'service'}: {exc}", file=sys.stderr)
         return 2
-    return runner.run(runner.duration_s)
+    code = runner.run(runner.duration_s)
+    # run() has closed what the service opened (its shutdown callbacks: checkpoints, TensorBoard files,
+    # devices); the interpreter's own teardown is skipped: with torch loaded it takes about 0.45 s here,
+    # half of a service's 1 s exit budget, more on a loaded machine
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
