@@ -12,21 +12,21 @@ arrival (realtime), then acts after the configured transport delay and lag.
 """
 from __future__ import annotations
 
-import argparse
 import logging
 import time
+import typing
 
 import aquatrack
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
-from services.runtime.config import add_config_args, config_from_args, config_to_json
 from services.runtime.errors import InputError
-from services.runtime.service import ServiceRunner, bus_from_args, run_service, service_parser, setup_logging
+from services.runtime.service import ServiceRunner, bus_from_args, parse_config, run_service, service_parser
 from sim.core import SimCore, WorldParams
 
 NAME = "sim"
 log = logging.getLogger("aquatrack.sim")
-GROUPS = ("sim", "swimmer", "water", "camera", "diver", "oracle")
+WORLD_GROUPS = typing.get_type_hints(WorldParams)
+"""The world's parameter groups by name (sim, swimmer, water, camera, diver, oracle): a config class each."""
 
 
 class SimShell:
@@ -134,32 +134,17 @@ class SimShell:
         return max(0.0, self._next_frame_wall - time.monotonic())
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = service_parser(NAME, "PyBullet Aqua-class swimmer, diver and camera on the bus.")
+def create(argv=None) -> ServiceRunner:
+    parser = service_parser(NAME, "PyBullet Aqua-class swimmer, diver and camera on the bus.",
+                            tuple(WORLD_GROUPS.values()))
     parser.add_argument("--clock", default="lockstep", choices=("lockstep", "realtime"), help="clock mode")
     parser.add_argument("--lockstep-timeout-s", type=float, default=1.0,
                         help="lockstep: wall time to wait for the command of a frame [s]")
     parser.add_argument("--max-frames", type=int, default=0, help="stop after this many frames (0: never)")
-    defaults = WorldParams()
-    for group in GROUPS:
-        add_config_args(parser, type(getattr(defaults, group)))
-    return parser
-
-
-def world_from_args(ns: argparse.Namespace) -> WorldParams:
-    defaults = WorldParams()
-    return WorldParams(**{g: config_from_args(type(getattr(defaults, g)), ns) for g in GROUPS})
-
-
-def create(argv=None) -> ServiceRunner:
-    parser = build_parser()
-    ns = parser.parse_args(argv)
-    setup_logging(ns.log_level)
-    world = world_from_args(ns)
+    ns, configs = parse_config(parser, tuple(WORLD_GROUPS.values()), argv)
+    world = WorldParams(**dict(zip(WORLD_GROUPS, configs)))
     if world.camera.rate_hz != ch.FRAME_RATE_HZ:  # the mux's rate limits and every rate check assume it
         parser.error(f"--rate-hz {world.camera.rate_hz:g}: the bus registry's frame rate is {ch.FRAME_RATE_HZ:g} Hz")
-    for group in GROUPS:
-        log.info("config %s %s", group, config_to_json(getattr(world, group)))
     shell = SimShell(bus_from_args(ns), world, ns.clock, ns.lockstep_timeout_s, ns.max_frames)
     shell.runner.add_shutdown(shell.core.close)
     shell.runner.apply_args(ns)
