@@ -17,7 +17,7 @@ from services.runtime import channels as ch
 from services.runtime.config import param, replace
 from services.runtime.messages import detection_list, image_message
 from sim.camera import Camera
-from sim.diver import SCENARIOS, Diver, DiverParams
+from sim.diver import DEFAULT_SCENARIO, SCENARIOS, Diver, DiverParams
 from sim.oracle import OracleDetector, OracleParams
 from sim.params import PHYSICS_RATE_HZ, CameraParams, SwimmerParams, WaterParams
 from sim.swimmer import SwimmerSim
@@ -27,7 +27,7 @@ MODES = ("oracle", "render", "both")
 
 @dataclass(frozen=True)
 class SimConfig:
-    scenario: str = param("random", f"diver scenario: {', '.join(sorted(SCENARIOS))}")
+    scenario: str = param(DEFAULT_SCENARIO, f"diver scenario: {', '.join(sorted(SCENARIOS))}")
     seed: int = param(0, "seed of the scenario, the oracle noise and the render noise [-]")
     mode: str = param("oracle", "oracle: publish noisy ground-truth detections, no images; render: images; both")
     physics_rate_hz: float = param(PHYSICS_RATE_HZ, "physics rate; the camera rate must divide it [Hz]")

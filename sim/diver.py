@@ -166,6 +166,8 @@ def _static(d: Diver, dt_s: float) -> None:
     d.turn_rate = 0.0
 
 
+DEFAULT_SCENARIO = "random"
+"""The scenario of a run that names none."""
 SCENARIOS = {
     "random": _random,
     "straight": _straight,

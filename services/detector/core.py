@@ -13,12 +13,12 @@ from dataclasses import dataclass
 import numpy as np
 
 import aquatrack
+from services.detector import BACKENDS
 from services.detector.sort import Sort, SortConfig, Track, box_of
 from services.runtime.config import param
 from services.runtime.errors import InputError
 from services.runtime.messages import decode_image, detection_list
 
-BACKENDS = ("oracle", "color", "cnn", "yolo")
 SOURCES = {"oracle": aquatrack.detection_list_t.SOURCE_ORACLE, "color": aquatrack.detection_list_t.SOURCE_COLOR,
            "cnn": aquatrack.detection_list_t.SOURCE_CNN, "yolo": aquatrack.detection_list_t.SOURCE_YOLO}
 

@@ -21,7 +21,9 @@ import sys
 import time
 from pathlib import Path
 
+from services.dqn.core import ControllerConfig
 from services.dqn.defaults import SHIPPED_POLICIES, shipped_policy
+from sim.diver import DEFAULT_SCENARIO, SCENARIOS
 
 
 def run(cmd: list[str]) -> None:
@@ -33,9 +35,9 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m services.dqn.curriculum", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--out", type=Path, required=True, help="folder for stage reports and checkpoints")
-    p.add_argument("--history", type=int, default=20, help="history size H")
+    p.add_argument("--history", type=int, default=ControllerConfig.history, help="history size H")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--scenario", default="random")
+    p.add_argument("--scenario", default=DEFAULT_SCENARIO, choices=sorted(SCENARIOS), help="diver scenario")
     p.add_argument("--stage1-frames", type=int, default=6000)
     p.add_argument("--pretrain-steps", type=int, default=30000)
     p.add_argument("--stage2-frames", type=int, default=30000)

@@ -25,6 +25,7 @@ import numpy as np
 from services.dqn.defaults import SHIPPED_POLICIES, shipped_policy
 from services.dqn.vector_train import VALIDATION_SEED0, TrainerConfig, validate
 from services.launcher.backends import BACKENDS, BackendError, open_pool
+from services.launcher.metrics import LOST_LIMIT_FRAMES
 from services.launcher.statistics import column
 from services.runtime.config import HelpFormatter, add_config_args, config_from_args
 from services.runtime.modelfile import write_checksum
@@ -135,7 +136,7 @@ def main(argv=None) -> int:
              f"{json.dumps({k: v for k, v in vars(cfg).items() if k not in ('history', 'seed')})}",
              f"- validation: {ns.validation_trials} greedy trials (fixed weights, epsilon 0, the DQN alone) of at most "
              f"{ns.validation_frames} frames on seeds {VALIDATION_SEED0}-{VALIDATION_SEED0 + ns.validation_trials - 1}, "
-             "in-process stack; a trial ends when the target is lost for more than 250 frames", "",
+             f"in-process stack; a trial ends when the target is lost for more than {LOST_LIMIT_FRAMES} frames", "",
              "| H | training seed | validation tracking length [frames] | immediate reward yaw / pitch "
              "| train wall [s] | chosen |",
              "|---|---|---|---|---|---|"]

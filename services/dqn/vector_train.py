@@ -48,6 +48,7 @@ from services.pid.core import PidConfig
 from services.runtime.config import HelpFormatter, add_config_args, config_from_args, config_to_json, param, replace
 from services.runtime.progress import progress_bar
 from sim.core import SimConfig, WorldParams
+from sim.diver import DEFAULT_SCENARIO
 
 STAGE1_REPLAY_SIZE = 200_000
 """Replay capacity while collecting the stage-1 data set [transitions] (services.dqn.pretrain's)."""
@@ -57,7 +58,7 @@ TRAIN_SEED_BASE = 100_000
 
 @dataclass(frozen=True)
 class TrainerConfig:
-    history: int = param(20, "stacked steps H of the DQN state [steps]")
+    history: int = param(ControllerConfig.history, "stacked steps H of the DQN state [steps]")
     seed: int = param(0, "training seed: network init, exploration, replay sampling and the scenario seeds [-]")
     envs: int = param(8, "stacks stepped side by side [count]")
     batch_size: int = param(50, "learner minibatch [transitions] (the paper's 50)")
@@ -73,7 +74,7 @@ class TrainerConfig:
     pretrain_steps: int = param(20_000, "offline gradient steps on the stage-1 data set [steps]")
     stage2_frames: int = param(60_000, "shared control, outer margin 20% -> 0, all stacks together [frames]")
     stage3_frames: int = param(120_000, "the DQN alone, learning online, all stacks together [frames]")
-    scenario: str = param("random", "diver scenario of the training stacks")
+    scenario: str = param(DEFAULT_SCENARIO, "diver scenario of the training stacks")
 
 
 def stack_config(controller: ControllerConfig, dqn: DqnConfig, mux: MuxConfig, pid: PidConfig,

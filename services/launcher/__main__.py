@@ -24,20 +24,26 @@ import tempfile
 import time
 from pathlib import Path
 
+from services.detector import BACKENDS
+from services.dqn.core import ControllerConfig
+from services.dqn.reward import RewardConfig
 from services.launcher.dryrun import DryRunError, DryRunMonitor, pick_backend
+from services.launcher.metrics import LOST_LIMIT_FRAMES
 from services.launcher.processes import PROCESSES, service_args
 from services.launcher.report import write_report
 from services.launcher.stack import resolve_policy, resolved_config
 from services.launcher.supervisor import Child, StartupFailure, Supervisor, stop_logger
 from services.launcher.watch import RunWatch
+from services.mux.core import MODES as MUX_MODES
+from services.mux.core import MuxConfig
 from services.runtime import channels as ch
 from services.runtime.bus import Bus, BusKeyError, read_key, write_key
 from services.runtime.service import setup_logging
-from sim.diver import SCENARIOS
-from sim.params import FLIPPERS, FOG_REGIONS, HYDRO_MODELS, SwimmerParams
+from services.sim import CLOCKS
+from sim.diver import DEFAULT_SCENARIO, SCENARIOS
+from sim.params import FLIPPERS, FOG_REGIONS, HYDRO_MODELS, CameraParams, SwimmerParams
 
 log = logging.getLogger("aquatrack.launcher")
-BACKENDS = ("oracle", "cnn", "color", "yolo")
 
 
 class OneLineErrors(argparse.ArgumentParser):
@@ -52,7 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--target", choices=("sim", "robot"), default="sim", help="which processes to start")
     p.add_argument("--lcm-url", default=None, help="bus URL ($LCM_DEFAULT_URL when not given)")
-    p.add_argument("--scenario", default="random", choices=sorted(SCENARIOS), help="diver scenario (sim)")
+    p.add_argument("--scenario", default=DEFAULT_SCENARIO, choices=sorted(SCENARIOS), help="diver scenario (sim)")
     p.add_argument("--seed", type=int, default=0, help="seed of the run")
     p.add_argument("--bus-auth", action=argparse.BooleanOptionalAction, default=False,
                    help="authenticate ROBOT_CMD, SIM_CONTROL and the rate proposals: HMAC-SHA256 with a key made "
@@ -63,27 +69,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", default=None, choices=BACKENDS,
                    help="detector backend (not given: oracle in simulation, cnn on the robot, and for a dry run "
                         "the one the log's channels call for)")
-    p.add_argument("--mode", default="shared", choices=("pid_only", "shared", "rl_only"), help="controller mode")
-    p.add_argument("--history", type=int, default=20, help="DQN history size H")
+    p.add_argument("--mode", default=MuxConfig.mode, choices=tuple(MUX_MODES), help="controller mode")
+    p.add_argument("--history", type=int, default=ControllerConfig.history, help="DQN history size H")
     p.add_argument("--policy", type=Path, default=None,
                    help="DQN checkpoint (.pt), or an exported policy (.onnx: acted from by onnxruntime without torch, "
                         "with --training false); not given: the shipped policy for this history size if present; "
                         "'none': fresh weights")
     p.add_argument("--training", default="true", choices=("true", "false"), help="DQN learns online")
     p.add_argument("--save-policy", type=Path, default=None, help="where the DQN writes checkpoints")
-    p.add_argument("--clock", default="lockstep", choices=("lockstep", "realtime"), help="simulator clock")
+    p.add_argument("--clock", default=CLOCKS[0], choices=CLOCKS, help="simulator clock")
     p.add_argument("--frames", type=int, default=4500, help="frames to simulate (sim): 4500 = 3 min at 25 Hz")
     p.add_argument("--faulty-flipper", action="append", default=[], choices=FLIPPERS, help="a dead flipper (repeat)")
     p.add_argument("--hydro", default=SwimmerParams.hydro, choices=HYDRO_MODELS,
                    help="simulator hydrodynamics: coupled 6-DOF or the simple per-axis model (sim)")
-    p.add_argument("--angular-damping-scale", type=float, default=1.0, help="angular damping multiplier (sim)")
-    p.add_argument("--buoyancy-coef", type=float, default=1.0, help="B_coef (sim)")
-    p.add_argument("--fog-region", default="none", choices=tuple(FOG_REGIONS), help="fog region (sim)")
-    p.add_argument("--confidence-weight", type=float, default=0.0, help="detection-confidence reward term (DQN)")
+    p.add_argument("--angular-damping-scale", type=float, default=SwimmerParams.angular_damping_scale,
+                   help="angular damping multiplier (sim)")
+    p.add_argument("--buoyancy-coef", type=float, default=SwimmerParams.buoyancy_coef, help="B_coef (sim)")
+    p.add_argument("--fog-region", default=CameraParams.fog_region, choices=tuple(FOG_REGIONS), help="fog region (sim)")
+    p.add_argument("--confidence-weight", type=float, default=RewardConfig.confidence_weight,
+                   help="detection-confidence reward term (DQN)")
     p.add_argument("--random-setpoints", action="store_true", help="PID random setpoints (curriculum stage 1)")
-    p.add_argument("--outer-margin-start", type=float, default=0.2, help="mux outer margin at the start")
-    p.add_argument("--outer-margin-decay-frames", type=int, default=0, help="frames to shrink the margin to 0")
-    p.add_argument("--lost-limit-frames", type=int, default=250, help="lost this long = lost beyond recovery")
+    p.add_argument("--outer-margin-start", type=float, default=MuxConfig.outer_margin_start, help="mux outer margin at the start")
+    p.add_argument("--outer-margin-decay-frames", type=int, default=MuxConfig.outer_margin_decay_frames,
+                   help="frames to shrink the margin to 0")
+    p.add_argument("--lost-limit-frames", type=int, default=LOST_LIMIT_FRAMES, help="lost this long = lost beyond recovery")
     p.add_argument("--on-lost", default="reset", choices=("reset", "stop", "continue"),
                    help="sim: when the target is lost beyond recovery, reset the scenario (a new trial), end the "
                         "run, or carry on searching")

@@ -16,11 +16,11 @@ from pathlib import Path
 import lcm
 import numpy as np
 
+from services.detector import IMAGE_BACKENDS
 from services.runtime import channels as ch
 
 FRAME_CHANNELS = {ch.CAMERA_IMAGE: "cnn", ch.ORACLE_DETECTIONS: "oracle"}
 """Channel of the recorded frames -> the backend that reads them."""
-IMAGE_BACKENDS = ("cnn", "color", "yolo")
 SCAN_EVENTS = 5000
 """Events read from the log's start to learn its channels."""
 

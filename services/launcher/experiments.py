@@ -43,7 +43,7 @@ import numpy as np
 
 from services.dqn.defaults import shipped_policy
 from services.launcher.backends import BACKENDS, BackendError, open_pool
-from services.launcher.metrics import HIST_BINS, SENSITIVITY_LOST_LIMITS
+from services.launcher.metrics import HIST_BINS, LOST_LIMIT_FRAMES, SENSITIVITY_LOST_LIMITS
 from services.launcher.statistics import column
 from services.runtime.modelfile import sha256_of
 from services.runtime.progress import progress_bar
@@ -162,10 +162,11 @@ def table(ns, out: Path, pool) -> str:
             f"{EVAL_SEED0} to {EVAL_SEED0 + ns.trials - 1} (no training or gain search saw them); every DQN column "
             f"evaluates the shipped policy's fixed weights greedily (no learning, epsilon 0); {gains}; PID paper "
             f"gains: {PAPER_PID_GAINS} (the paper's released P gains in this project's units). A trial ends when "
-            f"the target is lost for more than 250 frames (the tracking length) or at the frame limit. Cells: mean "
-            f"± std [95% bootstrap CI of the mean]; '≥' marks tracking lengths with trials censored at the limit "
+            f"the target is lost for more than {LOST_LIMIT_FRAMES} frames (the tracking length) or at the frame "
+            f"limit. Cells: mean ± std [95% bootstrap CI of the mean]; '≥' marks tracking lengths with trials "
+            f"censored at the limit "
             f"(the mean is then a lower bound, the restricted mean). The last row counts the same trials' frames "
-            f"under aqua_mrl's stricter criterion (lost after 20 frames).\n\n"
+            f"under aqua_mrl's stricter criterion (lost after {SENSITIVITY_LOST_LIMITS[0]} frames).\n\n"
             + rows + "\n" + "\n".join(strict) + "\n" + note + "\n![table](table.png)\n")
 
 
@@ -202,7 +203,7 @@ def study2(ns, out: Path, pool) -> str:
             f"{ns.trials} sequential trials of {ns.frames} frames each, all of equal length: after a loss the spiral "
             "search re-acquires and the trial goes on (the paper averages over the whole trial); the DQN learns "
             "online from the shipped H = 20 policy, carrying its weights from trial to trial; the PIDs as "
-            "configured. Tracking length: frames until the first loss beyond recovery (250 frames lost).", ""]
+            f"configured. Tracking length: frames until the first loss beyond recovery ({LOST_LIMIT_FRAMES} frames lost).", ""]
     fig, axes = plt.subplots(len(conditions), 2, figsize=(10, 3.2 * len(conditions)), squeeze=False)
     for row, c in enumerate(conditions):
         text += [f"### {c}", "", "| trial | " + " | ".join(f"{ctl} yaw | {ctl} pitch | {ctl} tracking length"

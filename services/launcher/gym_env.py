@@ -24,6 +24,7 @@ from services.launcher.metrics import TrialMetrics
 from services.launcher.trial_policy import lost_beyond_recovery_now, reset_seed
 from services.mux.core import MuxConfig
 from sim.core import SimConfig, WorldParams
+from sim.diver import DEFAULT_SCENARIO
 
 ENV_ID = "AquaTrack-v0"
 OBS_BOUND = 1e3
@@ -38,7 +39,7 @@ def stack_config(scenario: str, seed: int, history: int) -> StackConfig:
 class AquaTrackEnv(gymnasium.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
 
-    def __init__(self, scenario: str = "random", history: int = 20, action_type: str = "discrete",
+    def __init__(self, scenario: str = DEFAULT_SCENARIO, history: int = ControllerConfig.history, action_type: str = "discrete",
                  max_steps: int = 4500, render_mode: str | None = None):
         if action_type not in ("discrete", "multidiscrete"):
             raise ValueError(f"unknown action_type {action_type!r}; valid: discrete, multidiscrete")

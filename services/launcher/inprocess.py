@@ -16,7 +16,7 @@ from services.detector.sort import SortConfig
 from services.dqn.agent import DqnConfig
 from services.dqn.core import ROBOT_DQN_DEFAULTS, ControllerConfig, DqnCore
 from services.dqn.reward import RewardConfig
-from services.launcher.metrics import TrialMetrics
+from services.launcher.metrics import LOST_LIMIT_FRAMES, TrialMetrics
 from services.mux.core import MuxConfig, MuxCore
 from services.pid.core import PidConfig, PidCore
 from services.runtime import channels as ch
@@ -35,7 +35,7 @@ class StackConfig:
     dqn: DqnConfig = field(default_factory=lambda: DqnConfig(**ROBOT_DQN_DEFAULTS))  # as the service
     reward: RewardConfig = field(default_factory=RewardConfig)
     mux: MuxConfig = field(default_factory=MuxConfig)
-    lost_limit_frames: int = 250
+    lost_limit_frames: int = LOST_LIMIT_FRAMES
 
 
 class InProcessStack:

@@ -23,6 +23,9 @@ import numpy as np
 import aquatrack
 from services.dqn.reward import RewardConfig, reward_terms
 
+LOST_LIMIT_FRAMES = 250
+"""Frames lost in a row after which the target is lost beyond recovery and a trial ends [frames]:
+10 s at 25 Hz, longer than one turn of the spiral search (this project's choice; aqua_mrl uses 20)."""
 SENSITIVITY_LOST_LIMITS = (20,)
 """Stricter lost-beyond-recovery criteria [frames] whose tracking length every summary also gives
 (khalilv/aqua_mrl: ``empty_state_max_ = 20``)."""
@@ -38,7 +41,7 @@ SOURCE_NAMES = {aquatrack.mux_status_t.SOURCE_STOP: "stop", aquatrack.mux_status
 
 @dataclass
 class TrialMetrics:
-    lost_limit_frames: int = 250
+    lost_limit_frames: int = LOST_LIMIT_FRAMES
     reward: RewardConfig = field(default_factory=lambda: RewardConfig(lost_penalty=0.0))
     frames: int = 0
     visible_frames: int = 0

@@ -8,6 +8,7 @@ import argparse
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from services.detector import IMAGE_BACKENDS
 from services.launcher.stack import resolve_policy
 from services.mux.core import MuxCore
 from services.runtime import channels as ch
@@ -115,7 +116,7 @@ PROCESSES: tuple[Process, ...] = (
         Variant(("--backend", "oracle"), (ch.ORACLE_DETECTIONS,), (ch.DETECTIONS, ch.TRACKS), ch.ORACLE_DETECTIONS),
         # every image backend reads the same channel; the tests run color (it needs no model file)
         Variant(("--backend", "color"), (ch.CAMERA_IMAGE,), (ch.DETECTIONS, ch.TRACKS), ch.CAMERA_IMAGE,
-                also_selected_by=(("--backend", "cnn"), ("--backend", "yolo")))),
+                also_selected_by=tuple(("--backend", b) for b in IMAGE_BACKENDS if b != "color"))),
             detector_args),
     Process("pid", "services.pid", (Variant((), (ch.TRACKS,), (ch.PID_RATE, ch.PID_SPEED), ch.TRACKS),), pid_args),
     Process("dqn", "services.dqn", (Variant((), (ch.TRACKS, ch.PID_SPEED, ch.ROBOT_CMD), (ch.DQN_RATE, ch.LEARNER_STATS),

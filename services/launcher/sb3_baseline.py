@@ -12,7 +12,7 @@ defaults elsewhere (DQN exploration 1.0 -> 0.05 over the first 10%; PPO's rollou
 SB3's DQN is the Nature DQN (max over the target net), not double DQN: that, and the absence of the
 curriculum (PID pre-training, the shield), is what the comparison measures. Greedy evaluation: the DQN
 alone (rl_only), deterministic actions, on seeds 500+ (the table's), each trial ended at the frame limit
-or when the target is lost for more than 250 frames; in-process, the same for every column.
+or when the target is lost beyond recovery (metrics.LOST_LIMIT_FRAMES); in-process, the same for every column.
 Writes OUT/report.md, OUT/sb3.json and the SB3 models (OUT/<algo>.zip).
 """
 from __future__ import annotations
@@ -88,7 +88,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--algos", nargs="+", default=["dqn", "ppo"], choices=("dqn", "ppo"))
     p.add_argument("--timesteps", type=int, default=None, help="training env steps (default: the curriculum's frames)")
-    p.add_argument("--history", type=int, default=20)
+    p.add_argument("--history", type=int, default=ControllerConfig.history)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--trials", type=int, default=10, help="greedy evaluation trials per column")
     p.add_argument("--frames", type=int, default=9000, help="frame limit of an evaluation trial")

@@ -21,6 +21,7 @@ from services.runtime import channels as ch
 from services.runtime.bus import Bus
 from services.runtime.errors import InputError
 from services.runtime.service import ServiceRunner, bus_from_args, parse_config, run_service, service_parser
+from services.sim import CLOCKS
 from sim.core import SimCore, WorldParams
 
 NAME = "sim"
@@ -31,8 +32,8 @@ WORLD_GROUPS = typing.get_type_hints(WorldParams)
 
 class SimShell:
     def __init__(self, bus: Bus, world: WorldParams, clock: str, lockstep_timeout_s: float, max_frames: int):
-        if clock not in ("lockstep", "realtime"):
-            raise ValueError(f"unknown clock {clock!r}; valid: lockstep, realtime")
+        if clock not in CLOCKS:
+            raise ValueError(f"unknown clock {clock!r}; valid: {', '.join(CLOCKS)}")
         self.bus, self.clock = bus, clock
         self.core = SimCore(world)
         self.lockstep_timeout_s = lockstep_timeout_s
@@ -137,7 +138,7 @@ class SimShell:
 def create(argv=None) -> ServiceRunner:
     parser = service_parser(NAME, "PyBullet Aqua-class swimmer, diver and camera on the bus.",
                             tuple(WORLD_GROUPS.values()))
-    parser.add_argument("--clock", default="lockstep", choices=("lockstep", "realtime"), help="clock mode")
+    parser.add_argument("--clock", default=CLOCKS[0], choices=CLOCKS, help="clock mode")
     parser.add_argument("--lockstep-timeout-s", type=float, default=1.0,
                         help="lockstep: wall time to wait for the command of a frame [s]")
     parser.add_argument("--max-frames", type=int, default=0, help="stop after this many frames (0: never)")
