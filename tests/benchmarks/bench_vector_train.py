@@ -10,7 +10,11 @@
    - the trainer with 8 stacks, one gradient step of 400 every 8 frames (the same 50 samples per frame,
      an eighth of the gradient steps);
    with the gradient steps per env frame and the batch of each. Target: >= 1,000 frames/s.
-2. ``--learning``: learning per frame of experience. The same curriculum (same frames per stage)
+2. The bound of an asynchronous learner on the second core (Ape-X style: actors on one core, the
+   learner on the other): the 8 stacks acting without learning, and the learner's gradient steps
+   (batch 50) on a full replay memory, each pinned to its own core, first alone and then both at once;
+   at one gradient step per env frame such a trainer runs at most at the smaller of the two rates.
+3. ``--learning``: learning per frame of experience. The same curriculum (same frames per stage)
    trained with each 8-stack schedule and by the single-stack one, two trainings side by side (one
    process each), then every policy evaluated greedily on the validation seeds.
 """
@@ -18,6 +22,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
+import os
 import subprocess
 import sys
 import tempfile
@@ -75,6 +81,48 @@ def speed(frames: int, start: Path, history: int) -> dict:
     return out
 
 
+def _pinned_rate(role: str, start: Path, history: int, seconds: float, core: int, result) -> None:
+    """Runs the actors ("actors": 8 stacks acting, no learning; env frames/s) or the learner ("learner":
+    gradient steps of batch 50; steps/s) on one core for ``seconds`` and puts the rate in ``result``."""
+    os.sched_setaffinity(0, {core})
+    torch.set_num_threads(1)
+    controller = ControllerConfig(history=history, training=True, stage=2)
+    dqn = DqnConfig(**{**ROBOT_DQN_DEFAULTS, "learning_rate": 1e-4, "batch_size": 50, "train_every": 1})
+    agent = agent_for(controller, dqn, start)
+    if role == "actors":
+        vec = VectorStacks([stack_config(controller, dqn, MuxConfig(mode="shared"), PidConfig(), "random", 900 + i)
+                            for i in range(VECTOR["envs"])], agent, learn=False)
+        step, count = vec.step, lambda: vec.frames
+    else:
+        rng = np.random.default_rng(0)
+        while agent.memory.size < agent.memory.capacity:
+            s = rng.normal(size=agent.state_dim).astype(np.float32)
+            agent.memory.add(s, rng.integers(0, 9, 2), 1.0, s, False)
+        step, count = agent.learn_step, lambda: agent.updates
+    for _ in range(50):  # warm-up
+        step()
+    n0, t0 = count(), time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        step()
+    result.put((role, (count() - n0) / (time.perf_counter() - t0)))
+
+
+def async_bound(start: Path, history: int, seconds: float = 20.0) -> dict:
+    """Actors and learner rates, alone and side by side, each pinned to its own core (2 cores needed)."""
+    ctx = multiprocessing.get_context("spawn")
+    out = {}
+    for label, roles in (("alone", ("actors",)), ("alone", ("learner",)), ("side by side", ("actors", "learner"))):
+        result = ctx.Queue()
+        procs = [ctx.Process(target=_pinned_rate, args=(role, start, history, seconds, core, result))
+                 for core, role in enumerate(roles)]
+        [p.start() for p in procs]
+        for _ in procs:
+            role, rate = result.get()
+            out[f"{role}, {label}"] = rate
+        [p.join() for p in procs]
+    return out
+
+
 def learning(out: Path, history: int, seeds: list[int], trials: int, frames: int) -> dict:
     stages = ["--stage1-frames", "6000", "--stage2-frames", "30000", "--stage3-frames", "60000"]
     runs = {}
@@ -122,6 +170,15 @@ def main() -> int:
         print(f"{name:30s} {r['frames_per_s']:7.0f} env frames/s  x{r['frames_per_s'] / base:.2f}  "
               f"gradient steps/frame {r['gradient_steps_per_frame']:.3f}  batch {r['batch']}")
     result = {"speed": fast}
+    if len(os.sched_getaffinity(0)) >= 2:
+        bound = async_bound(start / "pretrained.pt", ns.history)
+        result["async_bound"] = bound
+        print(f"8 stacks acting, no learning:   alone {bound['actors, alone']:6.0f} env frames/s, beside the learner "
+              f"{bound['actors, side by side']:6.0f}")
+        print(f"learner (batch 50):             alone {bound['learner, alone']:6.0f} steps/s, beside the actors "
+              f"{bound['learner, side by side']:6.0f}")
+        print(f"asynchronous learner, 1 step/frame: at most "
+              f"{min(bound['actors, side by side'], bound['learner, side by side']):.0f} env frames/s (target 1,000)")
     if ns.learning:
         result["learning"] = learning(out, ns.history, [0, 1], trials=5, frames=4500)
         for name, r in result["learning"].items():
