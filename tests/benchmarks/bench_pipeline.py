@@ -119,6 +119,9 @@ def main() -> int:
     print(f"  bus CPU per frame: {sum(per_frame.values()):.2f} ms in all (in one process: {1e3 / inproc:.2f} ms); "
           f"{cpu['cores_busy']:.2f} of {cpu['cores']} cores busy; "
           + ", ".join(f"{k} {v:.2f}" for k, v in per_frame.items()))
+    busiest = max(cpu["cpu_s"], key=cpu["cpu_s"].get)
+    print(f"  busiest process: {busiest}, {cpu['cpu_s'][busiest] / cpu['wall_s']:.2f} of a core from the first frame "
+          f"to the end (a process at 1.00 sets the rate: in lockstep each frame waits for it)")
     print(f"bus, learning off (the chain alone):     {bus_no_learning['frames_per_s_running']:6.0f} frames/s")
     print(f"bus + online learning, --bus-auth:       {bus_auth['frames_per_s_running']:6.0f} frames/s   "
           f"auth/plain {bus_auth['frames_per_s_running'] / bus_fps:.2f}")
