@@ -83,10 +83,7 @@ class SimCore:
         self.command_timed_out = False
 
     def set_faults(self, faulty) -> None:
-        faulty = tuple(bool(f) for f in faulty)
-        if len(faulty) != 6:
-            raise ValueError(f"flipper faults need 6 entries, got {len(faulty)}")
-        self.swimmer.set_faults(faulty)
+        self.swimmer.set_faults(faulty)  # ValueError unless one entry per flipper
         self.world = dataclasses.replace(self.world, swimmer=self.swimmer.params)
 
     def set_param(self, name: str, value: float) -> None:

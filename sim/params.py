@@ -17,6 +17,7 @@ from services.runtime.config import param
 
 FLIPPERS = ("left_front", "left_mid", "left_rear", "right_front", "right_mid", "right_rear")
 """The six flippers, in the order of every per-flipper array (mounts, thrusts, faults)."""
+N_FLIPPERS = len(FLIPPERS)
 
 HYDRO_MODELS = ("coupled", "simple")
 FOG_REGIONS = {"none": (0.0, 0.0), "left": (0.0, 1 / 3), "left_half": (0.0, 0.5), "right": (2 / 3, 1.0)}
@@ -87,11 +88,10 @@ class SwimmerParams:
         lx, ly, lz, m = self.length_m, self.width_m, self.height_m, self.mass_kg
         return (m * (ly**2 + lz**2) / 12, m * (lx**2 + lz**2) / 12, m * (lx**2 + ly**2) / 12)
 
-    def terminal_speed_m_s(self, force_n: float, axis: int) -> float:
-        """Closed form of F = 1/2 rho v^2 C_d A solved for v [m/s]."""
-        cd = (self.cd_x, self.cd_y, self.cd_z)[axis]
-        area = (self.area_x_m2, self.area_y_m2, self.area_z_m2)[axis]
-        return math.sqrt(2 * abs(force_n) / (self.rho_kg_m3 * cd * area))
+    def drag_coefs(self) -> tuple[float, float, float]:
+        """k = 1/2 rho C_d A per body axis x, y, z: quadratic drag F = k v |v| [N s^2/m^2]."""
+        return tuple(0.5 * self.rho_kg_m3 * cd * a for cd, a in
+                     ((self.cd_x, self.area_x_m2), (self.cd_y, self.area_y_m2), (self.cd_z, self.area_z_m2)))
 
 
 @dataclass(frozen=True)

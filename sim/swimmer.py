@@ -55,7 +55,7 @@ import pybullet
 
 from services.runtime.config import replace
 from sim.hydro import ellipsoid_added_mass
-from sim.params import HYDRO_MODELS, PHYSICS_RATE_HZ, WATER_MODES, CameraParams, SwimmerParams, WaterParams
+from sim.params import HYDRO_MODELS, N_FLIPPERS, PHYSICS_RATE_HZ, WATER_MODES, CameraParams, SwimmerParams, WaterParams
 
 
 def flipper_mounts(p: SwimmerParams) -> np.ndarray:
@@ -76,7 +76,20 @@ def allocation_matrix(mounts: np.ndarray) -> np.ndarray:
     return alloc
 
 
-class GaitModel:
+class FlipperGeometry:
+    """The flippers' allocation matrix for one set of parameters and the body wrench of their thrusts."""
+
+    def __init__(self, p: SwimmerParams):
+        self.alloc = allocation_matrix(flipper_mounts(p))
+        self._alloc_rows = self.alloc.tolist()
+
+    def body_wrench(self, thrusts) -> list[float]:
+        """[F_x, F_z, M_x, M_y, M_z] about the centre of mass of the flipper thrusts, body frame."""
+        flat = [v for pair in thrusts for v in pair]
+        return [sum(a * t for a, t in zip(row, flat)) for row in self._alloc_rows]
+
+
+class GaitModel(FlipperGeometry):
     """Command -> per-flipper thrust (body frame), as the robot's gait controller does it open loop.
 
     The desired wrench inverts the nominal robot's steady state: forward thrust balances drag at the
@@ -86,12 +99,10 @@ class GaitModel:
     """
 
     def __init__(self, p: SwimmerParams):
+        super().__init__(p)
         self.params = p
-        alloc = allocation_matrix(flipper_mounts(p))
-        self._alloc_rows = alloc.tolist()
-        self._pinv_rows = np.linalg.pinv(alloc).tolist()
-        self._k_speed = 0.5 * p.rho_kg_m3 * p.cd_x * p.area_x_m2
-        self._k_heave = 0.5 * p.rho_kg_m3 * p.cd_z * p.area_z_m2
+        self._pinv_rows = np.linalg.pinv(self.alloc).tolist()
+        self._k_speed, _, self._k_heave = p.drag_coefs()
         self._k_rate = tuple(float(d) for d in p.angular_damping_nms)
         self._thrust_max = p.flipper_thrust_max_n
 
@@ -108,7 +119,7 @@ class GaitModel:
         flat = [row[0] * w[0] + row[1] * w[1] + row[2] * w[2] + row[3] * w[3] + row[4] * w[4]
                 for row in self._pinv_rows]
         thrusts = []
-        for i in range(6):
+        for i in range(N_FLIPPERS):
             tx, tz = flat[2 * i], flat[2 * i + 1]
             if faulty[i]:
                 tx = tz = 0.0
@@ -119,16 +130,13 @@ class GaitModel:
             thrusts.append([tx, tz])
         return thrusts
 
-    def body_wrench(self, thrusts) -> list[float]:
-        """[F_x, F_z, M_x, M_y, M_z] about the centre of mass of the flipper thrusts, body frame."""
-        flat = [v for pair in thrusts for v in pair]
-        return [sum(a * t for a, t in zip(row, flat)) for row in self._alloc_rows]
 
-
-SATURATION_PRIORITY = ("roll moment", "pitch and yaw moments", "heave force", "forward force")
-"""Order in which the coupled model's flippers serve the desired wrench when it exceeds their limits:
-each level gets the largest share (0..1) of its part that still fits after the levels before it, so
-the robot keeps its attitude and steering and gives up speed first."""
+SATURATION_PRIORITY = (("roll moment", (2,)), ("pitch and yaw moments", (3, 4)), ("heave force", (1,)),
+                       ("forward force", (0,)))
+"""(level, its rows of the wrench [F_x, F_z, M_x, M_y, M_z]) in the order in which the coupled model's
+flippers serve the desired wrench when it exceeds their limits: each level gets the largest share (0..1)
+of its part that still fits after the levels before it, so the robot keeps its attitude and steering and
+gives up speed first."""
 
 
 def _largest_share(a: list[float], b: list[float], limit: float) -> float:
@@ -144,7 +152,7 @@ def _largest_share(a: list[float], b: list[float], limit: float) -> float:
     return min(1.0, max(0.0, s))
 
 
-class FlipperAllocator:
+class FlipperAllocator(FlipperGeometry):
     """Desired body wrench -> per-flipper force (coupled model), with Aqua-like limits.
 
     Each flipper is a foil oscillating in the flow: the largest force it can give grows with the square
@@ -157,15 +165,14 @@ class FlipperAllocator:
     """
 
     def __init__(self, p: SwimmerParams):
-        alloc = allocation_matrix(flipper_mounts(p))
-        self._alloc_rows = alloc.tolist()
-        pinv = np.linalg.pinv(alloc)
+        super().__init__(p)
+        pinv = np.linalg.pinv(self.alloc)
         # flipper thrust per unit of each wrench component: columns of the pseudo-inverse
         self._unit = [pinv[:, k].tolist() for k in range(5)]
-        self._levels = ((2,), (3, 4), (1,), (0,))  # wrench rows per priority level (F_x, F_z, M_x, M_y, M_z)
+        self._levels = tuple(rows for _level, rows in SATURATION_PRIORITY)
         self._k_force = 0.5 * p.rho_kg_m3 * p.flipper_area_m2 * p.flipper_force_coef
         self._flap2 = p.flipper_flap_speed_m_s ** 2
-        self.budget_n = 0.5 * p.rho_kg_m3 * p.cd_x * p.area_x_m2 * p.speed_top_m_s ** 2
+        self.budget_n = p.drag_coefs()[0] * p.speed_top_m_s ** 2
         self.shares = [1.0] * len(self._levels)
         """Share of each priority level served in the last call (1: in full) [-]."""
 
@@ -177,22 +184,22 @@ class FlipperAllocator:
         limit = self.flipper_limit_n(forward_flow_m_s)
         parts = []
         for rows in self._levels:
-            part = [0.0] * 12
+            part = [0.0] * (2 * N_FLIPPERS)
             for k in rows:
                 wk, unit = wrench[k], self._unit[k]
                 if wk:
-                    for j in range(12):
+                    for j in range(2 * N_FLIPPERS):
                         part[j] += unit[j] * wk
             parts.append(part)
         acc = [sum(col) for col in zip(*parts)]
-        norms = [math.hypot(acc[2 * i], acc[2 * i + 1]) for i in range(6)]
+        norms = [math.hypot(acc[2 * i], acc[2 * i + 1]) for i in range(N_FLIPPERS)]
         if max(norms) <= limit and sum(norms) <= self.budget_n:  # the usual case: everything fits
             self.shares = [1.0] * len(parts)
         else:
-            acc = [0.0] * 12
+            acc = [0.0] * (2 * N_FLIPPERS)
             for level, part in enumerate(parts):
                 share = 1.0
-                for i in range(6):
+                for i in range(N_FLIPPERS):
                     share = min(share, _largest_share(acc[2 * i:2 * i + 2], part[2 * i:2 * i + 2], limit))
                 if self._total(acc, part, share) > self.budget_n:  # convex in the share: bisect the budget
                     lo, hi = 0.0, share
@@ -201,19 +208,14 @@ class FlipperAllocator:
                         lo, hi = (mid, hi) if self._total(acc, part, mid) <= self.budget_n else (lo, mid)
                     share = lo
                 self.shares[level] = share
-                for j in range(12):
+                for j in range(2 * N_FLIPPERS):
                     acc[j] += share * part[j]
-        return [[0.0, 0.0] if faulty[i] else [acc[2 * i], acc[2 * i + 1]] for i in range(6)]
+        return [[0.0, 0.0] if faulty[i] else [acc[2 * i], acc[2 * i + 1]] for i in range(N_FLIPPERS)]
 
     @staticmethod
     def _total(acc, part, share) -> float:
         return sum(math.hypot(acc[2 * i] + share * part[2 * i], acc[2 * i + 1] + share * part[2 * i + 1])
-                   for i in range(6))
-
-    def body_wrench(self, thrusts) -> list[float]:
-        """[F_x, F_z, M_x, M_y, M_z] about the CG of the flipper forces, body frame."""
-        flat = [v for pair in thrusts for v in pair]
-        return [sum(a * t for a, t in zip(row, flat)) for row in self._alloc_rows]
+                   for i in range(N_FLIPPERS))
 
 
 class Autopilot:
@@ -222,8 +224,7 @@ class Autopilot:
     for the moments, open-loop drag feed-forward for speed and heave (the gait's amplitude)."""
 
     def __init__(self, p: SwimmerParams, rotational_inertia_kg_m2):
-        self._k_speed = 0.5 * p.rho_kg_m3 * p.cd_x * p.area_x_m2
-        self._k_heave = 0.5 * p.rho_kg_m3 * p.cd_z * p.area_z_m2
+        self._k_speed, _, self._k_heave = p.drag_coefs()
         self._ff = tuple(float(d) for d in p.angular_damping_nms)  # the nominal robot's damping
         # gain per axis for the closed-loop time constant: (I + I_a) / (D + K) = tau
         self._kp = tuple(max(0.0, i / p.autopilot_tau_s - d) if p.autopilot_tau_s > 0 else 0.0
@@ -300,8 +301,8 @@ class SwimmerSim:
     # -- set-up --------------------------------------------------------------------------------------
     def configure(self, params: SwimmerParams, water: WaterParams | None = None) -> None:
         """Sets (new) physical parameters; keeps the body's state."""
-        if len(params.flipper_faulty) != 6 or len(params.angular_damping_nms) != 3:
-            raise ValueError("flipper_faulty needs 6 entries and angular_damping_nms 3")
+        if len(params.flipper_faulty) != N_FLIPPERS or len(params.angular_damping_nms) != 3:
+            raise ValueError(f"flipper_faulty needs {N_FLIPPERS} entries and angular_damping_nms 3")
         if params.hydro not in HYDRO_MODELS:
             raise ValueError(f"unknown hydro model {params.hydro!r}; valid: {', '.join(HYDRO_MODELS)}")
         water = self.water if water is None else water
@@ -319,8 +320,7 @@ class SwimmerSim:
         self.faulty = tuple(bool(f) for f in params.flipper_faulty)
         self.damping = tuple(d * params.angular_damping_scale for d in params.angular_damping_nms)
         p = params
-        self._drag_k = tuple(-0.5 * p.rho_kg_m3 * cd * a for cd, a in
-                             ((p.cd_x, p.area_x_m2), (p.cd_y, p.area_y_m2), (p.cd_z, p.area_z_m2)))
+        self._drag_k = tuple(-k for k in p.drag_coefs())
         self._buoyancy_n = p.mass_kg * p.gravity_m_s2 * p.buoyancy_coef
         self._cmd_low = np.array([-p.speed_max_m_s, -p.rate_max_rad_s, -p.rate_max_rad_s, -p.rate_max_rad_s,
                                   -p.heave_max_m_s])
@@ -369,7 +369,6 @@ class SwimmerSim:
         self.current_mean_m_s = (np.asarray(w.current_m_s, dtype=float) + drawn) if water_on else np.zeros(3)
         self.imu_rng = np.random.default_rng(seed + 7)
         self.nu = [0.0] * 6  # coupled model: body-frame velocity (u, v, w, p, q, r) [m/s, rad/s]
-        self.last_thrusts = [[0.0, 0.0] for _ in range(6)]
         self.clamped_commands = 0
 
     def set_faults(self, faulty) -> None:
@@ -448,7 +447,6 @@ class SwimmerSim:
         ub, vb, wb = r0 * dx + r3 * dy + r6 * dz, r1 * dx + r4 * dy + r7 * dz, r2 * dx + r5 * dy + r8 * dz
         pb, qb, rb = r0 * ax + r3 * ay + r6 * az, r1 * ax + r4 * ay + r7 * az, r2 * ax + r5 * ay + r8 * az
         thrusts = self.gait.flipper_thrusts(self.delay.step(self.command), self.faulty)
-        self.last_thrusts = thrusts
         tfx, tfz, tmx, tmy, tmz = self.gait.body_wrench(thrusts)
         kx, ky, kz = self._drag_k
         ex, ey, ez = self.extra_force_body_n
@@ -486,7 +484,6 @@ class SwimmerSim:
         roll = math.atan2(r7, r8) + rn * n[3]
         wrench = self.autopilot.wrench(self.delay.step(self.command), gyro, roll)
         thrusts = self.allocator.thrusts(wrench, ur, self.faulty)
-        self.last_thrusts = thrusts
         tfx, tfz, tmx, tmy, tmz = self.allocator.body_wrench(thrusts)
         a1, a2, a3 = self.added_mass.linear
         m = p.mass_kg
