@@ -134,8 +134,12 @@ def _random(d: Diver, dt_s: float) -> None:
         d.segment_end_s = d.t_s + rng.uniform(*p.segment_s)
 
 
+STRAIGHT_SPEED_M_S = 0.6
+"""The straight scenario's diver speed [m/s]."""
+
+
 def _straight(d: Diver, dt_s: float) -> None:
-    d.velocity_body = np.array([0.6, 0.0, 0.0])
+    d.velocity_body = np.array([STRAIGHT_SPEED_M_S, 0.0, 0.0])
     d.turn_rate = 0.0
 
 

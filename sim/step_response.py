@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from services.runtime.config import HelpFormatter, add_config_args, config_from_args
-from sim.params import SwimmerParams, WaterParams
+from sim.params import PHYSICS_RATE_HZ, SwimmerParams, WaterParams
 from sim.swimmer import SwimmerSim
 
 COLUMNS = ("t_s", "x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "yaw_rad", "vx_m_s", "vy_m_s", "vz_m_s",
@@ -28,7 +28,7 @@ COLUMNS = ("t_s", "x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "yaw_rad", "vx_m
 
 
 def run(params: SwimmerParams, water: WaterParams, speed: float, pitch: float, yaw: float, step_at_s: float,
-        duration_s: float, physics_rate_hz: float = 100.0) -> tuple[list[tuple], float]:
+        duration_s: float, physics_rate_hz: float = PHYSICS_RATE_HZ) -> tuple[list[tuple], float]:
     """The speed is commanded from t = 0, the rate step at step_at_s (both at t = 0 when it is 0).
     The onset is the first time after the step that a body rate moves more than 10% of the step
     beyond its value at the step (NaN without a rate step)."""
@@ -103,7 +103,7 @@ def main(argv=None) -> int:
     parser.add_argument("--yaw-rate-rad-s", type=float, default=0.3, help="yaw rate command [rad/s]")
     parser.add_argument("--step-at-s", type=float, default=1.0, help="time of the step; 0 for a constant command [s]")
     parser.add_argument("--duration-s", type=float, default=6.0, help="simulated time [s]")
-    parser.add_argument("--physics-rate-hz", type=float, default=100.0, help="physics rate [Hz]")
+    parser.add_argument("--physics-rate-hz", type=float, default=PHYSICS_RATE_HZ, help="physics rate [Hz]")
     parser.add_argument("--out", type=Path, default=Path("runs/step_response"), help="output folder")
     add_config_args(parser, SwimmerParams)
     add_config_args(parser, WaterParams)

@@ -6,8 +6,8 @@ import pytest
 
 import aquatrack
 from services.detector.backends import ColorDetector, OnnxYoloDetector
-from services.detector.core import DetectorConfig, DetectorCore
-from services.detector.sort import SortConfig
+from services.detector.core import DetectorConfig, DetectorCore, pixel_state
+from services.detector.sort import SortConfig, box_from
 from services.runtime.errors import InputError
 from services.runtime.messages import decode_image, image_message
 
@@ -89,6 +89,17 @@ def test_target_kept_while_its_track_lives_then_best_then_lost():
     for k in range(12, 16):
         _, tracks = core.step_detections(detections_msg([], k))
     assert tracks.target_lost and tracks.target_id == -1 and tracks.frames_lost >= 1
+
+
+def test_pixel_state_inverts_the_normalised_track_state():
+    """A still box tracked for a few frames: the published state, mapped back to pixels, gives the box
+    again (by hand: 40 x 30 px centred at (120, 115)), and the target's pixel box from the filter."""
+    core = DetectorCore(DetectorConfig(), SortConfig())
+    for k in range(5):
+        _, tracks = core.step_detections(detections_msg([(100, 100, 140, 130, 0.9)], k))
+    box = box_from(pixel_state(tracks.target_state, tracks.image_width, tracks.image_height))
+    assert box == pytest.approx([100, 100, 140, 130], abs=0.5)
+    assert box == pytest.approx(tracks.target_box, abs=1e-3)
 
 
 @pytest.mark.parametrize("layout", ["v5", "v8"])

@@ -69,31 +69,31 @@ class mux_status_t(object):
 
         self.outer_margin = 0.0
         """
-        current outer-region margin [fraction of half-image], 0..0.5
+        current outer-region margin: the band along each image edge, as a fraction of the image size [-], 0..0.5
         LCM Type: float
         """
 
         self.dqn_fresh = False
         """
-        DQN input arrived within the staleness limit [bool]
+        a valid DQN proposal for this frame arrived [bool]
         LCM Type: boolean
         """
 
         self.pid_fresh = False
         """
-        PID input arrived within the staleness limit [bool]
+        a valid PID proposal for this frame arrived [bool]
         LCM Type: boolean
         """
 
         self.spiral_fresh = False
         """
-        spiral input arrived within the staleness limit [bool]
+        a valid spiral-search proposal for this frame arrived [bool]
         LCM Type: boolean
         """
 
         self.tracks_fresh = False
         """
-        tracks arrived within the staleness limit [bool]
+        the decision is for a TRACKS frame (false: a stop sent because TRACKS were late, MuxConfig.tracks_timeout_s) [bool]
         LCM Type: boolean
         """
 

@@ -52,7 +52,8 @@ class sim_tick_t(object):
 
         self.rejected_commands = 0
         """
-        robot commands rejected (NaN or inf) so far [count]
+        robot commands with NaN or inf that reached the simulator core (on the bus, the bus drops them first:
+        the heartbeat's dropped), rejected so far [count]
         LCM Type: int64_t
         """
 

@@ -24,7 +24,10 @@ import aquatrack
 from services.detector.cnn import DEFAULT_WEIGHTS, CnnDetector
 from services.detector.dataset import render_samples
 from services.detector.evaluate import match_frame
+from services.runtime import channels as ch
+from services.runtime.messages import decode_image
 from sim.core import SimConfig, SimCore, WorldParams
+from sim.diver import STRAIGHT_SPEED_M_S
 from sim.params import CameraParams
 
 DISTANCE_EDGES_M = (1.6, 3.0, 5.0, 7.0, 9.0, 12.0)
@@ -88,12 +91,11 @@ def measure_bursts(detector, frames: int, seed: int) -> dict:
                             diver=dataclasses.replace(WorldParams().diver, start_distance_m=distance))
         core = SimCore(world)
         cmd = aquatrack.robot_cmd_t()
-        cmd.speed_m_s = 0.6  # the straight diver's speed: the distance stays about the same
+        cmd.speed_m_s = STRAIGHT_SPEED_M_S  # the straight diver's speed: the distance stays about the same
         run = 0
         for _ in range(frames):
             out = core.outputs()
-            img = out["CAMERA_IMAGE"]
-            rgb = np.frombuffer(img.data, np.uint8).reshape(img.height, img.width, 3)
+            rgb = decode_image(out[ch.CAMERA_IMAGE])
             view = core.camera.target_view(core.swimmer.state(), core.diver.pose)
             if view.box is not None:
                 total += 1

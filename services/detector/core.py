@@ -19,6 +19,14 @@ from services.runtime.config import param
 from services.runtime.errors import InputError
 from services.runtime.messages import decode_image, detection_list
 
+
+def pixel_state(state, width: int, height: int) -> list[float]:
+    """Centre u, v [px], area s [px^2] and aspect ratio r of a track_t state (x_c, y_c in [-1, 1], area
+    fraction, ratio): the inverse of DetectorCore's normalisation; sort.box_from makes the box of it."""
+    xc, yc, area, ratio = state[:4]
+    return [(xc + 1) * width / 2, (yc + 1) * height / 2, area * width * height, ratio]
+
+
 SOURCES = {"oracle": aquatrack.detection_list_t.SOURCE_ORACLE, "color": aquatrack.detection_list_t.SOURCE_COLOR,
            "cnn": aquatrack.detection_list_t.SOURCE_CNN, "yolo": aquatrack.detection_list_t.SOURCE_YOLO}
 

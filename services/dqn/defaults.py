@@ -35,6 +35,8 @@ class DqnConfig:
     seed: int = param(0, "seed of torch, exploration and replay sampling [-]")
 
 
+PAPER_HISTORIES = (5, 10, 20, 30)
+"""The history sizes H the paper compares; the project ships one policy for each."""
 SHIPPED_POLICIES = Path(__file__).with_name("policies")
 """Where the trained policies the project ships live (services/dqn/policies)."""
 

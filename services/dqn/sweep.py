@@ -21,12 +21,14 @@ from pathlib import Path
 
 import numpy as np
 
+from services.dqn.defaults import PAPER_HISTORIES
 from services.launcher.backends import BackendError, init_ray
+from services.launcher.trial_policy import TRIAL_FRAMES
 
 SPACE = {
     "learning_rate": ("loguniform", 1e-5, 1e-3),
     "gamma": ("choice", [0.9, 0.95, 0.99]),
-    "history": ("choice", [5, 10, 20, 30]),
+    "history": ("choice", list(PAPER_HISTORIES)),
     "trunk_width": ("choice", [64, 128, 256]),
     "train_every": ("choice", [1, 2, 4]),
 }
@@ -109,7 +111,7 @@ def main(argv=None) -> int:
     p.add_argument("--stage2-frames", type=int, default=30000)
     p.add_argument("--stage3-frames", type=int, default=60000)
     p.add_argument("--validation-trials", type=int, default=3)
-    p.add_argument("--validation-frames", type=int, default=4500)
+    p.add_argument("--validation-frames", type=int, default=TRIAL_FRAMES)
     ns = p.parse_args(argv)
     try:
         ray = init_ray(ns.ray_address, ns.workers)

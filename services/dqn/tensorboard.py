@@ -13,8 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-BLOCK_FRAMES = 250
-"""Frames averaged into one point of the per-frame scalars (10 s at 25 Hz)."""
+from services.launcher.metrics import BLOCK_FRAMES
 
 
 class TensorBoardMissing(RuntimeError):

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.dqn.defaults import SHIPPED_POLICIES, shipped_policy
+from services.dqn.defaults import PAPER_HISTORIES, SHIPPED_POLICIES, shipped_policy
 from services.dqn.vector_train import VALIDATION_SEED0, TrainerConfig, validate
 from services.launcher.backends import BACKENDS, BackendError, open_pool
 from services.launcher.metrics import LOST_LIMIT_FRAMES
@@ -96,7 +96,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m services.dqn.train_policies", description=__doc__,
                                 formatter_class=HelpFormatter)
     p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--histories", type=int, nargs="+", default=[5, 10, 20, 30])
+    p.add_argument("--histories", type=int, nargs="+", default=list(PAPER_HISTORIES))
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds per history size")
     p.add_argument("--workers", type=int, default=2, help="trainings side by side (one core each)")
     p.add_argument("--backend", default="local", choices=BACKENDS, help="local processes, or Ray tasks")

@@ -33,6 +33,7 @@ from services.launcher.processes import PROCESSES, service_args
 from services.launcher.report import write_report
 from services.launcher.stack import resolve_policy, resolved_config
 from services.launcher.supervisor import Child, StartupFailure, Supervisor, stop_logger
+from services.launcher.trial_policy import TRIAL_FRAMES
 from services.launcher.watch import RunWatch
 from services.mux.core import MODES as MUX_MODES
 from services.mux.core import MuxConfig
@@ -75,10 +76,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="DQN checkpoint (.pt), or an exported policy (.onnx: acted from by onnxruntime without torch, "
                         "with --training false); not given: the shipped policy for this history size if present; "
                         "'none': fresh weights")
-    p.add_argument("--training", default="true", choices=("true", "false"), help="DQN learns online")
+    p.add_argument("--training", default=str(ControllerConfig.training).lower(), choices=("true", "false"),
+                   help="DQN learns online")
     p.add_argument("--save-policy", type=Path, default=None, help="where the DQN writes checkpoints")
     p.add_argument("--clock", default=CLOCKS[0], choices=CLOCKS, help="simulator clock")
-    p.add_argument("--frames", type=int, default=4500, help="frames to simulate (sim): 4500 = 3 min at 25 Hz")
+    p.add_argument("--frames", type=int, default=TRIAL_FRAMES, help="frames to simulate (sim): 3 min of simulated time")
     p.add_argument("--faulty-flipper", action="append", default=[], choices=FLIPPERS, help="a dead flipper (repeat)")
     p.add_argument("--hydro", default=SwimmerParams.hydro, choices=HYDRO_MODELS,
                    help="simulator hydrodynamics: coupled 6-DOF or the simple per-axis model (sim)")
@@ -105,7 +107,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--extra", action="append", default=[], metavar="SERVICE:ARG",
                    help="pass an argument to one service, e.g. --extra mux:--max-area=0.2 (repeat)")
-    p.add_argument("--camera-source", default="0", help="robot: OpenCV camera source (device index, URL, file)")
+    p.add_argument("--camera-source", default=None,
+                   help="robot: OpenCV camera source (device index, URL, file); not given: the camera service's default")
     p.add_argument("--replay", type=Path, default=None,
                    help="robot dry run: play this lcm-log's frames (CAMERA_IMAGE or ORACLE_DETECTIONS) and DEPTH "
                         "instead of the camera, paced by message time; ends with it")

@@ -41,13 +41,14 @@ from pathlib import Path
 
 import numpy as np
 
-from services.dqn.defaults import shipped_policy
+from services.dqn.defaults import PAPER_HISTORIES, shipped_policy
 from services.launcher.backends import BACKENDS, BackendError, open_pool
 from services.launcher.metrics import HIST_BINS, LOST_LIMIT_FRAMES, SENSITIVITY_LOST_LIMITS
 from services.launcher.statistics import column
+from services.mux.core import MuxConfig
 from services.runtime.modelfile import sha256_of
 from services.runtime.progress import progress_bar
-from sim.params import HYDRO_MODELS, SwimmerParams
+from sim.params import FOG_REGIONS, HYDRO_MODELS, SwimmerParams
 
 ROOT = Path(__file__).resolve().parents[2]
 PR_SET_PDEATHSIG = 1
@@ -123,6 +124,8 @@ y [0.13, 0, 0] on the error over the image width, (c_x - W/2) / W), halved for t
 2 (c_x - W/2) / W; P only, as released."""
 EVAL_SEED0 = 500
 """Evaluation seeds EVAL_SEED0 + t: no curriculum stage (seeds 0-2) or gain search (1000+) used them."""
+STUDY_HISTORY = 20
+"""History size of studies 2 and 3 (the paper runs them with its best history, H = 20)."""
 
 
 def pid_args(gains: dict) -> list[str]:
@@ -130,7 +133,7 @@ def pid_args(gains: dict) -> list[str]:
 
 
 def table(ns, out: Path, pool) -> str:
-    configs = {f"DQN H={h}": ["--mode", "rl_only", *policy_args(h), *GREEDY] for h in (5, 10, 20, 30)}
+    configs = {f"DQN H={h}": ["--mode", "rl_only", *policy_args(h), *GREEDY] for h in PAPER_HISTORIES}
     tuned = json.loads(PID_SEARCH.read_text()) if PID_SEARCH.is_file() else None
     configs["PID tuned" if tuned else "PID configured"] = ["--mode", "pid_only", "--policy", "none",
                                                              *pid_args(tuned or {})]
@@ -153,7 +156,7 @@ def table(ns, out: Path, pool) -> str:
     (out / "table.json").write_text(json.dumps(data, indent=2))
     plot_columns(data, out / "table.png", f"{ns.hydro} model, {ns.trials} trials x {ns.frames} frames, "
                                           f"seeds {EVAL_SEED0}-{EVAL_SEED0 + ns.trials - 1}, DQN greedy")
-    missing = [h for h in (5, 10, 20, 30) if not shipped_policy(h).is_file()]
+    missing = [h for h in PAPER_HISTORIES if not shipped_policy(h).is_file()]
     note = (f"\nNo shipped policy for H = {missing}: those columns use fresh weights.\n" if missing else "")
     gains = (f"PID tuned: the gains of the recorded search ({PID_SEARCH.relative_to(ROOT)}: {tuned})"
              if tuned else "no PID search found: the PID column uses the configured gains")
@@ -173,11 +176,11 @@ def table(ns, out: Path, pool) -> str:
 def sequential(out: Path, base: list[str], trials: int, frames: int, dqn_args: list[str] | None) -> list[dict]:
     """Trials one after another. With ``dqn_args`` (the DQN's mode and options) the DQN, starting from
     the shipped H = 20 policy, carries its weights from each trial to the next; None: the PIDs alone."""
-    summaries, policy = [], shipped_policy(20)
+    summaries, policy = [], shipped_policy(STUDY_HISTORY)
     for t in range(trials):
         trial_dir = out / f"trial{t}"
         if dqn_args is not None:
-            args = [*dqn_args, "--history", "20", "--policy", rel(policy) if policy.is_file() else "none",
+            args = [*dqn_args, "--history", str(STUDY_HISTORY), "--policy", rel(policy) if policy.is_file() else "none",
                     "--save-policy", rel(trial_dir / "policy.pt")]
         else:
             args = ["--mode", "pid_only", "--policy", "none"]
@@ -227,10 +230,10 @@ def study2(ns, out: Path, pool) -> str:
 
 
 STUDY3_FOG = "left_half"
-FOG_X_C = 0.0
+FOG_X_C = 2 * FOG_REGIONS[STUDY3_FOG][1] - 1
 """Study 3 weakens the detector over the left half of the image (x_c < 0), as the paper does on the
 left side of the image plane: holding the target at the centre then costs confidence."""
-STUDY3_SHIELD = ["--mode", "shared", "--outer-margin-start", "0.2", "--on-lost", "reset"]
+STUDY3_SHIELD = ["--mode", "shared", "--outer-margin-start", str(MuxConfig.outer_margin_start), "--on-lost", "reset"]
 """Study 3 trains in shared control: the PID keeps the target in view from the outer 20% of the image,
 and a lost target resets the scenario, so every training trial gives the agent its whole length."""
 STUDY3_EVAL_SEED0 = 600
@@ -258,7 +261,7 @@ def study3(ns, out: Path, pool) -> str:
         job.result()
     eval_trials = 1 if ns.quick else STUDY3_EVAL_TRIALS
     evals = {(name, t): pool.submit(run_trial, out / name / "evaluation" / f"trial{t}",
-                                    [*base, *args, "--mode", "rl_only", "--history", "20", *GREEDY,
+                                    [*base, *args, "--mode", "rl_only", "--history", str(STUDY_HISTORY), *GREEDY,
                                      "--policy", rel(out / name / "training" / f"trial{ns.trials - 1}" / "policy.pt"),
                                      "--frames", str(ns.frames), "--seed", str(STUDY3_EVAL_SEED0 + t)])
              for name, args in configs.items() for t in range(eval_trials)}

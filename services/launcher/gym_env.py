@@ -19,10 +19,12 @@ from gymnasium import spaces
 
 from services.dqn.core import ControllerConfig, DqnCore
 from services.dqn.reward import reward_terms
+from services.dqn.state import FEATURES
 from services.launcher.inprocess import InProcessStack, StackConfig
 from services.launcher.metrics import TrialMetrics
-from services.launcher.trial_policy import lost_beyond_recovery_now, reset_seed
+from services.launcher.trial_policy import TRIAL_FRAMES, lost_beyond_recovery_now, reset_seed
 from services.mux.core import MuxConfig
+from services.runtime import channels as ch
 from sim.core import SimConfig, WorldParams
 from sim.diver import DEFAULT_SCENARIO
 
@@ -37,10 +39,10 @@ def stack_config(scenario: str, seed: int, history: int) -> StackConfig:
 
 
 class AquaTrackEnv(gymnasium.Env):
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": ch.FRAME_RATE_HZ}
 
     def __init__(self, scenario: str = DEFAULT_SCENARIO, history: int = ControllerConfig.history, action_type: str = "discrete",
-                 max_steps: int = 4500, render_mode: str | None = None):
+                 max_steps: int = TRIAL_FRAMES, render_mode: str | None = None):
         if action_type not in ("discrete", "multidiscrete"):
             raise ValueError(f"unknown action_type {action_type!r}; valid: discrete, multidiscrete")
         self.scenario, self.history, self.action_type = scenario, history, action_type
@@ -49,7 +51,7 @@ class AquaTrackEnv(gymnasium.Env):
         self.n_levels = (controller.n_yaw_levels, controller.n_pitch_levels)
         self.action_space = (spaces.Discrete(self.n_levels[0] * self.n_levels[1]) if action_type == "discrete"
                              else spaces.MultiDiscrete(list(self.n_levels)))
-        dim = 6 * history
+        dim = history * len(FEATURES)
         # the scaled features stay within a few units; the bound only says they are finite
         self.observation_space = spaces.Box(-OBS_BOUND, OBS_BOUND, shape=(dim,), dtype=np.float32)
         self.stack: InProcessStack | None = None

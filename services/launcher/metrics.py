@@ -22,6 +22,7 @@ import numpy as np
 
 import aquatrack
 from services.dqn.reward import RewardConfig, reward_terms
+from services.runtime import channels as ch
 
 LOST_LIMIT_FRAMES = 250
 """Frames lost in a row after which the target is lost beyond recovery and a trial ends [frames]:
@@ -32,7 +33,7 @@ SENSITIVITY_LOST_LIMITS = (20,)
 HIST_BINS = 40
 """Bins of the target x_c histogram over [-1, 1]."""
 HIST_EDGES = np.linspace(-1.0, 1.0, HIST_BINS + 1)
-BLOCK_FRAMES = 250
+BLOCK_FRAMES = round(10.0 * ch.FRAME_RATE_HZ)
 """Frames per block of the reward's block means (the report's plot)."""
 SOURCE_NAMES = {aquatrack.mux_status_t.SOURCE_STOP: "stop", aquatrack.mux_status_t.SOURCE_DQN: "dqn",
                 aquatrack.mux_status_t.SOURCE_PID: "pid", aquatrack.mux_status_t.SOURCE_SPIRAL: "spiral",

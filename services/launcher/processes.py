@@ -96,8 +96,8 @@ def mux_args(ns: argparse.Namespace) -> list[str]:
     return (["--mode", ns.mode, "--seed", str(ns.seed), "--outer-margin-start", str(ns.outer_margin_start),
              "--outer-margin-decay-frames", str(ns.outer_margin_decay_frames),
              # lockstep: wait for every live controller (a dead one is skipped after 3 misses), so a loaded
-             # machine slows the run instead of changing it; realtime: a frame's budget
-             "--input-wait-s", "0.5" if ns.clock == "lockstep" else "0.03", "--max-frame-lag-s", str(frame_lag_s(ns))]
+             # machine slows the run instead of changing it; realtime: the mux's default, a frame's budget
+             *(["--input-wait-s", "0.5"] if ns.clock == "lockstep" else []), "--max-frame-lag-s", str(frame_lag_s(ns))]
             # no wall-time stops while simulated time waits for late TRACKS (they would reset the rate
             # limiter at moments set by the machine's load)
             + (["--tracks-timeout-s", "0"] if sim_waits else []))
@@ -105,7 +105,7 @@ def mux_args(ns: argparse.Namespace) -> list[str]:
 
 PROCESSES: tuple[Process, ...] = (
     Process("camera", "services.camera", (Variant((), (), (ch.CAMERA_IMAGE,), None),),
-            lambda ns: ["--source", ns.camera_source], sim=False),
+            lambda ns: [] if ns.camera_source is None else ["--source", ns.camera_source], sim=False),
     Process("sim", "services.sim", (
         Variant(("--mode", "oracle"), (ch.ROBOT_CMD, ch.SIM_CONTROL),
                 (ch.ORACLE_DETECTIONS, ch.ROBOT_STATE, ch.DEPTH, ch.SIM_TICK), None),

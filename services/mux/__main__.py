@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 
-from services.mux.core import MuxConfig, MuxCore
+from services.mux.core import FRAME_PERIOD_S, MuxConfig, MuxCore
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
 from services.runtime.freshness import FrameOrder
@@ -68,15 +68,14 @@ class MuxShell:
                 self.publish_decision()
                 return 0.0
             return self.pending_since + self.input_wait_s - now
-        period = 1.0 / ch.FRAME_RATE_HZ
         timeout_s = self.core.config.tracks_timeout_s
-        if timeout_s > 0 and now - self.last_tracks_wall > timeout_s and now - self.last_stop_wall >= period:
+        if timeout_s > 0 and now - self.last_tracks_wall > timeout_s and now - self.last_stop_wall >= FRAME_PERIOD_S:
             # message time carries on from the last frame at the wall clock's pace
             cmd, status = self.core.decide_without_tracks(self.last_tracks_utime + int((now - self.last_tracks_wall) * 1e6))
             self.bus.publish(ch.ROBOT_CMD, cmd)
             self.bus.publish(ch.MUX_STATUS, status)
             self.last_stop_wall = now
-        return period
+        return FRAME_PERIOD_S
 
 
 def create(argv=None) -> ServiceRunner:

@@ -22,8 +22,10 @@ import aquatrack
 from services.runtime import channels as ch
 from services.runtime.config import param
 
-FRAME_PERIOD_S = 1.0 / ch.channel(ch.ROBOT_CMD).rate_hz
+FRAME_PERIOD_S = 1.0 / ch.FRAME_RATE_HZ
 """One decision per frame [s]: the rate limiter's step."""
+DEAD_AFTER_MISSES = 3
+"""Frames in a row an input may miss before the mux stops waiting for it (it waits again once it is back)."""
 
 S = aquatrack.mux_status_t
 MODES = {"pid_only": S.MODE_PID_ONLY, "shared": S.MODE_SHARED, "rl_only": S.MODE_RL_ONLY}
@@ -37,7 +39,8 @@ class MuxConfig:
     outer_margin_decay_frames: int = param(0, "frames over which the margin shrinks linearly; 0 keeps the start [frames]")
     random_action_prob: float = param(0.3, "probability of a random action in the outer region (shared mode) [-]")
     random_levels: int = param(9, "discrete levels of the random actions over [-max, max] [count]")
-    stale_s: float = param(0.2, "inputs older than this (message time) are stale [s]")
+    stale_s: float = param(0.2, "DEPTH older than this (message time, against the frame's) is stale [s]; the "
+                                       "controllers' proposals count only for their own frame")
     tracks_timeout_s: float = param(0.1, "no TRACKS for this long (wall time): publish stops at the frame rate; 0: "
                                    "off (lockstep, where the simulator waits for each frame's command) [s]")
     max_area: float = param(0.3, "box area fraction above which the target is too close: stop [-]")
@@ -94,12 +97,12 @@ class MuxCore:
 
     def expected(self, tracks: aquatrack.track_list_t) -> list[str]:
         """Inputs worth waiting for at this frame: those the policy may use and that are alive
-        (missed fewer than 3 frames in a row)."""
+        (missed fewer than DEAD_AFTER_MISSES frames in a row)."""
         if tracks.target_lost:
             wanted = [ch.SPIRAL_RATE]
         else:
             wanted = [ch.PID_RATE, ch.PID_SPEED] + ([] if self.config.mode == "pid_only" else [ch.DQN_RATE])
-        return [name for name in wanted if self.misses[name] < 3]
+        return [name for name in wanted if self.misses[name] < DEAD_AFTER_MISSES]
 
     def ready(self, tracks: aquatrack.track_list_t) -> bool:
         return all(self.fresh(name, tracks) for name in self.expected(tracks))
@@ -184,7 +187,7 @@ class MuxCore:
 
     def decide(self, tracks: aquatrack.track_list_t):
         """Returns (robot_cmd_t, mux_status_t) for the frame of ``tracks``."""
-        for name in self.expected(tracks) + [n for n in self.INPUTS if self.misses[n] >= 3]:
+        for name in self.expected(tracks) + [n for n in self.INPUTS if self.misses[n] >= DEAD_AFTER_MISSES]:
             self.misses[name] = 0 if self.fresh(name, tracks) else self.misses[name] + 1
         margin = self.outer_margin()
         decision = self._safety(self._policy(tracks, margin), tracks)

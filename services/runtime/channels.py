@@ -1,6 +1,6 @@
 """The one channel registry: every LCM channel with its message type, expected rate and owner.
 
-Services, the launcher, health checks and the replay harness all read channel names from here
+Services, the launcher (its supervisor reads HEARTBEAT), the tools and the replay harness read channel names here
 (openpilot's ``cereal/services.py``). A channel's type is what the bus decodes its packets with.
 """
 from __future__ import annotations

@@ -16,13 +16,14 @@ from __future__ import annotations
 
 import logging
 
+from services.runtime import channels as ch
 from services.runtime.errors import InputError
 
 log = logging.getLogger("aquatrack.freshness")
-MAX_LEAP_FRAMES = 250
-"""Largest forward jump of frame_seq accepted [frames] (10 s at 25 Hz)."""
 MAX_LEAP_S = 10.0
 """Largest forward jump of utime accepted [s]."""
+MAX_LEAP_FRAMES = round(MAX_LEAP_S * ch.FRAME_RATE_HZ)
+"""Largest forward jump of frame_seq accepted [frames]: the same 10 s at the frame rate."""
 RESTART_FRAMES = 1
 """A frame more than this far behind the newest (utime earlier too) is a restarted source (a simulator
 or camera back from a crash starts again near frame 0), not a late or repeated one [frames]."""

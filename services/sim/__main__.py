@@ -58,7 +58,7 @@ class SimShell:
             stop.utime, stop.frame_seq, stop.source = cmd.utime, cmd.frame_seq, aquatrack.mux_status_t.SOURCE_STOP
             cmd = stop
             self.conflict_stops += 1
-            if self.conflict_stops % 25 == 1:  # the first, then once a second at the frame rate
+            if self.conflict_stops % round(ch.FRAME_RATE_HZ) == 1:  # the first, then once a second
                 log.warning("ROBOT_CMD from two senders: frame %d executes a stop (%d so far)", cmd.frame_seq,
                             self.conflict_stops)
         if self.clock == "lockstep" and cmd.frame_seq > self.core.frame_seq:

@@ -18,6 +18,8 @@ import lcm
 import numpy as np
 
 import aquatrack
+from services.detector.core import pixel_state
+from services.detector.sort import box_from
 from services.runtime import channels as ch
 from services.runtime.config import HelpFormatter
 from services.runtime.errors import InputError
@@ -39,14 +41,12 @@ def draw(rgb: np.ndarray, tracks: aquatrack.track_list_t | None, dets: aquatrack
     if tracks is not None:
         w, h = tracks.image_width, tracks.image_height
         for t in tracks.tracks:
-            xc, yc, area, ratio = t.state[:4]
-            bw = np.sqrt(max(area, 0.0) * w * h * max(ratio, 1e-6))
-            bh = bw / max(ratio, 1e-6)
-            cx, cy = (xc + 1) * w / 2, (yc + 1) * h / 2
+            x1, y1, x2, y2 = box_from(pixel_state(t.state, w, h))
+            if not np.isfinite(x1):  # no box (area x ratio <= 0): a predicted track gone degenerate
+                continue
             colour = (0, 255, 0) if t.id == tracks.target_id else (0, 220, 255)
-            cv2.rectangle(bgr, (int(cx - bw / 2), int(cy - bh / 2)), (int(cx + bw / 2), int(cy + bh / 2)), colour, 2)
-            cv2.putText(bgr, str(t.id), (int(cx - bw / 2), max(10, int(cy - bh / 2) - 3)), cv2.FONT_HERSHEY_SIMPLEX,
-                        0.4, colour, 1)
+            cv2.rectangle(bgr, (int(x1), int(y1)), (int(x2), int(y2)), colour, 2)
+            cv2.putText(bgr, str(t.id), (int(x1), max(10, int(y1) - 3)), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1)
         if tracks.target_lost:
             cv2.putText(bgr, "LOST", (5, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 255), 1)
     return bgr
@@ -58,7 +58,7 @@ def main(argv=None) -> int:
     parser.add_argument("log", type=Path, help="lcm-log file")
     parser.add_argument("--out", type=Path, required=True, help="output .mp4 or .gif")
     parser.add_argument("--max-frames", type=int, default=0, help="stop after N frames (0: all)")
-    parser.add_argument("--fps", type=float, default=25.0, help="video frame rate [Hz]")
+    parser.add_argument("--fps", type=float, default=ch.FRAME_RATE_HZ, help="video frame rate [Hz]")
     ns = parser.parse_args(argv)
     if ns.out.suffix.lower() not in (".mp4", ".gif"):
         parser.error("--out must end in .mp4 or .gif")
