@@ -4,7 +4,8 @@
 
 1. lockstep, oracle detections, DQN learning online: frames/s from the first frame to the last (the
    stack's start, process starts and imports, left out as the in-process stack's construction is),
-   beside the same cores in one process (services.launcher.inprocess, no bus) and the bus stack with
+   beside the same cores in one process (services.launcher.inprocess, no bus, one torch thread as the
+   DQN service), --repeats pairs interleaved and the median ratio reported, and the bus stack with
    learning off, measured in the same run; and where the bus stack's CPU went (seconds per process
    per frame, cores busy on average);
 2. lockstep, rendering 320x240 and the CNN detector: frames/s;
@@ -91,21 +92,38 @@ def hmac_cost_us(n: int = 20000) -> tuple[float, float]:
     return costs[0], costs[1]
 
 
+def in_process_fps(frames: int) -> float:
+    """The same cores in one process (no bus), shared control with learning, from the first frame; one
+    torch thread, as the DQN service runs by default (--threads 1)."""
+    import torch
+
+    torch.set_num_threads(1)
+    stack = InProcessStack(StackConfig(mux=MuxConfig(mode="shared")))
+    t0 = time.perf_counter()
+    for _ in range(frames):
+        stack.step()
+    fps = frames / (time.perf_counter() - t0)
+    stack.close()
+    return fps
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--frames", type=int, default=3000)
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="bus and in-process runs, interleaved: this machine's speed drifts by tens of percent "
+                             "within minutes, so the ratio is taken pair by pair and its median reported")
     ns = parser.parse_args()
-    bus_oracle = launcher(ns.frames, "--mode", "shared", "--training", "true")
+    pairs = []
+    for _ in range(ns.repeats):
+        bus_run = launcher(ns.frames, "--mode", "shared", "--training", "true")
+        pairs.append((bus_run, in_process_fps(ns.frames)))
+    ratios = [b["frames_per_s_running"] / f for b, f in pairs]
+    bus_oracle, inproc = pairs[int(np.argsort(ratios)[len(ratios) // 2])]  # the median pair
     bus_no_learning = launcher(ns.frames, "--mode", "shared", "--training", "false")
     bus_auth = launcher(ns.frames, "--mode", "shared", "--training", "true", "--bus-auth")
     tag_us, encode_us = hmac_cost_us()
-    stack = InProcessStack(StackConfig(mux=MuxConfig(mode="shared")))
-    t0 = time.perf_counter()
-    for _ in range(ns.frames):
-        stack.step()
-    inproc = ns.frames / (time.perf_counter() - t0)
-    stack.close()
     render = launcher(max(300, ns.frames // 6), "--mode", "shared", "--backend", "cnn")
     latency = realtime_latency(20.0, "oracle")
     latency_cnn = realtime_latency(20.0, "cnn")
@@ -113,7 +131,9 @@ def main() -> int:
     print(f"lockstep oracle + online learning, bus:  {bus_fps:6.0f} frames/s (target >= 300; "
           f"{bus_oracle['frames_per_s']:.0f} with the stack's start)")
     print(f"same cores in one process (baseline):    {inproc:6.0f} frames/s   bus/in-process {bus_fps / inproc:.2f}"
-          f" (target >= 0.8)")
+          f" (target >= 0.8; the median of {ns.repeats} interleaved pairs)")
+    print("  pairs (bus, in-process frames/s, ratio): " + "; ".join(
+        f"{b['frames_per_s_running']:.0f}, {f:.0f}, {r:.2f}" for (b, f), r in zip(pairs, ratios)))
     cpu = bus_oracle["cpu"]
     per_frame = {k: 1e3 * v / ns.frames for k, v in sorted(cpu["cpu_s"].items(), key=lambda kv: -kv[1])}
     print(f"  bus CPU per frame: {sum(per_frame.values()):.2f} ms in all (in one process: {1e3 / inproc:.2f} ms); "
@@ -132,6 +152,7 @@ def main() -> int:
           "  (target median <= 15, p99 <= 40)")
     print(f"stack resident memory (CNN run):         {latency_cnn['stack_rss_mb']:.0f} MB (target < 2048)")
     print(json.dumps({"bus_oracle_fps": bus_fps, "inprocess_fps": inproc, "bus_cpu": cpu,
+                      "pairs": [[b["frames_per_s_running"], f] for b, f in pairs],
                       "bus_no_learning_fps": bus_no_learning["frames_per_s_running"],
                       "bus_auth_fps": bus_auth["frames_per_s_running"], "hmac_tag_us": tag_us, "encode_us": encode_us,
                       "render_cnn_fps": render["frames_per_s_running"], "latency_oracle": latency, "latency_cnn": latency_cnn}))
