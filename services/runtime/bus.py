@@ -16,6 +16,10 @@ TAKEOVER_S (a restart). It drops, counts as ``foreign`` and logs: a message from
 the first is active (and marks the channel ``conflicted`` for TAKEOVER_S, on which the robot side
 stops), a sequence number that does not move forward (a replayed packet) and, with a key, a message
 whose tag does not verify. A Bus that publishes such a channel is its sender from the start.
+
+On udpm the Bus has the kernel drop the packets of channels it did not subscribe to
+(services/runtime/channel_filter.py), so its receive thread wakes only for its own channels; a raw
+subscription (a regex, for tools) turns that off.
 """
 from __future__ import annotations
 
@@ -32,6 +36,7 @@ from typing import Callable
 
 import lcm
 
+from services.runtime import channel_filter
 from services.runtime.channels import channel as channel_spec
 from services.runtime.errors import InputError
 from services.runtime.ratelog import RateLimitedLog
@@ -42,6 +47,8 @@ DEFAULT_URL = "udpm://239.255.76.67:7667?ttl=0&recv_buf_size=8388608"
 8 MiB receive buffer holds a burst of 320x240 images."""
 
 log = logging.getLogger("aquatrack.bus")
+UDPM_DEFAULT_PORT = 7667
+"""LCM's udpm port when a URL names none."""
 INTERRUPTED_WAITS_MAX = 100
 """Failed waits in a row (signals arriving) before Bus.handle gives up and raises."""
 TAKEOVER_S = 1.0
@@ -139,6 +146,51 @@ class Bus:
         self._senders: dict[str, Sender] = {}
         self._conflict_until: dict[str, float] = {}
         self._failed_waits = 0
+        self._channels: set[str] = set()
+        """Channels subscribed through ``subscribe``: the kernel filter passes these."""
+        self._filter_socket: int | None = None
+        """LCM's receive socket, once found; None: not found yet or not udpm."""
+        self._filter_state = "new" if self.url.startswith("udpm://") else "off"
+        """"new" (udpm, nothing subscribed yet), "on", or "off" (not udpm, a raw subscription, or the
+        kernel refused)."""
+
+    def _lcm_subscribe(self, pattern: str, handler):
+        """lcm.subscribe, noting the receive socket LCM opens at its first subscription."""
+        looking = self._filter_socket is None and self._filter_state != "off"
+        before = channel_filter.udp_sockets(self._port()) if looking else set()
+        sub = self.lcm.subscribe(pattern, handler)
+        if looking:
+            opened = channel_filter.udp_sockets(self._port()) - before
+            if len(opened) == 1:
+                self._filter_socket = opened.pop()
+            else:
+                self._filter_off(f"kernel channel filter unavailable: {len(opened)} new sockets on the port")
+        return sub
+
+    def _port(self) -> int:
+        """The udpm URL's port (udpm://GROUP[:PORT][?options]; LCM's default 7667)."""
+        address = self.url.split("://", 1)[1].split("?", 1)[0]
+        return int(address.rsplit(":", 1)[1]) if ":" in address else UDPM_DEFAULT_PORT
+
+    def _filter_off(self, why: str) -> None:
+        """Every packet reaches LCM again (a raw subscription, or a filter that cannot be had)."""
+        if self._filter_state == "on":
+            channel_filter.detach(self._filter_socket)
+        if self._filter_state != "off":
+            log.info("%s: every packet on the bus reaches this process", why)
+        self._filter_state = "off"
+
+    def _refresh_filter(self) -> None:
+        if self._filter_socket is None:
+            return
+        try:
+            channel_filter.attach(self._filter_socket, self._channels)
+            if self._filter_state != "on":
+                log.info("kernel channel filter on: packets of channels this process does not subscribe to are "
+                         "dropped by the kernel")
+            self._filter_state = "on"
+        except OSError as exc:
+            self._filter_off(f"kernel channel filter refused: {exc}")
 
     def conflicted(self, name: str) -> bool:
         """True while a second sender on signed channel ``name`` was heard within TAKEOVER_S: the robot
@@ -210,11 +262,18 @@ class Bus:
                 return
             counters.received += 1
 
-        return self.lcm.subscribe(name, on_packet)
+        sub = self._lcm_subscribe(name, on_packet)
+        if self._filter_state != "off" and name not in self._channels:
+            self._channels.add(name)
+            self._refresh_filter()  # at once: a packet of the new channel may follow right away
+        return sub
 
     def subscribe_raw(self, pattern: str, handler: Callable[[str, bytes], None]):
-        """Raw packets on every channel matching the regex ``pattern`` (for tools like hz)."""
-        return self.lcm.subscribe(pattern, handler)
+        """Raw packets on every channel matching the regex ``pattern`` (for tools like hz); the kernel
+        filter goes off, so every packet reaches LCM."""
+        sub = self._lcm_subscribe(pattern, handler)
+        self._filter_off(f"raw subscription {pattern!r}")
+        return sub
 
     def publish(self, name: str, msg) -> None:
         """Publishes ``msg``; on a signed channel stamps its sender fields (and tag) in place first."""
