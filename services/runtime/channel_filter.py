@@ -69,9 +69,13 @@ def program(channels) -> list[tuple[int, int, int, int]]:
 
 
 def udp_sockets(port: int) -> set[int]:
-    """File descriptors of this process's IPv4 UDP sockets bound to ``port``."""
+    """File descriptors of this process's IPv4 UDP sockets bound to ``port`` (none without /proc)."""
     found = set()
-    for entry in os.listdir("/proc/self/fd"):
+    try:
+        entries = os.listdir("/proc/self/fd")
+    except OSError:
+        return found
+    for entry in entries:
         fd = int(entry)
         try:
             if not os.readlink(f"/proc/self/fd/{fd}").startswith("socket:"):
