@@ -189,7 +189,7 @@ class Bus:
                 log.info("kernel channel filter on: packets of channels this process does not subscribe to are "
                          "dropped by the kernel")
             self._filter_state = "on"
-        except OSError as exc:
+        except (OSError, ValueError) as exc:
             self._filter_off(f"kernel channel filter refused: {exc}")
 
     def conflicted(self, name: str) -> bool:

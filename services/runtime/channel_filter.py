@@ -52,6 +52,8 @@ def _channel_block(name: str) -> list[tuple[int, int, int, int]]:
         compares.append((load, CHANNEL_AT + at, int.from_bytes(text[at:at + size], "big")))
         at += size
     n = 2 + 2 * len(compares) + 1  # length check, compares, accept
+    if n - 2 > 255:  # a classic BPF jump offset is one byte
+        raise ValueError(f"channel name of {len(text) - 1} bytes: too long for the kernel filter")
     block = [(LD_W_LEN, 0, 0, 0), (JGE_K, 0, n - 2, CHANNEL_AT + len(text))]
     for load, offset, value in compares:
         block += [(load, 0, 0, offset), (JEQ_K, 0, n - len(block) - 2, value)]
@@ -94,7 +96,8 @@ def udp_sockets(port: int) -> set[int]:
 
 
 def attach(fd: int, channels) -> None:
-    """Replaces the filter of socket ``fd`` by ``program(channels)`` (OSError if the kernel refuses)."""
+    """Replaces the filter of socket ``fd`` by ``program(channels)`` (OSError if the kernel refuses,
+    ValueError for a channel name too long to filter)."""
     prog = program(channels)
     instructions = (_SockFilter * len(prog))(*(_SockFilter(*i) for i in prog))
     fprog = _SockFprog(len(prog), ctypes.cast(instructions, ctypes.POINTER(_SockFilter)))
