@@ -6,6 +6,8 @@ import subprocess
 import sys
 import time
 
+import numpy as np
+
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
 from tests.conftest import ROOT
@@ -90,3 +92,20 @@ def valid_message(channel: str, seq: int):
     if channel == ch.ROBOT_CMD:
         msg.frame_seq = -1  # not frame-driven: a lockstep simulator applies it without stepping
     return msg
+
+
+FLOAT32_EPS = float(np.finfo(np.float32).eps)
+
+
+def float32_tolerance(expected, ulps: float = 64.0) -> float:
+    """An absolute tolerance for float32 results computed by two different kernels (torch and onnxruntime,
+    or two CPU code paths): ``ulps`` float32 epsilons of the largest magnitude compared. A sum of n products
+    rounded in another order differs by up to about sqrt(n) eps of its largest term; 64 covers the 128-wide
+    layers here with room, and stays a relative bound whatever the scale of the numbers."""
+    return ulps * FLOAT32_EPS * max(1.0, float(np.max(np.abs(expected))))
+
+
+def assert_float32_close(actual, expected, ulps: float = 64.0) -> None:
+    actual, expected = np.asarray(actual, dtype=np.float64), np.asarray(expected, dtype=np.float64)
+    gap, tol = float(np.max(np.abs(actual - expected))), float32_tolerance(expected, ulps)
+    assert gap <= tol, f"max gap {gap:.3g} > {tol:.3g} ({ulps:g} float32 eps of max |expected| {np.max(np.abs(expected)):.4g})"

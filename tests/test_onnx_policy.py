@@ -16,6 +16,7 @@ from services.dqn.pretrain import replay_logs
 from services.dqn.reward import RewardConfig
 from services.runtime.modelfile import ModelFileError
 from tests.conftest import ROOT
+from tests.helpers import assert_float32_close
 from tests.replay.harness import LOGS
 
 pytest.importorskip("onnxruntime")
@@ -49,7 +50,7 @@ def test_onnx_q_values_equal_torch_on_100_recorded_states(onnx_file):
     policy = OnnxPolicy(onnx_file, policy_meta(ControllerConfig(history=20)))
     for q_torch, q_onnx in zip(agent.q_values(states), policy.q_values(states)):
         assert q_onnx.shape == (100, 9)
-        assert np.abs(q_torch - q_onnx).max() <= 1e-5
+        assert_float32_close(q_onnx, q_torch)
         assert np.array_equal(q_torch.argmax(axis=1), q_onnx.argmax(axis=1))
     assert policy.steps == agent.steps
 
@@ -73,7 +74,8 @@ def test_dqn_service_acts_from_onnx_without_torch_as_the_checkpoint_does(onnx_fi
     assert len(result["out"]) == len(reference) > 100
     for a, b in zip(result["out"], reference):
         assert (a["yaw_action"], a["pitch_action"], a["valid"]) == (b["yaw_action"], b["pitch_action"], b["valid"])
-        assert np.allclose(a["q_yaw"], b["q_yaw"], atol=1e-5) and np.allclose(a["q_pitch"], b["q_pitch"], atol=1e-5)
+        assert_float32_close(a["q_yaw"], b["q_yaw"])
+        assert_float32_close(a["q_pitch"], b["q_pitch"])
 
 
 def test_bad_onnx_files_are_one_line_errors(onnx_file, tmp_path):

@@ -17,6 +17,7 @@ from services.dqn.vector_train import TrainerConfig, VectorStacks, agent_for, st
 from services.launcher.inprocess import InProcessStack
 from services.mux.core import MuxConfig
 from services.pid.core import PidConfig
+from tests.helpers import assert_float32_close
 
 FIELDS = ("states", "actions", "rewards", "next_states", "dones")
 
@@ -101,7 +102,8 @@ def test_in_process_stage1_stores_what_pretraining_reads_from_the_bus_log(udpm_u
     a, b = memory(from_log.agent), memory(in_process)
     assert len(a["rewards"]) == len(b["rewards"]) > frames // 2
     for k in FIELDS:
-        assert np.allclose(a[k], b[k], atol=1e-6), k
+        assert np.shape(a[k]) == np.shape(b[k]), k
+        assert_float32_close(a[k], b[k])
 
 
 def test_train_writes_the_stages_resumes_and_its_policy_loads_as_the_service_loads_it(tmp_path):
@@ -136,4 +138,4 @@ def test_bus_stack_learns_what_the_in_process_stack_learns_on_a_short_run(udpm_u
     bus = agent_for(controller, dqn, policy)
     assert bus.steps == in_process.steps and bus.updates == in_process.updates > 100
     for p, q in zip(bus.q_current.parameters(), in_process.q_current.parameters()):
-        assert torch.allclose(p, q, atol=1e-6)
+        assert_float32_close(p.detach().numpy(), q.detach().numpy())
