@@ -5,6 +5,8 @@ set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
 "$root/deploy/setup-env.sh"
-# lint first (pyflakes, pycodestyle, import order, bugbear, and the layering bans of sim/ruff.toml)
+# lint first (pyflakes, pycodestyle, import order, bugbear, complexity), then the import contract (who may
+# import whom: [tool.importlinter] in pyproject.toml)
 "$root/.venv/bin/ruff" check "$root"
+"$root/.venv/bin/lint-imports" --config "$root/pyproject.toml" --no-cache
 exec "$root/deploy/isolated-bus.sh" "$root/.venv/bin/python" -m pytest "$@"

@@ -1,7 +1,7 @@
 """Oracle detections: the ground-truth box through the CNN detector's measured error model, so control
 trains without rendering.
 
-The model comes from sim/perception_calibration.json, made by ``python -m services.detector.calibrate``
+The model comes from sim/perception_calibration.json, made by ``python -m research.detector.calibrate``
 (the command is in the file): the CNN detector run on rendered frames at known distance, turbidity
 and fog. Per frame, with the diver in view:
 - missed or detected by a two-state Markov chain whose stationary miss probability is the measured

@@ -10,7 +10,7 @@ from tests.replay.harness import LOGS
 
 
 def test_committed_cnn_weights_on_a_fresh_seed():
-    out = subprocess.run([sys.executable, "-m", "services.detector.evaluate", "--frames", "200", "--seed", "4242"],
+    out = subprocess.run([sys.executable, "-m", "research.detector.evaluate", "--frames", "200", "--seed", "4242"],
                          cwd=ROOT, capture_output=True, text=True, timeout=600, check=True)
     r = json.loads(out.stdout.strip().splitlines()[-1])
     assert r["precision"] >= 0.95 and r["recall"] >= 0.95, r
@@ -32,7 +32,7 @@ def test_missing_or_corrupt_cnn_weights_are_clear_errors(tmp_path):
 
 
 def test_pretrain_from_a_recorded_log(tmp_path):
-    out = subprocess.run([sys.executable, "-m", "services.dqn.pretrain", str(LOGS / "sim_oracle.lcmlog"), "--out",
+    out = subprocess.run([sys.executable, "-m", "research.dqn.pretrain", str(LOGS / "sim_oracle.lcmlog"), "--out",
                           str(tmp_path / "pre.pt"), "--steps", "50", "--history", "5"], cwd=ROOT, capture_output=True,
                          text=True, timeout=300, check=True)
     r = json.loads(out.stdout.strip().splitlines()[-1])

@@ -153,7 +153,7 @@ def test_core_learns_after_the_command_not_before():
 
 def test_learning_curve_episodes_by_hand():
     """Visible 5, lost 3 (> limit 2: episode of 5 ends, reset), visible 4, lost 1, visible 2 (unfinished)."""
-    from services.dqn.learning_curve import run
+    from research.dqn.learning_curve import run
 
     pattern = [False] * 5 + [True] * 3 + [False] * 4 + [True] + [False] * 2
 

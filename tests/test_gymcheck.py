@@ -11,7 +11,7 @@ from tests.conftest import ROOT
 
 @pytest.mark.slow
 def test_gymcheck_cartpole_three_seeds():
-    procs = {seed: subprocess.Popen([sys.executable, "-m", "services.dqn.gymcheck", "--env", "CartPole-v1",
+    procs = {seed: subprocess.Popen([sys.executable, "-m", "research.dqn.gymcheck", "--env", "CartPole-v1",
                                      "--steps", "100000", "--seed", str(seed)], cwd=ROOT, stdout=subprocess.PIPE,
                                     stderr=subprocess.DEVNULL, text=True)
              for seed in (1, 2, 3)}
@@ -28,7 +28,7 @@ def test_gymcheck_cartpole_three_seeds():
 def test_gymcheck_multidiscrete_gets_one_head_per_dimension():
     from gymnasium import spaces
 
-    from services.dqn.gymcheck import head_sizes, to_env_action
+    from research.dqn.gymcheck import head_sizes, to_env_action
 
     assert head_sizes(spaces.Discrete(4)) == (4,)
     assert head_sizes(spaces.MultiDiscrete([5, 3])) == (5, 3)

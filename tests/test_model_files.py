@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from services.detector.cnn import DEFAULT_WEIGHTS, load_weights
-from services.dqn.defaults import shipped_policy
+from services.dqn.config import shipped_policy
 from services.runtime.modelfile import ModelFileError, checksum_path, sha256_of
 from tests.conftest import ROOT
 

@@ -9,10 +9,10 @@ import sys
 import numpy as np
 import pytest
 
+from research.dqn.pretrain import replay_logs
 from services.dqn.agent import DoubleDqnAgent, DqnConfig
+from services.dqn.config import ROBOT_DQN_DEFAULTS, shipped_policy
 from services.dqn.core import ControllerConfig, DqnCore, policy_meta
-from services.dqn.defaults import ROBOT_DQN_DEFAULTS, shipped_policy
-from services.dqn.pretrain import replay_logs
 from services.dqn.reward import RewardConfig
 from services.runtime.modelfile import ModelFileError
 from tests.conftest import ROOT

@@ -95,7 +95,7 @@ def test_spiral_resets_when_reacquired():
 
 
 def test_inprocess_stack_tracks_with_pid_and_repeats():
-    from services.launcher.inprocess import InProcessStack, StackConfig
+    from research.harness.inprocess import InProcessStack, StackConfig
     from services.mux.core import MuxConfig
     from sim.core import SimConfig, WorldParams
 

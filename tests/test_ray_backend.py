@@ -20,7 +20,7 @@ METRICS = ("frames", "tracking_length", "cumulative_reward_yaw", "cumulative_rew
 
 
 def experiments(out: Path, *extra: str, wait: bool = True):
-    cmd = [sys.executable, "-m", "services.launcher.experiments", "table", "--quick", "--workers", "2", "--out",
+    cmd = [sys.executable, "-m", "research.studies.experiments", "table", "--quick", "--workers", "2", "--out",
            str(out), *extra]
     if not wait:
         return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -67,7 +67,7 @@ def test_a_worker_killed_mid_trial_is_retried_and_every_trial_runs_once(tmp_path
 
 
 def test_sweep_runs_four_tiny_trials_and_writes_its_report(tmp_path):
-    run = subprocess.run([sys.executable, "-m", "services.dqn.sweep", "--out", str(tmp_path), "--samples", "4",
+    run = subprocess.run([sys.executable, "-m", "research.dqn.sweep", "--out", str(tmp_path), "--samples", "4",
                           "--workers", "2", "--envs", "2", "--stage1-frames", "200", "--pretrain-steps", "20",
                           "--stage2-frames", "300", "--stage3-frames", "300", "--validation-trials", "1",
                           "--validation-frames", "100"], cwd=ROOT, capture_output=True, text=True, timeout=600)
@@ -81,7 +81,7 @@ def test_sweep_runs_four_tiny_trials_and_writes_its_report(tmp_path):
 
 def test_ray_backend_without_ray_is_one_clear_line():
     script = ("import sys; sys.modules['ray'] = None\n"
-              "from services.launcher.experiments import main\n"
+              "from research.studies.experiments import main\n"
               "sys.exit(main(['table', '--quick', '--backend', 'ray', '--out', '/tmp/unused']))\n")
     run = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert run.returncode == 2 and run.stderr.strip().count("\n") == 0

@@ -42,7 +42,7 @@ def test_step_response_tool_writes_trajectory_params_and_plot(tmp_path):
 
 
 def test_gym_env_is_the_stack_as_the_dqn_sees_it_passes_the_checker_and_is_seeded():
-    import services.launcher.gym_env  # noqa: F401  registers AquaTrack-v0
+    import research.harness.gym_env  # noqa: F401  registers AquaTrack-v0
     from services.dqn.reward import RewardConfig
 
     env = gymnasium.make("AquaTrack-v0", history=5)
@@ -88,7 +88,7 @@ def test_sb3_baseline_quick_trains_both_and_reports_them_beside_the_project_poli
     import pytest
 
     pytest.importorskip("stable_baselines3")
-    out = subprocess.run([sys.executable, "-m", "services.launcher.sb3_baseline", "--out", str(tmp_path), "--quick"],
+    out = subprocess.run([sys.executable, "-m", "research.studies.sb3_baseline", "--out", str(tmp_path), "--quick"],
                          cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     report = json.loads((tmp_path / "sb3.json").read_text())

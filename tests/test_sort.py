@@ -114,7 +114,7 @@ def test_mot_tool_prints_motchallenge_lines(tmp_path):
     from tests.conftest import ROOT
     det = tmp_path / "det.txt"
     det.write_text("1,-1,10,20,30,40,0.9,-1,-1,-1\n2,-1,12,20,30,40,0.9,-1,-1,-1\n")
-    out = subprocess.run([sys.executable, "-m", "services.detector.mot", str(det), "--classic"], cwd=ROOT,
+    out = subprocess.run([sys.executable, "-m", "research.detector.mot", str(det), "--classic"], cwd=ROOT,
                          capture_output=True, text=True, check=True).stdout.splitlines()
     assert out[0] == "1,1,10.00,20.00,30.00,40.00,1,-1,-1,-1"
     assert out[1].startswith("2,1,12.00,20.00,30.00,40.00") and len(out) == 2
@@ -130,7 +130,7 @@ def need_mot15():
 
 def test_classic_sort_equals_the_per_track_published_reference_on_all_mot15_files():
     """Boxes to 1e-6 and a one-to-one id renaming, frame by frame, on all 11 sequences."""
-    from services.detector.mot import CLASSIC_DEFAULTS, load_detections
+    from research.detector.mot import CLASSIC_DEFAULTS, load_detections
     from tests.benchmarks.reference_sort import PerTrackSort
 
     need_mot15()
@@ -164,7 +164,7 @@ def test_mot_tool_classic_output_is_the_published_sorts_on_all_mot15_files():
     published = json.loads(REFERENCE.read_text())
     assert sorted(published) == [p.stem for p in MOT15]
     for path in MOT15:
-        lines = subprocess.run([sys.executable, "-m", "services.detector.mot", str(path), "--classic"], cwd=ROOT,
+        lines = subprocess.run([sys.executable, "-m", "research.detector.mot", str(path), "--classic"], cwd=ROOT,
                                capture_output=True, text=True, check=True).stdout.splitlines()
         assert len(lines) == published[path.stem]["rows"], path.stem
         assert canonical_digest(lines) == published[path.stem]["sha256"], path.stem

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from services.launcher.statistics import bootstrap_ci, column
+from research.studies.statistics import bootstrap_ci, column
 
 
 def test_bootstrap_ci_of_constant_trials_is_the_value():

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from services.dqn.vector_train import TrainerConfig, train
+from research.dqn.vector_train import TrainerConfig, train
 from tests.conftest import ROOT
 
 pytest.importorskip("tensorboard")

@@ -9,12 +9,12 @@ import sys
 import numpy as np
 import torch
 
+from research.dqn.pretrain import replay_logs
+from research.dqn.vector_train import TrainerConfig, VectorStacks, agent_for, stack_config, train
+from research.harness.inprocess import InProcessStack
 from services.dqn.agent import DqnConfig
+from services.dqn.config import ROBOT_DQN_DEFAULTS
 from services.dqn.core import ControllerConfig, DqnCore
-from services.dqn.defaults import ROBOT_DQN_DEFAULTS
-from services.dqn.pretrain import replay_logs
-from services.dqn.vector_train import TrainerConfig, VectorStacks, agent_for, stack_config, train
-from services.launcher.inprocess import InProcessStack
 from services.mux.core import MuxConfig
 from services.pid.core import PidConfig
 from tests.helpers import assert_float32_close
@@ -87,7 +87,7 @@ def transition_rows(agent) -> list[bytes]:
 
 def test_in_process_stage1_stores_what_pretraining_reads_from_the_bus_log(udpm_url, tmp_path):
     """The bus curriculum's stage 1 (the launcher, PID with random setpoints) recorded and replayed by
-    services.dqn.pretrain gives the transitions the trainer's stage-1 stack stores for the same seed."""
+    research.dqn.pretrain gives the transitions the trainer's stage-1 stack stores for the same seed."""
     seed, frames = 4, 300
     subprocess.run([sys.executable, "-m", "services.launcher", "--lcm-url", udpm_url, "--quiet", "--mode", "pid_only",
                     "--random-setpoints", "--training", "false", "--policy", "none", "--frames", str(frames),

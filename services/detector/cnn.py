@@ -4,7 +4,7 @@ The network predicts a diver-probability map at 1/4 resolution (a light encoder 
 and one skip connection). Boxes come from the map upsampled to full resolution, thresholded and split
 into connected components; a box's confidence is the mean probability inside it, so it falls where the
 diver is hard to see (fog, distance). Weights are committed (services/detector/weights/) with the
-command that made them (services.detector.train_cnn).
+command that made them (research.detector.train_cnn).
 """
 from __future__ import annotations
 
@@ -94,7 +94,7 @@ def load_weights(path: str | Path) -> DiverNet:
     incompatible file."""
     path = Path(path)
     if not path.is_file():
-        raise ModelFileError(f"{path}: CNN weights not found (train them: python -m services.detector.train_cnn)")
+        raise ModelFileError(f"{path}: CNN weights not found (train them: python -m research.detector.train_cnn)")
     verify_file(path, "CNN weights")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)

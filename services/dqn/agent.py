@@ -3,7 +3,7 @@
 Each head d has its own discrete action set (yaw-rate levels, pitch-rate levels); the heads share the
 trunk and the reward, which makes the controller centralised (the paper's two-head network) without
 the product of the action sets. Pure torch, no LCM; the same class trains on gymnasium envs
-(services.dqn.gymcheck) and drives the robot (services.dqn.core).
+(research.dqn.gymcheck) and drives the robot (services.dqn.core).
 """
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from services.dqn.acting import epsilon_greedy
-from services.dqn.defaults import DqnConfig
+from services.dqn.config import DqnConfig
 from services.runtime.modelfile import ModelFileError, check_finite, verify_file, write_checksum
 
 CHECKPOINT_FORMAT = "aquatrack-dqn-v1"

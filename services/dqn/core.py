@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 import aquatrack
-from services.dqn.defaults import ROBOT_DQN_DEFAULTS, DqnConfig
+from services.dqn.config import ROBOT_DQN_DEFAULTS, DqnConfig
 from services.dqn.reward import RewardConfig, reward_terms
 from services.dqn.state import HistoryState
 from services.runtime.config import add_config_args, config_from_args, param

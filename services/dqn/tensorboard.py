@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.launcher.metrics import BLOCK_FRAMES
+from services.runtime.channels import BLOCK_FRAMES
 
 
 class TensorBoardMissing(RuntimeError):

@@ -33,7 +33,6 @@ from services.launcher.processes import PROCESSES, service_args
 from services.launcher.report import write_report
 from services.launcher.stack import resolve_policy, resolved_config
 from services.launcher.supervisor import Child, StartupFailure, Supervisor, stop_logger
-from services.launcher.trial_policy import TRIAL_FRAMES
 from services.launcher.watch import RunWatch
 from services.mux.core import MODES as MUX_MODES
 from services.mux.core import MuxConfig
@@ -80,7 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="DQN learns online")
     p.add_argument("--save-policy", type=Path, default=None, help="where the DQN writes checkpoints")
     p.add_argument("--clock", default=CLOCKS[0], choices=CLOCKS, help="simulator clock")
-    p.add_argument("--frames", type=int, default=TRIAL_FRAMES, help="frames to simulate (sim): 3 min of simulated time")
+    p.add_argument("--frames", type=int, default=ch.TRIAL_FRAMES, help="frames to simulate (sim): 3 min of simulated time")
     p.add_argument("--faulty-flipper", action="append", default=[], choices=FLIPPERS, help="a dead flipper (repeat)")
     p.add_argument("--hydro", default=SwimmerParams.hydro, choices=HYDRO_MODELS,
                    help="simulator hydrodynamics: coupled 6-DOF or the simple per-axis model (sim)")

@@ -33,8 +33,6 @@ SENSITIVITY_LOST_LIMITS = (20,)
 HIST_BINS = 40
 """Bins of the target x_c histogram over [-1, 1]."""
 HIST_EDGES = np.linspace(-1.0, 1.0, HIST_BINS + 1)
-BLOCK_FRAMES = round(10.0 * ch.FRAME_RATE_HZ)
-"""Frames per block of the reward's block means (the report's plot)."""
 SOURCE_NAMES = {aquatrack.mux_status_t.SOURCE_STOP: "stop", aquatrack.mux_status_t.SOURCE_DQN: "dqn",
                 aquatrack.mux_status_t.SOURCE_PID: "pid", aquatrack.mux_status_t.SOURCE_SPIRAL: "spiral",
                 aquatrack.mux_status_t.SOURCE_RANDOM: "random"}
@@ -57,7 +55,7 @@ class TrialMetrics:
     confidence_sum: float = 0.0
     target_x_hist: np.ndarray = field(default_factory=lambda: np.zeros(HIST_BINS, dtype=np.int64))
     block_means: list = field(default_factory=list)
-    """(yaw, pitch) mean reward term of each finished block of BLOCK_FRAMES frames."""
+    """(yaw, pitch) mean reward term of each finished block of ch.BLOCK_FRAMES frames."""
     _block: list = field(default_factory=lambda: [0.0, 0.0])
     sources: Counter = field(default_factory=Counter)
     """Who drove, one count per frame's decision (MUX_STATUS with a frame_seq)."""
@@ -77,8 +75,8 @@ class TrialMetrics:
         self.cumulative_pitch += rp
         self._block[0] += ry
         self._block[1] += rp
-        if self.frames % BLOCK_FRAMES == 0:
-            self.block_means.append((self._block[0] / BLOCK_FRAMES, self._block[1] / BLOCK_FRAMES))
+        if self.frames % ch.BLOCK_FRAMES == 0:
+            self.block_means.append((self._block[0] / ch.BLOCK_FRAMES, self._block[1] / ch.BLOCK_FRAMES))
             self._block = [0.0, 0.0]
         if msg.target_lost:
             self.lost_run += 1

@@ -5,7 +5,8 @@ import json
 import os
 from pathlib import Path
 
-from services.launcher.metrics import BLOCK_FRAMES, HIST_EDGES, TrialMetrics
+from services.launcher.metrics import HIST_EDGES, TrialMetrics
+from services.runtime.channels import BLOCK_FRAMES
 
 MUX_SOURCES = {"dqn": "the DQN drove", "pid": "the PID drove (pid_only, or the outer region in shared mode)",
                "spiral": "the spiral search, looking for a lost target", "random": "the shield's random "

@@ -6,7 +6,7 @@ import argparse
 import os
 from pathlib import Path
 
-from services.dqn.defaults import ROBOT_DQN_DEFAULTS, shipped_policy
+from services.dqn.config import ROBOT_DQN_DEFAULTS, shipped_policy
 from services.mux.core import MuxConfig
 from services.runtime.modelfile import sha256_of
 

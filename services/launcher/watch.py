@@ -9,10 +9,10 @@ import subprocess
 import time
 
 import aquatrack
+from services.launcher.lost_target import lost_beyond_recovery_now, reset_seed
 from services.launcher.metrics import TrialMetrics
 from services.launcher.report import cpu_report
 from services.launcher.supervisor import Supervisor, cpu_seconds
-from services.launcher.trial_policy import lost_beyond_recovery_now, reset_seed
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
 from services.runtime.freshness import FrameOrder

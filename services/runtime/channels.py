@@ -44,6 +44,10 @@ LEARNER_STATS = "LEARNER_STATS"
 
 FRAME_RATE_HZ = 25.0
 """Default camera / control rate [Hz] (the paper's pipeline and the simulator's default)."""
+BLOCK_FRAMES = round(10.0 * FRAME_RATE_HZ)
+"""Frames per block of the reward's block means (the launcher's report plot, TensorBoard scalars)."""
+TRIAL_FRAMES = round(180.0 * FRAME_RATE_HZ)
+"""Frames of a run or trial that names no length: 3 minutes of simulated time."""
 
 CHANNELS: dict[str, Channel] = {
     c.name: c

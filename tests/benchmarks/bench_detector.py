@@ -16,9 +16,9 @@ import numpy as np
 import torch
 
 import aquatrack
+from research.detector.dataset import render_samples
 from services.detector.backends import ColorDetector
 from services.detector.cnn import CnnDetector
-from services.detector.dataset import render_samples
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
 

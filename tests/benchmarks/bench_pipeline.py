@@ -4,7 +4,7 @@
 
 1. lockstep, oracle detections, DQN learning online: frames/s from the first frame to the last (the
    stack's start, process starts and imports, left out as the in-process stack's construction is),
-   beside the same cores in one process (services.launcher.inprocess, no bus, one torch thread as the
+   beside the same cores in one process (research.harness.inprocess, no bus, one torch thread as the
    DQN service), --repeats pairs interleaved and the median ratio reported, and the bus stack with
    learning off, measured in the same run; and where the bus stack's CPU went (seconds per process
    per frame, cores busy on average);
@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.launcher.inprocess import InProcessStack, StackConfig
+from research.harness.inprocess import InProcessStack, StackConfig
 from services.mux.core import MuxConfig
 from services.runtime import channels as ch
 from services.runtime.bus import Bus

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.detector.mot import CLASSIC_DEFAULTS, load_detections
+from research.detector.mot import CLASSIC_DEFAULTS, load_detections
 from services.detector.sort import Sort, SortConfig
 from tests.benchmarks.reference_sort import PerTrackSort
 

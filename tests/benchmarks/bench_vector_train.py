@@ -4,7 +4,7 @@
 
 1. Speed, one core each, one after the other: env frames/s with learning (shared control from the
    same pre-trained start, the PID in the outer region) of
-   - the single in-process stack (services.launcher.inprocess: one gradient step of 50 per frame),
+   - the single in-process stack (research.harness.inprocess: one gradient step of 50 per frame),
    - the trainer with 1 stack and the same schedule (it is the single stack, see the tests),
    - the trainer with 8 stacks and the same schedule (its default),
    - the trainer with 8 stacks, one gradient step of 400 every 8 frames (the same 50 samples per frame,
@@ -33,12 +33,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from research.dqn.vector_train import VectorStacks, agent_for, stack_config, validate
+from research.harness.inprocess import InProcessStack
+from research.studies.statistics import column
 from services.dqn.agent import DqnConfig
+from services.dqn.config import ROBOT_DQN_DEFAULTS
 from services.dqn.core import ControllerConfig, DqnCore
-from services.dqn.defaults import ROBOT_DQN_DEFAULTS
-from services.dqn.vector_train import VectorStacks, agent_for, stack_config, validate
-from services.launcher.inprocess import InProcessStack
-from services.launcher.statistics import column
 from services.mux.core import MuxConfig
 from services.pid.core import PidConfig
 
@@ -130,7 +130,7 @@ def learning(out: Path, history: int, seeds: list[int], trials: int, frames: int
                                      ("vector-b400", VECTOR_BIG_BATCH, 1000)):  # equal samples
         for seed in seeds:
             runs[(name, seed)] = (out / f"{name}-s{seed}", [
-                sys.executable, "-m", "services.dqn.vector_train", "--out", str(out / f"{name}-s{seed}"),
+                sys.executable, "-m", "research.dqn.vector_train", "--out", str(out / f"{name}-s{seed}"),
                 "--history", str(history), "--seed", str(seed), "--pretrain-steps", str(pretrain), *stages,
                 *(x for k, v in schedule.items() for x in (f"--{k.replace('_', '-')}", str(v)))])
     procs = []
@@ -161,7 +161,7 @@ def main() -> int:
     ns = p.parse_args()
     out = ns.out or Path(tempfile.mkdtemp())
     start = out / "start"
-    subprocess.run([sys.executable, "-m", "services.dqn.vector_train", "--out", str(start), "--history",
+    subprocess.run([sys.executable, "-m", "research.dqn.vector_train", "--out", str(start), "--history",
                     str(ns.history), "--stage1-frames", "4000", "--pretrain-steps", "2000", "--stage2-frames", "0",
                     "--stage3-frames", "0"], check=True, stdout=subprocess.DEVNULL)
     fast = speed(ns.frames, start / "pretrained.pt", ns.history)

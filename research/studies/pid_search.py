@@ -1,11 +1,11 @@
 """A recorded search of the yaw/pitch PID gains, as the paper searched its gains ("a list of gains,
 conducting a discrete search"), on training seeds that the evaluation never uses:
 
-    python -m services.launcher.pid_search --frames 3000 --seeds 1000 1001 1002 --hydro coupled \\
+    python -m research.studies.pid_search --frames 3000 --seeds 1000 1001 1002 --hydro coupled \\
         --out results/pid_search
 
 Each candidate (a grid over the yaw and pitch P and D gains; I and speed gains as configured) runs the
-same cores as the bus stack in one process (services.launcher.inprocess), PID only, random diver,
+same cores as the bus stack in one process (research.harness.inprocess), PID only, random diver,
 oracle detections from the measured perception model, on every training seed. Candidates are ranked by
 mean tracking length, then by mean immediate reward (yaw + pitch). Writes search.csv (every candidate,
 every seed), best.json (the chosen gains, as PidConfig fields), report.md and search.png.
@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from services.launcher.backends import BACKENDS, BackendError, open_pool
-from services.launcher.inprocess import InProcessStack, StackConfig
+from research.harness.inprocess import InProcessStack, StackConfig
+from research.jobs import BACKENDS, BackendError, open_pool
 from services.mux.core import MuxConfig
 from services.pid.core import PidConfig
 from services.runtime.progress import progress_bar
@@ -65,7 +65,7 @@ def rank(rows: list[dict]) -> list[dict]:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m services.launcher.pid_search", description=__doc__.split("\n\n")[0],
+    p = argparse.ArgumentParser(prog="python -m research.studies.pid_search", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--frames", type=int, default=3000, help="frame limit per run")
     p.add_argument("--seeds", type=int, nargs="+", default=[1000, 1001, 1002], help="training seeds")
@@ -101,7 +101,7 @@ def main(argv=None) -> int:
     (ns.out / "best.json").write_text(json.dumps(best, indent=2) + "\n")
     default = {k: getattr(PidConfig(), k) for k in GRID}
     default_row = next(r for r in ranked if all(r[k] == default[k] for k in GRID))
-    cmd = (f"python -m services.launcher.pid_search --frames {ns.frames} --seeds {' '.join(map(str, ns.seeds))} "
+    cmd = (f"python -m research.studies.pid_search --frames {ns.frames} --seeds {' '.join(map(str, ns.seeds))} "
            f"--hydro {ns.hydro} --workers {ns.workers}")
     lines = ["# PID gain search", "", f"- command: `{cmd}`", f"- wall time: {wall:.0f} s, {len(jobs)} runs "
              f"({len(candidates)} candidates x {len(ns.seeds)} training seeds)",

@@ -1,6 +1,6 @@
 """Trains the project's DoubleDqnAgent on a gymnasium env and prints JSON with the greedy mean return.
 
-    python -m services.dqn.gymcheck --env CartPole-v1 --steps 100000 --seed 1
+    python -m research.dqn.gymcheck --env CartPole-v1 --steps 100000 --seed 1
 
 Discrete action spaces get one Q head; MultiDiscrete get one head per dimension (action branching, as
 the robot controller). Defaults are tuned for CartPole (the RL Baselines3 Zoo's DQN settings: 256x256,
@@ -97,10 +97,10 @@ def train(env_id: str, steps: int, config: DqnConfig, eval_every: int = 0, selec
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m services.dqn.gymcheck", description=__doc__.split("\n\n")[0],
+    parser = argparse.ArgumentParser(prog="python -m research.dqn.gymcheck", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--env", default="CartPole-v1",
-                        help="gymnasium env id (AquaTrack-v0: the project task, services.launcher.gym_env)")
+                        help="gymnasium env id (AquaTrack-v0: the project task, research.harness.gym_env)")
     parser.add_argument("--steps", type=int, default=100_000, help="training environment steps")
     parser.add_argument("--eval-episodes", type=int, default=20, help="greedy evaluation episodes at the end")
     parser.add_argument("--eval-every", type=int, default=10_000,
@@ -114,7 +114,7 @@ def main(argv=None) -> int:
     ns = parser.parse_args(argv)
     torch.set_num_threads(ns.threads)
     if ns.env.startswith("AquaTrack"):
-        import services.launcher.gym_env  # noqa: F401  registers the env
+        import research.harness.gym_env  # noqa: F401  registers the env
     if ns.lr_decay_steps is None:  # default: decay over the whole run
         ns.lr_decay_steps = ns.steps
     config = config_from_args(DqnConfig, ns)

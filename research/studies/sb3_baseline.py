@@ -1,10 +1,10 @@
 """A standard RL baseline on the project's task: Stable-Baselines3's DQN (one Discrete action, yaw level
 x pitch level) and PPO (MultiDiscrete yaw and pitch levels) trained on AquaTrack-v0 (the whole
-in-process stack as the DQN sees it, services.launcher.gym_env) with the frame budget of the
+in-process stack as the DQN sees it, research.harness.gym_env) with the frame budget of the
 project's vectorised curriculum, then evaluated greedily beside the shipped policy of the same history
 size on the same evaluation seeds.
 
-    .venv/bin/python -m services.launcher.sb3_baseline --out results/sb3 [--timesteps 200000] [--quick]
+    .venv/bin/python -m research.studies.sb3_baseline --out results/sb3 [--timesteps 200000] [--quick]
 
 Settings: the project's where SB3 has them (network 128 x 128, gamma 0.95, step size 1e-4, DQN batch
 50, replay 2,000, soft target update tau 0.001 every step, one gradient step per env step), SB3's own
@@ -25,11 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
+from research.dqn.vector_train import TrainerConfig, agent_for, greedy_trials
+from research.studies.experiments import EVAL_SEED0
+from research.studies.statistics import column
+from services.dqn.config import ROBOT_DQN_DEFAULTS, DqnConfig, shipped_policy
 from services.dqn.core import ControllerConfig
-from services.dqn.defaults import ROBOT_DQN_DEFAULTS, DqnConfig, shipped_policy
-from services.dqn.vector_train import TrainerConfig, agent_for, greedy_trials
-from services.launcher.experiments import EVAL_SEED0
-from services.launcher.statistics import column
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -62,7 +62,7 @@ def train(algo: str, timesteps: int, history: int, seed: int):
     import torch
     from stable_baselines3 import DQN, PPO
 
-    import services.launcher.gym_env  # noqa: F401  registers AquaTrack-v0
+    import research.harness.gym_env  # noqa: F401  registers AquaTrack-v0
 
     torch.set_num_threads(1)
     dqn = DqnConfig(**ROBOT_DQN_DEFAULTS)
@@ -84,7 +84,7 @@ def train(algo: str, timesteps: int, history: int, seed: int):
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m services.launcher.sb3_baseline", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m research.studies.sb3_baseline", description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--algos", nargs="+", default=["dqn", "ppo"], choices=("dqn", "ppo"))
     p.add_argument("--timesteps", type=int, default=None, help="training env steps (default: the curriculum's frames)")
@@ -124,7 +124,7 @@ def main(argv=None) -> int:
                        **{k: column([s[k] for s in summaries]).as_dict()
                           for k in ("immediate_reward_yaw", "immediate_reward_pitch")}}
     lines = [f"# Stable-Baselines3 baselines on AquaTrack-v0 (H = {ns.history})", "",
-             f"- command: `python -m services.launcher.sb3_baseline {' '.join(argv if argv is not None else sys.argv[1:])}`",
+             f"- command: `python -m research.studies.sb3_baseline {' '.join(argv if argv is not None else sys.argv[1:])}`",
              f"- training: {timesteps} env steps each (the project's vectorised curriculum: {budget_frames()} frames); "
              + "; ".join(f"{a}: {v['train_wall_s']} s ({v['steps_per_s']} steps/s)" for a, v in info.items()),
              f"- evaluation: {ns.trials} greedy trials of at most {ns.frames} frames, seeds {EVAL_SEED0}-"

@@ -1,6 +1,6 @@
 """The project's task as a gymnasium env, for standard RL libraries: ``gymnasium.make("AquaTrack-v0")``.
 
-The env is the whole in-process stack (services.launcher.inprocess: simulator, detector + SORT, PID
+The env is the whole in-process stack (research.harness.inprocess: simulator, detector + SORT, PID
 speed, spiral search, mux in rl_only mode) seen as the DQN sees it: the observation is the DqnCore's
 history state (H steps of x_c, y_c, area, speed command, previous yaw and pitch rate, scaled as the
 controller scales them), the action is the DQN's pair of rate levels, either as one Discrete index
@@ -17,14 +17,15 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
+from research.harness.inprocess import InProcessStack, StackConfig
 from services.dqn.core import ControllerConfig, DqnCore
 from services.dqn.reward import reward_terms
 from services.dqn.state import FEATURES
-from services.launcher.inprocess import InProcessStack, StackConfig
+from services.launcher.lost_target import lost_beyond_recovery_now, reset_seed
 from services.launcher.metrics import TrialMetrics
-from services.launcher.trial_policy import TRIAL_FRAMES, lost_beyond_recovery_now, reset_seed
 from services.mux.core import MuxConfig
 from services.runtime import channels as ch
+from services.runtime.channels import TRIAL_FRAMES
 from sim.core import SimConfig, WorldParams
 from sim.diver import DEFAULT_SCENARIO
 
@@ -123,4 +124,4 @@ class AquaTrackEnv(gymnasium.Env):
 
 
 if ENV_ID not in gymnasium.registry:
-    gymnasium.register(id=ENV_ID, entry_point="services.launcher.gym_env:AquaTrackEnv")
+    gymnasium.register(id=ENV_ID, entry_point="research.harness.gym_env:AquaTrackEnv")

@@ -1,8 +1,8 @@
 """A sweep of the DQN's settings on the vectorised trainer, with Ray Tune and Optuna as its searcher.
 
-    .venv/bin/python -m services.dqn.sweep --out results/sweep --samples 24 [--ray-address ADDR]
+    .venv/bin/python -m research.dqn.sweep --out results/sweep --samples 24 [--ray-address ADDR]
 
-Each trial trains the curriculum (services.dqn.vector_train) with one setting of step size, gamma,
+Each trial trains the curriculum (research.dqn.vector_train) with one setting of step size, gamma,
 history size, trunk width and learning every k frames, and reports the greedy validation tracking
 length (seeds 800+) twice: after shared control (stage 2) and after the DQN alone (stage 3), so ASHA
 stops poor trials after their first report. Optuna's TPE proposes the settings from the finished ones.
@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from services.dqn.defaults import PAPER_HISTORIES
-from services.launcher.backends import BackendError, init_ray
-from services.launcher.trial_policy import TRIAL_FRAMES
+from research.jobs import BackendError, init_ray
+from services.dqn.config import PAPER_HISTORIES
+from services.runtime.channels import TRIAL_FRAMES
 
 SPACE = {
     "learning_rate": ("loguniform", 1e-5, 1e-3),
@@ -41,7 +41,7 @@ def trainable(config: dict) -> None:
     """One trial: the curriculum with ``config``'s settings, reported after stages 2 and 3."""
     from ray import tune
 
-    from services.dqn.vector_train import TrainerConfig, train, validate
+    from research.dqn.vector_train import TrainerConfig, train, validate
 
     cfg = TrainerConfig(history=config["history"], learning_rate=config["learning_rate"], gamma=config["gamma"],
                         hidden_sizes=(config["trunk_width"],) * 2, train_every=config["train_every"],
@@ -70,7 +70,7 @@ def write_report(out: Path, rows: list[dict], argv: list[str], wall_s: float) ->
         writer.writeheader()
         writer.writerows(rows)
     lines = [f"# DQN settings sweep: {len(rows)} trials (Ray Tune, Optuna TPE, ASHA)", "",
-             f"- command: `python -m services.dqn.sweep {' '.join(argv)}`", f"- wall time {wall_s:.0f} s",
+             f"- command: `python -m research.dqn.sweep {' '.join(argv)}`", f"- wall time {wall_s:.0f} s",
              "- metric: mean greedy validation tracking length (seeds 800+), reported after stage 2 and stage 3; "
              "ASHA stopped the trials marked 'stopped' after their stage-2 report", "",
              "| trial | " + " | ".join(keys) + " | stage reached | tracking length [frames] |",
@@ -99,7 +99,7 @@ def write_report(out: Path, rows: list[dict], argv: list[str], wall_s: float) ->
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    p = argparse.ArgumentParser(prog="python -m services.dqn.sweep", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m research.dqn.sweep", description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--samples", type=int, default=24, help="trials")
     p.add_argument("--workers", type=int, default=2, help="trials at once (one CPU each)")

@@ -1,12 +1,12 @@
 """Renders a labelled data set with the simulator and trains the CNN detector on the CPU.
 
-    python -m services.detector.train_cnn --train-frames 2400 --epochs 14 --seed 1 \
+    python -m research.detector.train_cnn --train-frames 2400 --epochs 14 --seed 1 \
         --out services/detector/weights/diver_cnn.pt
 
 Frames vary robot depth and attitude, diver distance, bearing and heading, water clarity, turbidity,
-light and fog (services.detector.dataset); 10% hold no diver. Augmentation: horizontal flips and
+light and fog (research.detector.dataset); 10% hold no diver. Augmentation: horizontal flips and
 brightness/contrast jitter. Loss: per-pixel binary cross-entropy plus soft Dice on the 1/4-resolution
-mask. At the end the held-out evaluation (services.detector.evaluate, another seed) runs and its
+mask. At the end the held-out evaluation (research.detector.evaluate, another seed) runs and its
 figures go into the weights' metadata with the command that made them.
 """
 from __future__ import annotations
@@ -21,9 +21,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from research.detector.dataset import render_samples
+from research.detector.evaluate import evaluate
 from services.detector.cnn import DEFAULT_WEIGHTS, CnnDetector, DiverNet, save_weights
-from services.detector.dataset import render_samples
-from services.detector.evaluate import evaluate
 
 
 def build_dataset(frames: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -54,7 +54,7 @@ def loss_fn(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m services.detector.train_cnn", description=__doc__.split("\n\n")[0],
+    parser = argparse.ArgumentParser(prog="python -m research.detector.train_cnn", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--train-frames", type=int, default=2400)
     parser.add_argument("--epochs", type=int, default=14)
@@ -97,7 +97,7 @@ def main(argv=None) -> int:
             print("time budget reached", flush=True)
             break
     train_s = time.perf_counter() - t0
-    meta = {"command": "python -m services.detector.train_cnn " + " ".join(argv if argv is not None else sys.argv[1:]),
+    meta = {"command": "python -m research.detector.train_cnn " + " ".join(argv if argv is not None else sys.argv[1:]),
             "train_frames": ns.train_frames, "seed": ns.seed, "epochs_done": epoch + 1, "train_time_s": round(train_s)}
     save_weights(model.eval(), ns.out, meta)
     metrics = evaluate(CnnDetector(ns.out), ns.eval_frames, ns.eval_seed)

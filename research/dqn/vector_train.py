@@ -1,18 +1,18 @@
 """The paper's three-stage curriculum, fast: N stacks of the same cores in one process, acting in one
 batch, one learner.
 
-    .venv/bin/python -m services.dqn.vector_train --out runs/vec-h20-s0 --history 20 --seed 0
+    .venv/bin/python -m research.dqn.vector_train --out runs/vec-h20-s0 --history 20 --seed 0
 
-Each of the N stacks is the in-process stack (services.launcher.inprocess: simulator, detector + SORT,
+Each of the N stacks is the in-process stack (research.harness.inprocess: simulator, detector + SORT,
 PID, spiral search, mux and a DqnCore, unchanged), with its own scenario, PID and mux seeds; the N
 DqnCores share one DoubleDqnAgent. Per vector step every stack perceives its frame, the N DQN states
 go through the network in one forward pass (exploration drawn state by state), every stack's mux
 decides and its simulator executes, then the learner runs the learning phase the schedule makes due
 (``DqnConfig.train_every`` / ``gradient_steps``, counted in stored transitions, i.e. env frames).
 A target lost beyond recovery restarts that stack's scenario as the launcher's ``--on-lost reset``
-does (services.launcher.trial_policy).
+does (services.launcher.lost_target).
 
-The stages are the bus curriculum's (services.dqn.curriculum), with the same configs and the same
+The stages are the bus curriculum's (research.dqn.curriculum), with the same configs and the same
 checkpoint hand-over: 1. PID with random setpoints (pid_only), every transition kept (the data set);
 2. offline pre-training on it -> pretrained.pt; 3. shared control with the outer margin shrinking
 from 20% to 0 -> stage2.pt; 4. the DQN alone -> stage3.pt, the policy (it loads in the DQN service).
@@ -36,13 +36,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from research.harness.inprocess import InProcessStack, StackConfig
 from services.dqn.agent import DoubleDqnAgent, DqnConfig
+from services.dqn.config import ROBOT_DQN_DEFAULTS
 from services.dqn.core import ControllerConfig, DqnCore
-from services.dqn.defaults import ROBOT_DQN_DEFAULTS
 from services.dqn.tensorboard import LearningLog, TensorBoardMissing
-from services.launcher.inprocess import InProcessStack, StackConfig
+from services.launcher.lost_target import lost_beyond_recovery_now, reset_seed
 from services.launcher.metrics import TrialMetrics
-from services.launcher.trial_policy import lost_beyond_recovery_now, reset_seed
 from services.mux.core import MuxConfig
 from services.pid.core import PidConfig
 from services.runtime.config import HelpFormatter, add_config_args, config_from_args, config_to_json, param, replace
@@ -51,7 +51,7 @@ from sim.core import SimConfig, WorldParams
 from sim.diver import DEFAULT_SCENARIO
 
 STAGE1_REPLAY_SIZE = 200_000
-"""Replay capacity while collecting the stage-1 data set [transitions] (services.dqn.pretrain's)."""
+"""Replay capacity while collecting the stage-1 data set [transitions] (research.dqn.pretrain's)."""
 TRAIN_SEED_BASE = 100_000
 """Training scenario seeds: TRAIN_SEED_BASE (seed + 1) + 100 stage + stack."""
 
@@ -259,7 +259,7 @@ def greedy_trials(make_agent, history: int, trials: int, frames: int, seed0: int
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m services.dqn.vector_train", description=__doc__,
+    parser = argparse.ArgumentParser(prog="python -m research.dqn.vector_train", description=__doc__,
                                      formatter_class=HelpFormatter)
     parser.add_argument("--out", type=Path, required=True, help="folder for checkpoints, train.json, episodes.csv")
     parser.add_argument("--tensorboard", action="store_true",

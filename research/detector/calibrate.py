@@ -1,6 +1,6 @@
 """Measures the CNN detector on rendered frames and writes the oracle's perception model:
 
-    python -m services.detector.calibrate --frames-per-cell 60 --seed 4242 --out sim/perception_calibration.json
+    python -m research.detector.calibrate --frames-per-cell 60 --seed 4242 --out sim/perception_calibration.json
 
 Per cell of (distance bin, turbidity, diver in fog or in clear water): the share of frames where the
 diver, in sight, is missed (no detection with IoU >= 0.5; Laplace's estimate (misses + 1) / (frames +
@@ -8,7 +8,7 @@ diver, in sight, is missed (no detection with IoU >= 0.5; Laplace's estimate (mi
 confidence; over all frames the false positives per frame; and along consecutive frames of simulated
 runs (the diver swimming straight ahead of a robot that follows at its speed) the mean length of a
 run of misses, which sets the two-state Markov chain of sim/oracle.py. The seeds differ from the
-training set's (services.detector.train_cnn), so the detector never saw these frames.
+training set's (research.detector.train_cnn), so the detector never saw these frames.
 """
 from __future__ import annotations
 
@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 
 import aquatrack
+from research.detector.dataset import render_samples
+from research.detector.evaluate import match_frame
 from services.detector.cnn import DEFAULT_WEIGHTS, CnnDetector
-from services.detector.dataset import render_samples
-from services.detector.evaluate import match_frame
 from services.runtime import channels as ch
 from services.runtime.messages import decode_image
 from sim.core import SimConfig, SimCore, WorldParams
@@ -117,7 +117,7 @@ def measure_bursts(detector, frames: int, seed: int) -> dict:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m services.detector.calibrate", description=__doc__.split("\n\n")[0],
+    parser = argparse.ArgumentParser(prog="python -m research.detector.calibrate", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--frames-per-cell", type=int, default=60, help="rendered frames per cell")
     parser.add_argument("--burst-frames", type=int, default=150, help="consecutive frames per simulated run")
@@ -129,7 +129,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     cells, box = measure_cells(detector, ns.frames_per_cell, ns.seed)
     bursts = measure_bursts(detector, ns.burst_frames, ns.seed + 50_000)
-    table = {"command": f"python -m services.detector.calibrate --frames-per-cell {ns.frames_per_cell} "
+    table = {"command": f"python -m research.detector.calibrate --frames-per-cell {ns.frames_per_cell} "
                         f"--burst-frames {ns.burst_frames} --seed {ns.seed}",
              "detector": "cnn (services/detector/weights)", "distance_edges_m": list(DISTANCE_EDGES_M),
              "turbidities": list(TURBIDITIES), "cells": cells, "box_noise": box, "bursts": bursts,

@@ -1,7 +1,7 @@
 """Runs the tracker over a MOTChallenge det.txt and prints MOTChallenge results to stdout:
 ``frame,id,x,y,w,h,1,-1,-1,-1`` with two decimals, as the published SORT writes them.
 
-    python -m services.detector.mot ../shared/data/mot15-det/TUD-Campus.txt --classic
+    python -m research.detector.mot ../shared/data/mot15-det/TUD-Campus.txt --classic
 """
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ def track_sequence(dets: dict[int, np.ndarray], config: SortConfig) -> list[str]
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m services.detector.mot", description=__doc__.split("\n\n")[0],
+    parser = argparse.ArgumentParser(prog="python -m research.detector.mot", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("det_txt", type=Path, help="MOTChallenge det.txt")
     parser.add_argument("--classic", action="store_true", help="classic SORT (7-D state, its defaults)")

@@ -1,9 +1,9 @@
 """The paper's three-stage training, one command, resumable:
 
-    deploy/isolated-bus.sh .venv/bin/python -m services.dqn.curriculum --out runs/curriculum-h20 --history 20
+    deploy/isolated-bus.sh .venv/bin/python -m research.dqn.curriculum --out runs/curriculum-h20 --history 20
 
 1. PID with random setpoints drives the whole stack (services.launcher, pid_only), recorded by lcm-logger;
-2. offline pre-training of the DQN from that log (services.dqn.pretrain);
+2. offline pre-training of the DQN from that log (research.dqn.pretrain);
 3. stage 2: shared control, the DQN learning online, the outer region shrinking from 20% to 0 with
    random actions (p = 0.3) in it;
 4. stage 3: the DQN alone (rl_only), still learning online.
@@ -21,8 +21,8 @@ import sys
 import time
 from pathlib import Path
 
+from services.dqn.config import SHIPPED_POLICIES, shipped_policy
 from services.dqn.core import ControllerConfig
-from services.dqn.defaults import SHIPPED_POLICIES, shipped_policy
 from sim.diver import DEFAULT_SCENARIO, SCENARIOS
 
 
@@ -32,7 +32,7 @@ def run(cmd: list[str]) -> None:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m services.dqn.curriculum", description=__doc__.split("\n\n")[0],
+    p = argparse.ArgumentParser(prog="python -m research.dqn.curriculum", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--out", type=Path, required=True, help="folder for stage reports and checkpoints")
     p.add_argument("--history", type=int, default=ControllerConfig.history, help="history size H")
@@ -59,7 +59,7 @@ def main(argv=None) -> int:
         run(launch + ["--mode", "pid_only", "--random-setpoints", "--training", "false", "--policy", "none",
                       "--frames", str(ns.stage1_frames), "--seed", str(ns.seed), "--report-dir", str(stage1)])
     if not pre.is_file():
-        run([py, "-m", "services.dqn.pretrain", str(stage1 / "run.lcmlog"), "--out", str(pre), "--history",
+        run([py, "-m", "research.dqn.pretrain", str(stage1 / "run.lcmlog"), "--out", str(pre), "--history",
              str(ns.history), "--steps", str(ns.pretrain_steps), "--learning-rate", str(ns.learning_rate),
              "--seed", str(ns.seed)])
     if not stage2.is_file():

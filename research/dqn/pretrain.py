@@ -1,6 +1,6 @@
 """Offline pre-training of the DQN from lcm-logs recorded under PID control: the log is the data set.
 
-    python -m services.dqn.pretrain runs/stage1/run.lcmlog --out pre.pt --steps 30000 --history 20
+    python -m research.dqn.pretrain runs/stage1/run.lcmlog --out pre.pt --steps 30000 --history 20
 
 The log is replayed in its recorded order through the same DqnCore the service runs (TRACKS build the
 history state and score the reward; PID_SPEED and the executed ROBOT_CMD fill in speed and action),
@@ -42,7 +42,7 @@ def replay_logs(core: DqnCore, logs: list[Path]) -> int:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m services.dqn.pretrain", description=__doc__.split("\n\n")[0],
+    parser = argparse.ArgumentParser(prog="python -m research.dqn.pretrain", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("logs", type=Path, nargs="+", help="lcm-logs recorded under PID control")
     parser.add_argument("--out", type=Path, required=True, help="checkpoint to write")

@@ -1,8 +1,8 @@
 """Learning curve of the DQN controller: the same cores as the bus stack, in one process, in lockstep
-(services.launcher.inprocess), learning online over one long run; a target lost for more than
+(research.harness.inprocess), learning online over one long run; a target lost for more than
 --lost-frames in a row ends the episode and resets the scenario with the next seed.
 
-    .venv/bin/python -m services.dqn.learning_curve --frames 90000 --gamma 0.95 --out results/learning_curves/gamma0.95
+    .venv/bin/python -m research.dqn.learning_curve --frames 90000 --gamma 0.95 --out results/learning_curves/gamma0.95
 
 Writes episodes.csv (episode, first frame, tracking length [frames]), curve.png (tracking length over
 frames with a rolling mean) and summary.json. For comparing learning settings quickly: no bus, no log,
@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from research.harness.inprocess import InProcessStack, StackConfig
 from services.dqn.core import add_controller_args, controller_configs
-from services.launcher.inprocess import InProcessStack, StackConfig
 from services.mux.core import MuxConfig
 from services.runtime.config import config_to_json
 
@@ -66,7 +66,7 @@ def plot(episodes: list[tuple[int, int]], path: Path, title: str) -> None:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m services.dqn.learning_curve", description=__doc__.split("\n\n")[0],
+    p = argparse.ArgumentParser(prog="python -m research.dqn.learning_curve", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--out", type=Path, required=True, help="folder for episodes.csv, curve.png, summary.json")
     p.add_argument("--frames", type=int, default=90000, help="frames of the run")

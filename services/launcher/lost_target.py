@@ -4,10 +4,7 @@ trial's seed and the number of restarts so far."""
 from __future__ import annotations
 
 from services.launcher.metrics import TrialMetrics
-from services.runtime import channels as ch
 
-TRIAL_FRAMES = round(180.0 * ch.FRAME_RATE_HZ)
-"""Frames of a run or trial that names no length: 3 minutes of simulated time."""
 RESET_SEED_STRIDE = 1000
 """Seed step between a trial's scenario restarts: restart k of trial seed s runs seed s + 1000 k."""
 

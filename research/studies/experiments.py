@@ -1,6 +1,6 @@
 """The paper's experiments, each one command, writing a Markdown report with tables and PNG plots.
 
-    deploy/isolated-bus.sh .venv/bin/python -m services.launcher.experiments table  --trials 3 --frames 45000 --workers 2
+    deploy/isolated-bus.sh .venv/bin/python -m research.studies.experiments table  --trials 3 --frames 45000 --workers 2
     ... experiments study2 --trials 4 --frames 4500
     ... experiments study3 --trials 2 --frames 4500
     ... experiments models --trials 5 --frames 9000 --out results/sim
@@ -13,7 +13,7 @@ study 2, whose trials all run their whole length. A trial whose summary.json rec
 command is not run again (rerun the command to resume after an interruption); remove --out's folders
 to rerun after a change of code or policies. Metrics, as in the paper: cumulative reward per axis,
 tracking length, immediate reward average per axis; per column mean, std, a 95% bootstrap CI of the
-mean, and the trials censored at the frame limit (services/launcher/statistics.py).
+mean, and the trials censored at the frame limit (research/studies/statistics.py).
 - table: the shipped DQN policies with history 5, 10, 20, 30, evaluated greedily (fixed weights, no
   learning, epsilon 0), vs the PIDs with the gains of the recorded search (results/pid_search) and
   with the paper's released gains; random diver, evaluation seeds 500+; tracking length also under
@@ -41,10 +41,10 @@ from pathlib import Path
 
 import numpy as np
 
-from services.dqn.defaults import PAPER_HISTORIES, shipped_policy
-from services.launcher.backends import BACKENDS, BackendError, open_pool
+from research.jobs import BACKENDS, BackendError, open_pool
+from research.studies.statistics import column
+from services.dqn.config import PAPER_HISTORIES, shipped_policy
 from services.launcher.metrics import HIST_BINS, LOST_LIMIT_FRAMES, SENSITIVITY_LOST_LIMITS
-from services.launcher.statistics import column
 from services.mux.core import MuxConfig
 from services.runtime.modelfile import sha256_of
 from services.runtime.progress import progress_bar
@@ -117,7 +117,7 @@ def policy_args(history: int) -> list[str]:
 
 
 PID_SEARCH = ROOT / "results" / "pid_search" / "best.json"
-"""The yaw/pitch gains chosen by the recorded search on training seeds (services.launcher.pid_search)."""
+"""The yaw/pitch gains chosen by the recorded search on training seeds (research.studies.pid_search)."""
 PAPER_PID_GAINS = {"yaw_kp": 1.0, "yaw_ki": 0.0, "yaw_kd": 0.0, "pitch_kp": 0.065, "pitch_ki": 0.0, "pitch_kd": 0.0}
 """The paper's released gains (FARAZLOTFI/underwater-object-tracking, controller_utils.py: x [2, 0, 0] and
 y [0.13, 0, 0] on the error over the image width, (c_x - W/2) / W), halved for this project's x_c =
@@ -311,7 +311,7 @@ GREEDY = ["--training", "false"]
 
 def column_table(results: dict[str, list[dict]], frames: int) -> tuple[str, dict]:
     """Markdown rows (metric x configuration) with mean +- std [95% bootstrap CI], tracking lengths
-    censored at the frame limit counted and marked (services/launcher/statistics.py)."""
+    censored at the frame limit counted and marked (research/studies/statistics.py)."""
     names = list(results)
     cols = {}
     for name, summaries in results.items():
@@ -403,7 +403,7 @@ class ProgressPool:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m services.launcher.experiments", description=__doc__.split("\n\n")[0],
+    p = argparse.ArgumentParser(prog="python -m research.studies.experiments", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("experiment", choices=(*EXPERIMENTS, "all"))
     p.add_argument("--trials", type=int, default=3, help="trials per configuration (study2: sequential trials)")
@@ -438,7 +438,7 @@ def main(argv=None) -> int:
                 jobs.close()
             wall = time.perf_counter() - t0
             trial_s = sum(json.loads(f.read_text())["wall_s"] for f in out.rglob("summary.json"))
-            cmd = (f"python -m services.launcher.experiments {name} --trials {trials} --frames {ns.frames} "
+            cmd = (f"python -m research.studies.experiments {name} --trials {trials} --frames {ns.frames} "
                    f"--workers {ns.workers} --hydro {ns.hydro}" + (" --backend ray" if ns.backend == "ray" else ""))
             (out / "report.md").write_text(f"# {name}\n\n- command: `{cmd}`\n- wall time: {wall:.0f} s "
                                            f"({ns.workers} workers); the trials' own run time: {trial_s:.0f} s in all "

@@ -1,6 +1,6 @@
 """Evaluates a detector on frames freshly rendered by the simulator and prints JSON:
 
-    python -m services.detector.evaluate --frames 300 --seed 777 [--backend cnn --weights W]
+    python -m research.detector.evaluate --frames 300 --seed 777 [--backend cnn --weights W]
 
 precision, recall (a detection is right when its IoU with the ground-truth box is >= 0.5), the mean IoU
 of the right ones, all in clear water; and the mean confidence of the diver's detection in the fog
@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
+from research.detector.dataset import render_samples
 from services.detector.backends import ColorDetector
 from services.detector.cnn import DEFAULT_WEIGHTS, CnnDetector
-from services.detector.dataset import render_samples
 from services.detector.sort import iou_matrix
 
 IOU_MATCH = 0.5
@@ -62,7 +62,7 @@ def evaluate(detector, frames: int, seed: int) -> dict:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m services.detector.evaluate", description=__doc__.split("\n\n")[0],
+    parser = argparse.ArgumentParser(prog="python -m research.detector.evaluate", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--frames", type=int, default=300, help="clear-water frames to render")
     parser.add_argument("--seed", type=int, default=777, help="render seed (pick one not used in training)")

@@ -2,9 +2,9 @@
 vectorised trainer, each policy validated greedily on the validation seeds, the best per history size
 chosen on them (never on the evaluation seeds) and shipped.
 
-    .venv/bin/python -m services.dqn.train_policies --out results/policies --histories 5 10 20 30 --seeds 0 1 2 --ship
+    .venv/bin/python -m research.dqn.train_policies --out results/policies --histories 5 10 20 30 --seeds 0 1 2 --ship
 
-Per (H, seed): ``services.dqn.vector_train`` under OUT/h<H>/seed<S> (resumable: finished stages are
+Per (H, seed): ``research.dqn.vector_train`` under OUT/h<H>/seed<S> (resumable: finished stages are
 skipped), then ``--validation-trials`` greedy in-process trials of ``--validation-frames`` on seeds
 800+. Chosen per H: the highest mean validation tracking length, ties broken by the immediate reward.
 Writes OUT/report.md (every policy's validation figures, the spread across training seeds, the
@@ -22,11 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-from services.dqn.defaults import PAPER_HISTORIES, SHIPPED_POLICIES, shipped_policy
-from services.dqn.vector_train import VALIDATION_SEED0, TrainerConfig, validate
-from services.launcher.backends import BACKENDS, BackendError, open_pool
+from research.dqn.vector_train import VALIDATION_SEED0, TrainerConfig, validate
+from research.jobs import BACKENDS, BackendError, open_pool
+from research.studies.statistics import column
+from services.dqn.config import PAPER_HISTORIES, SHIPPED_POLICIES, shipped_policy
 from services.launcher.metrics import LOST_LIMIT_FRAMES
-from services.launcher.statistics import column
 from services.runtime.config import HelpFormatter, add_config_args, config_from_args
 from services.runtime.modelfile import write_checksum
 from services.runtime.progress import progress_bar
@@ -45,7 +45,7 @@ def train_one(out: Path, cfg: TrainerConfig, history: int, seed: int) -> Path:
     if not (folder / "stage3.pt").is_file():
         folder.mkdir(parents=True, exist_ok=True)
         with open(folder / "train.log", "w") as log:
-            subprocess.run([sys.executable, "-m", "services.dqn.vector_train", "--out", str(folder),
+            subprocess.run([sys.executable, "-m", "research.dqn.vector_train", "--out", str(folder),
                             *trainer_args(cfg, history, seed)], check=True, stdout=log, stderr=subprocess.STDOUT,
                            cwd=ROOT)
     return folder
@@ -93,7 +93,7 @@ def plot_curves(out: Path, folders: dict) -> None:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m services.dqn.train_policies", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m research.dqn.train_policies", description=__doc__,
                                 formatter_class=HelpFormatter)
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--histories", type=int, nargs="+", default=list(PAPER_HISTORIES))
@@ -130,7 +130,7 @@ def main(argv=None) -> int:
     pool.shutdown()
     wall = time.perf_counter() - t0
     lines = [f"# DQN policies: {len(ns.seeds)} training seeds per history size, chosen on validation seeds", "",
-             f"- command: `python -m services.dqn.train_policies {' '.join(argv if argv is not None else sys.argv[1:])}`",
+             f"- command: `python -m research.dqn.train_policies {' '.join(argv if argv is not None else sys.argv[1:])}`",
              f"- wall time {wall:.0f} s ({ns.workers} workers; trainings already done are reused)",
              f"- trainer (every run; history and seed per row): "
              f"{json.dumps({k: v for k, v in vars(cfg).items() if k not in ('history', 'seed')})}",

@@ -1,0 +1,1 @@
+"""The stack's cores in one process (no bus) and the gymnasium environment on them."""
