@@ -17,7 +17,7 @@ checkpoint hand-over: 1. PID with random setpoints (pid_only), every transition 
 2. offline pre-training on it -> pretrained.pt; 3. shared control with the outer margin shrinking
 from 20% to 0 -> stage2.pt; 4. the DQN alone -> stage3.pt, the policy (it loads in the DQN service).
 Each stage is skipped when its checkpoint exists (rerun to resume). With ``--envs 1 --batch-size 50``
-the trainer is the single in-process stack, transition for transition (tests/test_vector_train.py).
+the trainer is the single in-process stack, transition for transition (tests/research/dqn/test_vector_train.py).
 
 Training scenario seeds are 100,000 (seed + 1) + 100 stage + stack (restarts add 1,000 each): far
 from the evaluation (500+), study (200+, 300+, 600+), validation (800+) and gain-search (1000+) seeds.

@@ -22,7 +22,7 @@ from services.dqn.core import ControllerConfig, DqnCore
 from services.dqn.reward import RewardConfig
 from services.mux.core import MuxConfig, MuxCore
 from tests.helpers import tracks_msg
-from tests.test_mux import feed as feed_inputs
+from tests.services.mux.test_core import feed as feed_inputs
 
 
 def median_us(fn, n: int) -> float:

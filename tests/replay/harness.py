@@ -22,7 +22,7 @@ from services.tools.echo import to_plain
 HERE = Path(__file__).resolve().parent
 LOGS, REFS = HERE / "logs", HERE / "refs"
 IGNORED_FIELDS = {"utime", "real_time_factor", "sender_id", "sender_seq", "auth_tag"}
-"""Timestamps, wall-clock figures and the transport's sender fields (random per process; tests/test_bus.py)."""
+"""Timestamps, wall-clock figures and the transport's sender fields (random per process; tests/services/runtime/test_bus.py)."""
 
 
 def replay(service: str, log_path: Path, argv: list[str], inputs: tuple[str, ...] | None = None) -> list[tuple[str, dict]]:

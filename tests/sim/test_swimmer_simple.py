@@ -1,5 +1,5 @@
 """Simulator physics of the simple model against closed forms: drag, buoyancy, delay, faults, damping
-(the coupled model: tests/test_sim_coupled.py)."""
+(the coupled model: tests/sim/test_swimmer_coupled.py)."""
 import math
 
 import numpy as np

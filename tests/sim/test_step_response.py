@@ -1,13 +1,9 @@
-"""sim.step_response writes its CSV/JSON/PNG; the gymnasium env passes gymnasium's checker."""
+"""sim.step_response writes its CSV/JSON/PNG; on the coupled model it starts after the delay and couples axes."""
 import csv
 import json
 import math
 import subprocess
 import sys
-
-import gymnasium
-import numpy as np
-from gymnasium.utils.env_checker import check_env
 
 from tests.conftest import ROOT
 
@@ -41,37 +37,6 @@ def test_step_response_tool_writes_trajectory_params_and_plot(tmp_path):
     assert (tmp_path / "step_response.png").stat().st_size > 10_000
 
 
-def test_gym_env_is_the_stack_as_the_dqn_sees_it_passes_the_checker_and_is_seeded():
-    import research.harness.gym_env  # noqa: F401  registers AquaTrack-v0
-    from services.dqn.reward import RewardConfig
-
-    env = gymnasium.make("AquaTrack-v0", history=5)
-    check_env(env.unwrapped, skip_render_check=True)
-    assert env.observation_space.shape == (30,) and env.action_space.n == 81
-    runs = []
-    for _ in range(2):
-        obs, _ = env.reset(seed=4)
-        env.action_space.seed(4)
-        rewards, ended = [], None
-        for _ in range(400):
-            obs, r, term, trunc, info = env.step(env.action_space.sample())
-            assert set(info) == {"reward_yaw", "reward_pitch"} and r == info["reward_yaw"] + info["reward_pitch"]
-            rewards.append(r)
-            if term or trunc:
-                ended = (term, trunc)
-                break
-        runs.append((rewards, ended))
-    assert runs[0] == runs[1] and runs[0][0]
-    if runs[0][1] == (True, False):  # lost: the chain ends with the lost penalty, as the controller stores it
-        assert runs[0][0][-1] == RewardConfig().lost_penalty
-        obs, _ = env.reset()  # no seed: the spiral search re-acquires in the same world
-        assert env.observation_space.contains(obs)
-    multi = gymnasium.make("AquaTrack-v0", history=5, action_type="multidiscrete")
-    obs, _ = multi.reset(seed=0)
-    obs, *_ = multi.step(np.array([4, 4]))
-    assert multi.observation_space.contains(obs) and list(multi.action_space.nvec) == [9, 9]
-
-
 def test_step_response_on_the_coupled_model_starts_after_the_delay_and_couples_axes(tmp_path):
     out = subprocess.run([sys.executable, "-m", "sim.step_response", "--speed-m-s", "0.6", "--yaw-rate-rad-s", "0.4",
                           "--step-at-s", "3", "--duration-s", "8", "--out", str(tmp_path)], cwd=ROOT,
@@ -82,16 +47,3 @@ def test_step_response_on_the_coupled_model_starts_after_the_delay_and_couples_a
     assert abs(float(rows[-1]["roll_rad"])) > 0.01  # a turn at speed moves roll: the axes are coupled
     params = json.loads((tmp_path / "params.json").read_text())
     assert params["swimmer"]["hydro"] == "coupled"
-
-
-def test_sb3_baseline_quick_trains_both_and_reports_them_beside_the_project_policy(tmp_path):
-    import pytest
-
-    pytest.importorskip("stable_baselines3")
-    out = subprocess.run([sys.executable, "-m", "research.studies.sb3_baseline", "--out", str(tmp_path), "--quick"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stderr[-2000:]
-    report = json.loads((tmp_path / "sb3.json").read_text())
-    assert set(report["columns"]) == {"project DQN H=20 (shipped)", "SB3 DQN", "SB3 PPO"}
-    assert all(c["tracking_length"]["n"] == 2 for c in report["columns"].values())
-    assert report["training"]["dqn"]["timesteps"] == 600 and (tmp_path / "ppo.zip").is_file()
