@@ -45,9 +45,9 @@ class SwimmerParams:
     cd_x: float = param(0.9, "drag coefficient along body x [-]")
     cd_y: float = param(1.08, "drag coefficient along body y [-]")
     cd_z: float = param(1.28, "drag coefficient along body z [-]")
-    area_x_m2: float = param(0.0845, "projected area normal to x: width x height [m^2]")
-    area_y_m2: float = param(0.0845, "projected area normal to y: length x height [m^2]")
-    area_z_m2: float = param(0.2925, "projected area normal to z: length x width [m^2]")
+    area_x_m2: float = param(0.0585, "projected area normal to x: width x height, 0.45 x 0.13 [m^2]")
+    area_y_m2: float = param(0.0845, "projected area normal to y: length x height, 0.65 x 0.13 [m^2]")
+    area_z_m2: float = param(0.2925, "projected area normal to z: length x width, 0.65 x 0.45 [m^2]")
     angular_damping_nms: tuple[float, ...] = param((2.0, 3.0, 3.0),
                                                   "linear angular drag per body axis x, y, z [N m s/rad]")
     angular_damping_scale: float = param(1.0, "multiplier on angular drag: the paper's 'increased angle damping' [-]")
@@ -61,7 +61,8 @@ class SwimmerParams:
     flipper_flap_speed_m_s: float = param(0.47, "effective flow speed of the flipper's own oscillation at full "
                                           "amplitude (coupled) [m/s]")
     speed_top_m_s: float = param(1.0, "top forward speed: the total thrust budget of the six flippers is the hull "
-                                 "drag at this speed (coupled) [m/s]")
+                                 "drag at this speed, 1/2 rho C_d,x A_x u_top^2 = 26.3 N (coupled); an assumption, "
+                                 "no Aqua speed figure found [m/s]")
     autopilot_tau_s: float = param(0.1, "closed-loop time constant of the autopilot's rate loop on the nominal "
                                    "robot, (I + I_added) / (D + K) per axis (coupled) [s]")
     autopilot_roll_gain_1_s: float = param(2.0, "autopilot roll hold: roll-rate setpoint = -gain x roll angle "

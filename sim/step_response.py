@@ -3,7 +3,11 @@ command, and writes the state trajectory (CSV), the resolved physical parameters
 (PNG) of the rates against their commands, roll, pitch and yaw angles, and depth.
 
 Headless, no bus; ``--hydro coupled|simple`` picks the hydrodynamic model. The paper's delay figure
-is the onset marked on the plot. Example, a 0.4 rad/s yaw step at 0.6 m/s on the coupled model:
+is the onset marked on the plot. Water (``--water``): ``off`` still water; ``auto`` (default) still
+water unless ``--current-m-s`` is given, then that current alone, steady (no waves, no slow
+variation); ``on`` the water as its flags give it (mean current, slow variation, waves). The mean
+current is always exactly ``--current-m-s``: this tool draws no random current (the random
+scenario's draw within ``--current-max-m-s`` is not made here). Example, a 0.4 rad/s yaw step at 0.6 m/s on the coupled model:
 
     python -m sim.step_response --speed-m-s 0.6 --yaw-rate-rad-s 0.4 --step-at-s 4 --duration-s 12 \
         --hydro coupled --out runs/step
@@ -18,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.runtime.config import HelpFormatter, add_config_args, config_from_args
+from services.runtime.config import HelpFormatter, add_config_args, config_from_args, replace
 from sim.params import PHYSICS_RATE_HZ, SwimmerParams, WaterParams
 from sim.swimmer import SwimmerSim
 
@@ -27,12 +31,23 @@ COLUMNS = ("t_s", "x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "yaw_rad", "vx_m
            "cmd_yaw_rate_rad_s")
 
 
+def resolve_water(water: WaterParams) -> tuple[WaterParams, bool]:
+    """The water this tool runs in and whether it is on (module docstring: ``--water``)."""
+    if water.water == "on":
+        return water, True
+    if water.water == "auto" and any(c != 0.0 for c in water.current_m_s):
+        return replace(water, current_variation_m_s=0.0, wave_amplitude_m=0.0), True
+    return water, False
+
+
 def run(params: SwimmerParams, water: WaterParams, speed: float, pitch: float, yaw: float, step_at_s: float,
         duration_s: float, physics_rate_hz: float = PHYSICS_RATE_HZ) -> tuple[list[tuple], float]:
     """The speed is commanded from t = 0, the rate step at step_at_s (both at t = 0 when it is 0).
     The onset is the first time after the step that a body rate moves more than 10% of the step
-    beyond its value at the step (NaN without a rate step)."""
+    beyond its value at the step (NaN without a rate step). The water: resolve_water."""
+    water, water_on = resolve_water(water)
     sim = SwimmerSim(params, water, physics_rate_hz=physics_rate_hz, control_rate_hz=physics_rate_hz)
+    sim.reset(water_on=water_on, draw_current=False)
     sim.set_command(speed_m_s=speed)
     rows = []
     commanded = False
@@ -116,7 +131,8 @@ def main(argv=None) -> int:
         writer = csv.writer(f)
         writer.writerow(COLUMNS)
         writer.writerows(rows)
-    resolved = {"swimmer": dataclasses.asdict(params), "water": dataclasses.asdict(water),
+    water_used, water_on = resolve_water(water)
+    resolved = {"swimmer": dataclasses.asdict(params), "water": dataclasses.asdict(water_used), "water_on": water_on,
                 "inertia_kg_m2": params.inertia_kg_m2, "physics_rate_hz": ns.physics_rate_hz,
                 "measured_onset_s": onset}
     (ns.out / "params.json").write_text(json.dumps(resolved, indent=2))

@@ -344,8 +344,10 @@ class SwimmerSim:
         return mode == "on" or (mode == "auto" and scenario == "random")
 
     def reset(self, position_m=(0.0, 0.0, -5.0), yaw_rad: float = 0.0, seed: int = 0,
-              water_on: bool = False) -> None:
-        """Puts the robot at rest; water_on draws this run's mean current (seeded) and turns the water on."""
+              water_on: bool = False, draw_current: bool = True) -> None:
+        """Puts the robot at rest; water_on turns the water on with the mean current current_m_s plus,
+        when draw_current, a seeded uniform draw within +-current_max_m_s (the random scenario's); without
+        the draw the mean current is current_m_s exactly (scripted runs, sim.step_response)."""
         c = self.client
         pybullet.resetSimulation(physicsClientId=c)
         pybullet.setPhysicsEngineParameter(fixedTimeStep=self.dt_s, numSubSteps=1, physicsClientId=c)
@@ -366,6 +368,8 @@ class SwimmerSim:
         self._current_phase = self.rng.uniform(0, 2 * np.pi, size=3)
         drawn = self.rng.uniform(-1.0, 1.0, size=3) * np.asarray(w.current_max_m_s, dtype=float)
         self.water_on = bool(water_on)
+        if not draw_current:
+            drawn = np.zeros(3)
         self.current_mean_m_s = (np.asarray(w.current_m_s, dtype=float) + drawn) if water_on else np.zeros(3)
         self.imu_rng = np.random.default_rng(seed + 7)
         self.nu = [0.0] * 6  # coupled model: body-frame velocity (u, v, w, p, q, r) [m/s, rad/s]

@@ -47,3 +47,37 @@ def test_step_response_on_the_coupled_model_starts_after_the_delay_and_couples_a
     assert abs(float(rows[-1]["roll_rad"])) > 0.01  # a turn at speed moves roll: the axes are coupled
     params = json.loads((tmp_path / "params.json").read_text())
     assert params["swimmer"]["hydro"] == "coupled"
+
+
+def _drift_x(water, seconds=30.0):
+    from sim.params import SwimmerParams
+    from sim.step_response import run
+
+    rows, _ = run(SwimmerParams(), water, speed=0.0, pitch=0.0, yaw=0.0, step_at_s=0.0, duration_s=seconds)
+    return rows[-1]
+
+
+def test_step_response_honours_water_and_a_given_current_acts_exactly_as_given():
+    from sim.params import SwimmerParams, WaterParams
+    from sim.swimmer import SwimmerSim
+
+    # released at rest in a 0.3 m/s current, the robot is taken up by surge drag alone: slip
+    # v0 / (1 + k v0 t / M), so it has moved v0 t - (M / k) ln(1 + k v0 t / M) (M = m + X_u', k = 1/2 rho C_d A)
+    p = SwimmerParams()
+    mass = p.mass_kg + SwimmerSim(p).added_mass.surge_kg
+    k = 0.5 * p.rho_kg_m3 * p.cd_x * p.area_x_m2
+    v0, t = 0.3, 30.0
+    expected_x = v0 * t - mass / k * math.log(1 + k * v0 * t / mass)
+    expected_vx = v0 - v0 / (1 + k * v0 * t / mass)
+    # auto (the default): a given current acts alone, steady; no random draw is added to it, whatever
+    # the draw's bounds
+    for water in (WaterParams(current_m_s=(0.3, 0.0, 0.0), current_max_m_s=(0.2, 0.2, 0.05)),
+                  WaterParams(water="on", current_m_s=(0.3, 0.0, 0.0), current_variation_m_s=0.0,
+                              wave_amplitude_m=0.0)):
+        row = _drift_x(water, t)
+        assert row[1] == abs(row[1]) and abs(row[1] - expected_x) < 0.01 * expected_x
+        assert abs(row[7] - expected_vx) < 0.003 and abs(row[2]) < 1e-3 and abs(row[8]) < 1e-3
+    # on: the waves act too (the robot at 5 m moves along z); off: still water whatever the current
+    assert abs(_drift_x(WaterParams(water="on", current_m_s=(0.3, 0.0, 0.0)), 6.0)[9]) > 0.01
+    still = _drift_x(WaterParams(water="off", current_m_s=(0.3, 0.0, 0.0)), 5.0)
+    assert max(abs(v) for v in still[1:3]) < 1e-9

@@ -166,14 +166,17 @@ def test_robot_and_diver_drift_together_in_a_current_with_no_command():
     # released at rest, the robot is taken up by quadratic drag alone: per body axis the slip decays as
     # v0 / (1 + k v0 t / M) (M = m + m_a, k = 1/2 rho C_d A), so it trails by (M / k) ln(1 + k v0 t / M)
     p, am = core.swimmer.params, core.swimmer.added_mass
-    trail = []
+    trail, speed = [], []
     for v0, mass, cd, area in ((0.2, p.mass_kg + am.surge_kg, p.cd_x, p.area_x_m2),
                                (0.1, p.mass_kg + am.sway_kg, p.cd_y, p.area_y_m2)):
         k = 0.5 * p.rho_kg_m3 * cd * area
         trail.append(mass / k * math.log(1 + k * v0 * 30.0 / mass))
+        speed.append(v0 - v0 / (1 + k * v0 * 30.0 / mass))
     np.testing.assert_allclose(np.abs(diver_moved[:2] - robot_moved[:2]), trail, rtol=0.05)
     velocity = core.swimmer.state().linear_velocity_m_s
-    np.testing.assert_allclose(velocity, [0.2, -0.1, 0.0], atol=0.02)  # moving with the water by now
+    # nearly moving with the water by now: the slip left is the closed form's
+    np.testing.assert_allclose(np.abs(velocity[:2]), speed, rtol=0.05)
+    assert abs(velocity[2]) < 0.005
 
 
 def test_wave_orbital_speed_decays_with_depth_as_exp_minus_kz():
