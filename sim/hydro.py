@@ -75,3 +75,35 @@ def ellipsoid_added_mass(a: float, b: float, c: float, rho_kg_m3: float) -> Adde
         pitch_kg_m2=_added_inertia(m_f, c, a, gamma0, alpha0),
         yaw_kg_m2=_added_inertia(m_f, a, b, alpha0, beta0),
     )
+
+
+def jones_lift_slope(span_m: float, area_m2: float) -> float:
+    """Lift-curve slope dC_L/d(alpha) of a slender (low aspect ratio) wing, Jones (1946, NACA Report 835):
+    C_L_alpha = pi AR / 2 with AR = span^2 / area, per radian [-]. Also the slender-body result
+    (Newman, "Marine Hydrodynamics", 1977, ch. 5 and 7): lift = U^2 alpha m(x_T), m(x_T) = rho pi
+    (span / 2)^2 the two-dimensional added mass of the trailing flat-plate cross-section."""
+    return math.pi * (span_m * span_m / area_m2) / 2.0
+
+
+@dataclass(frozen=True)
+class LiftCoefficients:
+    """Linear lift per unit forward flow and cross-flow, F = -k |u| w_local [kg/m], k = 1/2 rho S C_L_alpha.
+
+    hull_heave: the hull's planform (length x width) as a slender wing of span = width, its lift
+    acting at the downstream edge (slender-body theory: the lift the Kutta condition adds beside the
+    Munk moment of the ideal flow, sim/swimmer.py); hull_sway: the side silhouette (length x height),
+    span = height, likewise (thickness neglected); flipper: one flipper (chord 0.2 m along x, span
+    0.1 m), a horizontal plate at its hip (the slender rectangular wing's lift is at its leading edge),
+    heave only: a lateral flow runs along a horizontal plate's span and lifts nothing."""
+    hull_heave_kg_m: float
+    hull_sway_kg_m: float
+    flipper_kg_m: float
+
+
+def slender_lift(length_m: float, width_m: float, height_m: float, flipper_chord_m: float, flipper_span_m: float,
+                 rho_kg_m3: float) -> LiftCoefficients:
+    def k(span: float, chord: float) -> float:
+        area = span * chord
+        return 0.5 * rho_kg_m3 * area * jones_lift_slope(span, area)
+    return LiftCoefficients(hull_heave_kg_m=k(width_m, length_m), hull_sway_kg_m=k(height_m, length_m),
+                            flipper_kg_m=k(flipper_span_m, flipper_chord_m))

@@ -10,8 +10,12 @@ and fog. Per frame, with the diver in view:
 - a detected box's corners jitter with sigma = jitter_px + jitter_frac x (larger box side), the fit
   to the measured corner errors; its confidence is the measured mean confidence of the cell plus noise;
 - false positives at the measured rate per frame, with low scores;
-- everything is published latency_frames frames late (the detector's processing delay; the CNN's
-  measured 5-10 ms per frame is well under one 40 ms frame, hence 0 by default).
+- everything is published latency_frames frames late: the detector's processing delay, rounded to the
+  nearest whole frame (a lockstep run applies a frame's command before the next frame; a delay under
+  half a frame is nearer 0 frames than 1). Default: the project's CNN, CNN_LATENCY_S, rounds to 0. The
+  robot's YOLO on a Jetson-class board takes 23-34 ms per image (YOLOv5s, TensorRT: 33 ms on a TX2 at
+  640 x 512, wang-xinyu/tensorrtx issue 693; 23-34 ms on a Xavier NX, issue 925), which rounds to 1
+  frame: ``--latency-frames 1`` models it.
 """
 from __future__ import annotations
 
@@ -22,12 +26,22 @@ from pathlib import Path
 
 import numpy as np
 
+from services.runtime import channels as ch
 from services.runtime.config import param
 from sim.camera import TargetView
 
 CALIBRATION_FILE = Path(__file__).with_name("perception_calibration.json")
 CALIBRATION = json.loads(CALIBRATION_FILE.read_text())
 """The measured detector error table (see the module docstring)."""
+CNN_LATENCY_S = 0.0084
+"""The CNN detector's processing time per 320 x 240 frame [s]: median of 100 calls of
+services.detector.cnn.CnnDetector.detect (1 thread, default weights) on this project's 2-core build
+machine, p95 14 ms (issue 22)."""
+
+
+def latency_frames_for(latency_s: float, frame_rate_hz: float = ch.FRAME_RATE_HZ) -> int:
+    """A processing delay in whole frames, rounded to the nearest [frames]."""
+    return int(round(latency_s * frame_rate_hz))
 
 
 @dataclass(frozen=True)
@@ -42,7 +56,10 @@ class OracleParams:
                                         "mean length of a run of consecutive misses (measured) [frames]")
     miss_rate_scale: float = param(1.0, "multiplier on the measured miss rates (1: as measured) [-]")
     confidence_noise: float = param(0.04, "standard deviation of the confidence noise [-]")
-    latency_frames: int = param(0, "frames between a frame and its detections [frames]")
+    latency_frames: int = param(latency_frames_for(CNN_LATENCY_S),
+                                "frames between a frame and its detections: the detector's processing delay "
+                                "rounded to whole frames; default the CNN's measured 8.4 ms -> 0 (a Jetson "
+                                "YOLOv5s, 23-34 ms: 1) [frames]")
 
 
 class MissTable:

@@ -56,6 +56,11 @@ class SwimmerParams:
     flipper_z_m: float = param(0.0, "flipper hip height above the hull centroid (coupled) [m]")
     flipper_thrust_max_n: float = param(12.0, "largest thrust of one flipper (simple model) [N]")
     flipper_area_m2: float = param(0.02, "planform area of one flipper, 0.2 m x 0.1 m (coupled) [m^2]")
+    flipper_span_m: float = param(0.1, "width of a flipper across the flow (body y); its chord along x is "
+                                  "flipper_area_m2 / flipper_span_m = 0.2 m: its lift as a slender wing (coupled) [m]")
+    lift_scale: float = param(1.0, "multiplier on the hull's and flippers' linear lift (slender-wing theory, "
+                              "sim/hydro.py slender_lift); 1: as the theory gives it, 0: none, the model before "
+                              "issue 22 (coupled) [-]")
     flipper_force_coef: float = param(1.0, "largest force coefficient of a flipper, F = 1/2 rho S C (U_f^2 + u^2); "
                                       "a flat plate's maximum lift coefficient (coupled) [-]")
     flipper_flap_speed_m_s: float = param(0.47, "effective flow speed of the flipper's own oscillation at full "

@@ -22,6 +22,18 @@ relative to the water (nu_c the current in the body frame) and M = M_RB + M_A di
 - D: quadratic drag -1/2 rho C_d,i A_i v_r,i |v_r,i| per body axis, acting at the centre of pressure
   (the hull centroid, buoyancy_offset_m above the CG), so it also gives moments r_cp x F: sway drag in
   a turn rolls the robot; plus linear angular damping -D_i s omega_i.
+- D also holds the lift of the hull and the flippers (sim/hydro.py slender_lift; issue 22), linear in the
+  forward flow |u_r| and the local cross-flow, each a slender wing (Jones' C_L_alpha = pi AR / 2, the
+  slender-body lift rho pi (span / 2)^2 U^2 alpha of Newman's "Marine Hydrodynamics" ch. 7):
+  the hull in heave, K_z = rho pi (width / 2)^2, and in sway, K_y = rho pi (height / 2)^2, both acting at
+  its downstream edge x_T = -sign(u_r) L / 2 at the centroid's height h (slender-body theory: the Kutta
+  condition's force at the trailing edge, beside the ideal flow's Munk moment), F_z = -K_z |u_r| (w_r - q x_T),
+  F_y = -K_y |u_r| (v_r + r x_T - p h); each flipper, a horizontal plate at its hip (x_i, y_i),
+  F_z,i = -K_f |u_r| (w_r + p y_i - q x_i), K_f = rho pi (flipper span / 2)^2 (no side force: a lateral flow
+  runs along a horizontal plate's span). Linearised about u > 0 these are Z_w = -(K_z + 6 K_f) u,
+  M_w = (Z_w' - X_u') u - K_z u L / 2 (Munk moment minus the lift's lever: statically stable, barely),
+  M_q = -(K_z L^2 / 4 + K_f sum x_i^2) u, Y_v = -K_y u, N_v = (K_y L / 2 - (Y_v' - X_u')) u,
+  N_r = -K_y u L^2 / 4, K_p = -K_f u sum y_i^2 (values: sim/README.md). lift_scale = 0 removes them.
 - g(eta): gravity m g at the CG, buoyancy m g B_coef at the hull centroid (the righting lever).
 - tau_water: the Froude-Krylov and added-mass force of an accelerating flow (waves),
   (rho V + A_l) a_water, rho V = m B_coef the displaced mass.
@@ -54,7 +66,7 @@ import numpy as np
 import pybullet
 
 from services.runtime.config import replace
-from sim.hydro import ellipsoid_added_mass
+from sim.hydro import ellipsoid_added_mass, slender_lift
 from sim.params import HYDRO_MODELS, N_FLIPPERS, PHYSICS_RATE_HZ, WATER_MODES, CameraParams, SwimmerParams, WaterParams
 
 
@@ -320,6 +332,15 @@ class SwimmerSim:
         self.faulty = tuple(bool(f) for f in params.flipper_faulty)
         self.damping = tuple(d * params.angular_damping_scale for d in params.angular_damping_nms)
         p = params
+        self.lift = slender_lift(p.length_m, p.width_m, p.height_m, p.flipper_area_m2 / p.flipper_span_m,
+                                 p.flipper_span_m, p.rho_kg_m3)
+        s = p.lift_scale
+        self._lift_k = (s * self.lift.hull_heave_kg_m, s * self.lift.hull_sway_kg_m, s * self.lift.flipper_kg_m)
+        mounts = flipper_mounts(p)
+        xs, ys = mounts[:, 0], mounts[:, 1]
+        # sums over the six flippers for their lift's force and moments (module docstring)
+        self._fin_sums = tuple(float(v) for v in (len(xs), ys.sum(), xs.sum(), (ys * ys).sum(), (xs * ys).sum(),
+                                                  (xs * xs).sum()))
         self._drag_k = tuple(-k for k in p.drag_coefs())
         self._buoyancy_n = p.mass_kg * p.gravity_m_s2 * p.buoyancy_coef
         self._cmd_low = np.array([-p.speed_max_m_s, -p.rate_max_rad_s, -p.rate_max_rad_s, -p.rate_max_rad_s,
@@ -514,6 +535,24 @@ class SwimmerSim:
         mx = tmx - h * fdy - h * b * r7 - dpx * pr - (qr * lz - rr * ly) - (vr * qz_ - wr * qy_)
         my = tmy + h * fdx + h * b * r6 - dpy * qr - (rr * lx - pr * lz) - (wr * qx_ - ur * qz_)
         mz = tmz - dpz * rr - (pr * ly - qr * lx) - (ur * qy_ - vr * qx_)
+        # lift (sim/hydro.py slender_lift), linear in the forward flow |u_r| and the local cross-flow
+        k_lz, k_ly, k_lf = self._lift_k
+        if k_lz or k_ly or k_lf:
+            ua = abs(ur)
+            # the hull's: at the downstream edge x_T of the hull's centre plane, height h; there the cross-flow
+            # is v_r + r x_T - p h and w_r - q x_T ((omega x r) at (x_T, 0, h))
+            x_t = -0.5 * p.length_m if ur >= 0.0 else 0.5 * p.length_m
+            flz = -k_lz * ua * (wr - qr * x_t)
+            fly = -k_ly * ua * (vr + rr * x_t - pr * h)
+            # the flippers': at each hip (x_i, y_i), heave cross-flow w_r + p y_i - q x_i; summed over the six
+            n_f, sy, sx, syy, sxy, sxx = self._fin_sums
+            kf = k_lf * ua
+            ffz = -kf * (n_f * wr + sy * pr - sx * qr)
+            fy += fly
+            fz += flz + ffz
+            mx += -h * fly - kf * (sy * wr + syy * pr - sxy * qr)
+            my += -x_t * flz + kf * (sx * wr + sxy * pr - sxx * qr)
+            mz += x_t * fly
         dt = self.dt_s
         self.nu = nu = [u + dt * fx / m_u, v + dt * fy / m_v, w + dt * fz / m_w,
                         pr + dt * mx / i_p, qr + dt * my / i_q, rr + dt * mz / i_r]

@@ -44,7 +44,12 @@ def test_step_response_on_the_coupled_model_starts_after_the_delay_and_couples_a
     summary = json.loads(out.stdout.strip().splitlines()[-1])
     assert summary["onset_s"] >= 0.35  # never before the transport delay
     rows = list(csv.DictReader(open(tmp_path / "trajectory.csv")))
-    assert abs(float(rows[-1]["roll_rad"])) > 0.01  # a turn at speed moves roll: the axes are coupled
+    # a turn at speed makes the hull slip sideways, outward (to the left in a right turn): the axes are coupled
+    last = rows[-1]
+    yaw = float(last["yaw_rad"])
+    sway = -math.sin(yaw) * float(last["vx_m_s"]) + math.cos(yaw) * float(last["vy_m_s"])
+    assert sway > 0.1
+    assert float(last["roll_rad"]) > 0.0  # banked into the turn (tests/sim/test_swimmer_coupled.py)
     params = json.loads((tmp_path / "params.json").read_text())
     assert params["swimmer"]["hydro"] == "coupled"
 

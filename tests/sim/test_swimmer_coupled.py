@@ -65,7 +65,8 @@ def test_acceleration_under_a_step_force_is_f_over_mass_plus_added_mass(axis):
 
 
 def test_munk_moment_pitches_a_nose_up_body_further_up_at_the_linearised_rate():
-    p = replace(SwimmerParams(), cd_x=0.0, cd_y=0.0, cd_z=0.0, buoyancy_offset_m=0.0, **BARE)
+    # the ideal-fluid moment alone: no drag, no lift (the lift that opposes it: tests/sim/test_swimmer_lift.py)
+    p = replace(SwimmerParams(), cd_x=0.0, cd_y=0.0, cd_z=0.0, buoyancy_offset_m=0.0, lift_scale=0.0, **BARE)
     sim = SwimmerSim(p)
     u0 = 0.6
     # sign: flow at a nose-up angle of attack (w < 0 in the body frame) -> nose-up pitch rate (q < 0)
@@ -108,17 +109,38 @@ def test_roll_righting_period_from_buoyancy_lever_and_roll_inertia_with_added_in
     assert period == pytest.approx(expected, rel=0.05)
 
 
-def test_a_turn_at_speed_banks_into_the_turn_and_the_simple_model_does_not():
-    rolls = {}
+def test_a_turn_at_speed_banks_into_the_turn_by_the_side_force_lever_and_the_simple_model_does_not():
+    rolls, sims = {}, {}
     for hydro in ("coupled", "simple"):
-        sim = SwimmerSim(replace(SwimmerParams(), hydro=hydro, **QUIET))
+        sims[hydro] = sim = SwimmerSim(replace(SwimmerParams(), hydro=hydro, **QUIET))
         sim.set_command(speed_m_s=0.6)
         run_for(sim, 8.0)
         sim.set_command(speed_m_s=0.6, yaw_rate_rad_s=0.4)  # positive: a right turn
-        rolls[hydro] = run_for(sim, 6.0).rpy_rad[0]
+        rolls[hydro] = run_for(sim, 8.0).rpy_rad[0]
     # documented side: right side down (positive roll about body x) in a right turn
-    assert rolls["coupled"] > math.radians(1.0)
+    assert rolls["coupled"] > 0.0
     assert abs(rolls["simple"]) < 1e-9
+    # closed form, the steady roll moment balance: the side force of the slipping hull (quadratic drag plus
+    # its lift at the downstream edge, both at the hull centroid h above the CG) against the roll hold
+    # ((D + K_p) k_roll = (I_x + K_p') / tau k_roll) and the buoyancy lever h B; plus the terms of the body's
+    # small roll rate (p = -psi_dot sin(theta): the hull is pitched a little while it turns about the
+    # vertical), damped by the rate loop and the flippers' lift, and the added-mass (Munk) roll moment
+    sim = sims["coupled"]
+    p, am = sim.params, sim.added_mass
+    u, v, w, p_rate, q, r = sim.nu
+    k_y = 0.5 * p.rho_kg_m3 * p.cd_y * p.area_y_m2
+    k_lift = p.rho_kg_m3 * math.pi * (p.height_m / 2) ** 2  # rho pi (span / 2)^2, span = the hull's height
+    k_fin = p.rho_kg_m3 * math.pi * (p.flipper_span_m / 2) ** 2
+    h = p.buoyancy_offset_m
+    side_force = -k_y * v * abs(v) - k_lift * abs(u) * (v - r * p.length_m / 2 - p_rate * h)
+    i_x = p.inertia_kg_m2[0] + am.roll_kg_m2
+    i_y, i_z = p.inertia_kg_m2[1] + am.pitch_kg_m2, p.inertia_kg_m2[2] + am.yaw_kg_m2
+    assert p.angular_damping_nms[0] < i_x / p.autopilot_tau_s  # D + K_p = (I_x + K_p') / tau: gain not clipped
+    moment = (-h * side_force - i_x / p.autopilot_tau_s * p_rate - k_fin * abs(u) * 6 * p.flipper_y_m ** 2 * p_rate
+              + (am.sway_kg - am.heave_kg) * v * w + q * r * (i_y - i_z))
+    stiffness = i_x / p.autopilot_tau_s * p.autopilot_roll_gain_1_s + h * p.mass_kg * p.gravity_m_s2 * p.buoyancy_coef
+    assert rolls["coupled"] == pytest.approx(moment / stiffness, rel=0.05)
+    assert rolls["coupled"] < math.radians(1.0)  # a small bank: the roll hold is stiff against the 5 mm lever
 
 
 def test_saturation_serves_the_documented_priority_and_respects_every_limit():
@@ -166,12 +188,20 @@ def test_robot_and_diver_drift_together_in_a_current_with_no_command():
     # released at rest, the robot is taken up by quadratic drag alone: per body axis the slip decays as
     # v0 / (1 + k v0 t / M) (M = m + m_a, k = 1/2 rho C_d A), so it trails by (M / k) ln(1 + k v0 t / M)
     p, am = core.swimmer.params, core.swimmer.added_mass
-    trail, speed = [], []
-    for v0, mass, cd, area in ((0.2, p.mass_kg + am.surge_kg, p.cd_x, p.area_x_m2),
-                               (0.1, p.mass_kg + am.sway_kg, p.cd_y, p.area_y_m2)):
-        k = 0.5 * p.rho_kg_m3 * cd * area
-        trail.append(mass / k * math.log(1 + k * v0 * 30.0 / mass))
-        speed.append(v0 - v0 / (1 + k * v0 * 30.0 / mass))
+    # the surge slip s_u decays by drag alone, M_u s_u' = -k_u s_u |s_u|: s_u = v0 / (1 + k v0 t / M), the trail
+    # (M / k) ln(1 + k v0 t / M); the sway slip also by the hull's side lift, linear in the surge slip:
+    # M_v s_v' = -k_v s_v |s_v| - k_lift |s_u| s_v (sim/hydro.py slender_lift; no rotation, so no coupling else)
+    from scipy.integrate import solve_ivp
+
+    k_u, k_v = 0.5 * p.rho_kg_m3 * p.cd_x * p.area_x_m2, 0.5 * p.rho_kg_m3 * p.cd_y * p.area_y_m2
+    m_u, m_v = p.mass_kg + am.surge_kg, p.mass_kg + am.sway_kg
+    k_lift = p.rho_kg_m3 * math.pi * (p.height_m / 2) ** 2
+    su0 = 0.2
+    trail_u = m_u / k_u * math.log(1 + k_u * su0 * 30.0 / m_u)
+    sway = solve_ivp(lambda t, y: [-(k_v * y[0] * abs(y[0]) + k_lift * su0 / (1 + k_u * su0 * t / m_u) * y[0]) / m_v,
+                                   y[0]], (0.0, 30.0), [0.1, 0.0], rtol=1e-10, atol=1e-12)
+    trail = [trail_u, sway.y[1, -1]]
+    speed = [su0 - su0 / (1 + k_u * su0 * 30.0 / m_u), 0.1 - sway.y[0, -1]]
     np.testing.assert_allclose(np.abs(diver_moved[:2] - robot_moved[:2]), trail, rtol=0.05)
     velocity = core.swimmer.state().linear_velocity_m_s
     # nearly moving with the water by now: the slip left is the closed form's

@@ -174,6 +174,16 @@ def test_oracle_table_interpolates_between_measured_cells_and_latency_delays():
     assert out[2][0][0] == pytest.approx(100.0, abs=8.0) and out[4][0][0] == pytest.approx(120.0, abs=8.0)
 
 
+def test_oracle_latency_is_the_detectors_processing_delay_in_whole_frames():
+    from sim.oracle import CNN_LATENCY_S, OracleParams, latency_frames_for
+
+    # the CNN's measured 8.4 ms is a fifth of a 40 ms frame: nearer 0 frames than 1; a Jetson YOLOv5s
+    # (23-34 ms) rounds to 1; the default is the CNN's
+    assert ch.FRAME_RATE_HZ == 25.0 and CNN_LATENCY_S == pytest.approx(0.0084)
+    assert OracleParams().latency_frames == latency_frames_for(CNN_LATENCY_S) == 0
+    assert [latency_frames_for(s) for s in (0.019, 0.023, 0.034, 0.061)] == [0, 1, 1, 2]
+
+
 def test_reset_keeps_frame_numbers_and_time_growing():
     core = SimCore()
     for _ in range(10):
