@@ -5,6 +5,7 @@ retried; a video file ends the service at its end unless --loop.
 """
 from __future__ import annotations
 
+import argparse
 import time
 
 import cv2
@@ -47,9 +48,15 @@ def build(bus: Bus, config: CameraConfig, cap: cv2.VideoCapture) -> ServiceRunne
     return runner
 
 
-def create(argv=None) -> ServiceRunner:
-    parser = service_parser(NAME, "Camera frames from OpenCV (device, GStreamer/RTSP URL, file) to CAMERA_IMAGE.",
+def build_parser() -> argparse.ArgumentParser:
+    """Every flag of the service: what its create() parses, and what the launcher checks its arguments
+    against before it starts anything."""
+    return service_parser(NAME, "Camera frames from OpenCV (device, GStreamer/RTSP URL, file) to CAMERA_IMAGE.",
                             CameraConfig)
+
+
+def create(argv=None) -> ServiceRunner:
+    parser = build_parser()
     ns, config = parse_config(parser, CameraConfig, argv)
     cap = open_source(config.source)
     runner = build(bus_from_args(ns), config, cap)

@@ -12,6 +12,9 @@ from services.runtime.config import param
 from services.runtime.errors import InputError
 from services.runtime.messages import image_message
 
+ENCODINGS = ("rgb8", "jpeg")
+"""Encodings the camera publishes."""
+
 
 @dataclass(frozen=True)
 class CameraConfig:
@@ -19,15 +22,15 @@ class CameraConfig:
     rate_hz: float = param(ch.FRAME_RATE_HZ, "publish rate [Hz]")
     width_px: int = param(320, "published width [px]")
     height_px: int = param(240, "published height [px]")
-    encoding: str = param("rgb8", "published encoding: rgb8 or jpeg")
+    encoding: str = param("rgb8", "published encoding: rgb8 or jpeg", choices=ENCODINGS)
     jpeg_quality: int = param(90, "JPEG quality [0..100]")
     loop: bool = param(False, "restart a video file at its end (else the service stops there)")
 
 
 class CameraCore:
     def __init__(self, config: CameraConfig):
-        if config.encoding not in ("rgb8", "jpeg"):
-            raise ValueError(f"unknown encoding {config.encoding!r}; valid: rgb8, jpeg")
+        if config.encoding not in ENCODINGS:
+            raise ValueError(f"unknown encoding {config.encoding!r}; valid: {', '.join(ENCODINGS)}")
         self.config = config
         self.frame_seq = 0
 

@@ -5,6 +5,7 @@ color / cnn / yolo: CAMERA_IMAGE in, the backend detects. Publishes DETECTIONS a
 """
 from __future__ import annotations
 
+import argparse
 import logging
 import time
 from pathlib import Path
@@ -49,12 +50,19 @@ def build(bus: Bus, core: DetectorCore, max_frame_lag_s: float = 0.0) -> Service
     return runner
 
 
-def create(argv=None) -> ServiceRunner:
+def build_parser() -> argparse.ArgumentParser:
+    """Every flag of the service: what its create() parses, and what the launcher checks its arguments
+    against before it starts anything."""
     parser = service_parser(NAME, "Detector (oracle, colour, CNN or ONNX YOLO) + SORT to one target box.",
                             (DetectorConfig, SortConfig, ColorConfig, YoloConfig))
     parser.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="CNN weights (cnn backend)")
     parser.add_argument("--max-frame-lag-s", type=float, default=0.0,
                         help="drop frames arriving later than this beyond the quickest (realtime); 0: order only [s]")
+    return parser
+
+
+def create(argv=None) -> ServiceRunner:
+    parser = build_parser()
     ns, (config, sort, color, yolo) = parse_config(parser, (DetectorConfig, SortConfig, ColorConfig, YoloConfig), argv)
     core = DetectorCore(config, sort, make_detector(config, color, yolo, ns.weights))  # bad weights: clear error here
     runner = build(bus_from_args(ns), core, ns.max_frame_lag_s)

@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from services.runtime.config import param
+from services.runtime.modelfile import ModelFileError
 
 
 @dataclass(frozen=True)
@@ -72,11 +73,11 @@ class OnnxYoloDetector:
     def __init__(self, config: YoloConfig):
         path = Path(config.yolo_model)
         if not config.yolo_model or not path.is_file():
-            raise FileNotFoundError(f"YOLO ONNX model not found: {config.yolo_model!r} (set --yolo-model)")
+            raise ModelFileError(f"YOLO ONNX model not found: {config.yolo_model!r} (set --yolo-model PATH)")
         try:
             self.net = cv2.dnn.readNetFromONNX(str(path))
         except cv2.error as exc:
-            raise ValueError(f"{path}: not a loadable ONNX model: {exc}") from exc
+            raise ModelFileError(f"{path}: not a loadable ONNX model: {str(exc).splitlines()[0] if str(exc) else exc}") from None
         self.config = config
 
     @staticmethod

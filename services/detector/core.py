@@ -33,7 +33,8 @@ SOURCES = {"oracle": aquatrack.detection_list_t.SOURCE_ORACLE, "color": aquatrac
 
 @dataclass(frozen=True)
 class DetectorConfig:
-    backend: str = param("oracle", f"detector backend: {', '.join(BACKENDS)} (oracle: track the simulator's detections)")
+    backend: str = param("oracle", f"detector backend: {', '.join(BACKENDS)} (oracle: track the simulator's detections)",
+                         choices=BACKENDS)
     width_px: int = param(320, "expected image width [px]; other sizes are rejected")
     height_px: int = param(240, "expected image height [px]")
     min_confidence: float = param(0.3, "detections below this confidence are not tracked [-]")

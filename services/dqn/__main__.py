@@ -7,6 +7,7 @@ importing torch, for the robot's computer (greedy or epsilon, never learning).
 """
 from __future__ import annotations
 
+import argparse
 import logging
 from pathlib import Path
 
@@ -56,7 +57,9 @@ def build(bus: Bus, core: DqnCore, save_path: Path | None, save_every_steps: int
     return runner
 
 
-def create(argv=None) -> ServiceRunner:
+def build_parser() -> argparse.ArgumentParser:
+    """Every flag of the service: what its create() parses, and what the launcher checks its arguments
+    against before it starts anything."""
     parser = service_parser(NAME, "Centralized two-head double DQN for yaw and pitch rates.")
     parser.add_argument("--checkpoint", type=Path, default=None, help="policy to load at start")
     parser.add_argument("--onnx", type=Path, default=None,
@@ -68,6 +71,11 @@ def create(argv=None) -> ServiceRunner:
     parser.add_argument("--tensorboard-dir", type=Path, default=None,
                         help="write TensorBoard event files (loss, mean Q per head, epsilon, reward per axis) here")
     add_controller_args(parser)
+    return parser
+
+
+def create(argv=None) -> ServiceRunner:
+    parser = build_parser()
     ns, configs = parse_config(parser, CONTROLLER_CONFIGS, argv)
     if ns.onnx is not None:
         if configs[0].training or ns.checkpoint is not None or ns.save_path is not None:

@@ -17,6 +17,7 @@ from services.dqn.config import ROBOT_DQN_DEFAULTS, DqnConfig
 from services.dqn.reward import RewardConfig, reward_terms
 from services.dqn.state import HistoryState
 from services.runtime.config import add_config_args, config_from_args, param
+from services.runtime.limits import RATE_MAX_RAD_S
 
 
 @dataclass(frozen=True)
@@ -24,8 +25,8 @@ class ControllerConfig:
     history: int = param(20, "stacked steps H of (state, action) [steps] (paper compares 5, 10, 20, 30)")
     n_yaw_levels: int = param(9, "discrete yaw-rate actions [count]")
     n_pitch_levels: int = param(9, "discrete pitch-rate actions [count]")
-    yaw_rate_max_rad_s: float = param(0.5, "yaw levels span [-max, max] [rad/s]")
-    pitch_rate_max_rad_s: float = param(0.5, "pitch levels span [-max, max] [rad/s]")
+    yaw_rate_max_rad_s: float = param(RATE_MAX_RAD_S, "yaw levels span [-max, max] [rad/s]")
+    pitch_rate_max_rad_s: float = param(RATE_MAX_RAD_S, "pitch levels span [-max, max] [rad/s]")
     area_scale: float = param(0.1, "area feature = box area fraction / this [-]")
     speed_scale_m_s: float = param(1.0, "speed feature = PID speed command / this [m/s]")
     training: bool = param(True, "learn online while controlling (False: greedy evaluation)")

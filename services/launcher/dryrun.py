@@ -2,15 +2,21 @@
 
 Before the run, ``pick_backend`` reads the log's channels and chooses the detector backend its frames
 need (CAMERA_IMAGE: the CNN on images; ORACLE_DETECTIONS: the oracle's detections, as a simulator run
-with the oracle backend records), or stops with one line that says why. During the run, ``DryRunMonitor``
-measures what reaches the robot: the ROBOT_CMD rate, the latency from a frame's arrival to its
-command, and the mux's reasons. A dry run is open loop: the commands move nothing, the recorded frames
-come as they were recorded, so its reward is the recorded run's, not a result of this stack.
+with the oracle backend records), or stops with one line that says why; ``scan_log`` finds where a log
+is damaged and what is lost past that point. The player waits for each frame's ROBOT_CMD (bounded), so
+the stack keeps up at any speed. ``DryRunMonitor`` measures what reaches the robot: frames played of
+frames in the log, frames without a command, the ROBOT_CMD rate, the frame-to-command latency, the
+real-time factor and the mux's reasons. A dry run is open loop: the commands move nothing, the recorded
+frames come as they were recorded, so its reward is the recorded run's, not a result of this stack.
 """
 from __future__ import annotations
 
+import json
+import struct
+import sys
 import time
 from collections import Counter
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import lcm
@@ -45,6 +51,64 @@ def log_channels(path: Path, max_events: int = SCAN_EVENTS) -> Counter:
     return counts
 
 
+LOG_SYNC = struct.pack(">I", 0xEDA1DA01)
+"""The sync word that starts every event of an lcm-log (LCM's eventlog format)."""
+LOG_HEADER = struct.Struct(">IqqII")
+"""sync, event number, timestamp [us], channel length, data length."""
+
+
+@dataclass
+class LogScan:
+    """A whole log read through: the events LCM reads, and past a damaged spot what is still there."""
+
+    size: int
+    readable: Counter = field(default_factory=Counter)
+    """Events per channel LCM reads, from the start to the first damage (or the end)."""
+    damage_offset: int | None = None
+    """Byte offset at which LCM stops reading (None: the whole file reads)."""
+    lost: Counter = field(default_factory=Counter)
+    """Events per channel found past the damage by their sync words: recorded, but not played."""
+
+    def damage(self, frame_channel: str) -> str | None:
+        if self.damage_offset is None:
+            return None
+        return (f"unreadable from byte {self.damage_offset} of {self.size}: {self.lost[frame_channel]} "
+                f"{frame_channel} frames past it are lost ({sum(self.lost.values())} events)")
+
+
+def events_after(data: bytes, start: int) -> Counter:
+    """Channels of the well-formed event headers found after ``start`` by their sync words."""
+    counts: Counter = Counter()
+    pos = data.find(LOG_SYNC, start + 1)
+    while pos >= 0 and pos + LOG_HEADER.size <= len(data):
+        _, _, _, chan_len, data_len = LOG_HEADER.unpack_from(data, pos)
+        end = pos + LOG_HEADER.size + chan_len
+        if 0 < chan_len < 256 and end + data_len <= len(data):
+            counts[data[pos + LOG_HEADER.size:end].decode("ascii", "replace")] += 1
+            pos = data.find(LOG_SYNC, end + data_len)
+        else:
+            pos = data.find(LOG_SYNC, pos + 1)
+    return counts
+
+
+def scan_log(path: Path) -> LogScan:
+    """Reads the whole log as the player will; where LCM stops before the end, the rest is searched
+    for events (what is lost)."""
+    log = lcm.EventLog(str(path), "r")
+    scan = LogScan(size=log.size())
+    try:
+        for event in log:
+            scan.readable[event.channel] += 1
+        reached = log.tell()
+    except (OSError, ValueError):
+        reached = log.tell()
+    log.close()
+    if reached < scan.size:
+        scan.damage_offset = reached
+        scan.lost = events_after(Path(path).read_bytes(), reached)
+    return scan
+
+
 def pick_backend(path: Path, requested: str | None) -> tuple[str, str]:
     """(backend, frame channel) for the log, or DryRunError with the reason."""
     counts = log_channels(path)
@@ -66,18 +130,36 @@ def pick_backend(path: Path, requested: str | None) -> tuple[str, str]:
 class DryRunMonitor:
     """Counts what the replayed stack sends the robot (wall clock: the stack's own timing)."""
 
-    def __init__(self, bus, frame_channel: str):
+    def __init__(self, bus, frame_channel: str, log_path: Path, scan: LogScan):
+        self.frame_channel, self.log_path, self.scan = frame_channel, log_path, scan
+        self.frames_in_log = self.scan.readable[frame_channel] + self.scan.lost[frame_channel]
         self.arrived: dict[int, float] = {}
         self.latencies_ms: list[float] = []
-        self.commands = 0
+        self.commands = self.frames_seen = self.frames_answered = 0
         self.first_cmd = self.last_cmd = None
+        self.frame_span: list[tuple[float, int]] = []
+        """(monotonic time, utime) of the first and the latest frame seen."""
         self.reasons: Counter = Counter()
+        self.player_result: dict | None = None
         bus.subscribe(frame_channel, self.on_frame)
         bus.subscribe(ch.ROBOT_CMD, self.on_command)
         bus.subscribe(ch.MUX_STATUS, lambda msg: self.reasons.update([msg.reason or "?"]))
 
+    def player_command(self, url: str, speed: float) -> list[str]:
+        return [sys.executable, "-m", "services.tools.play", str(self.log_path), "--lcm-url", url, "--channels",
+                f"^({self.frame_channel}|{ch.DEPTH})$", "--speed", str(speed), "--answer", ch.ROBOT_CMD, "--json"]
+
+    def take_player_output(self, text: str | None) -> None:
+        lines = [line for line in (text or "").splitlines() if line.startswith("{")]
+        self.player_result = json.loads(lines[-1]) if lines else None
+
     def on_frame(self, msg) -> None:
-        self.arrived[msg.frame_seq] = time.monotonic()
+        now = time.monotonic()
+        self.frames_seen += 1
+        self.frame_span[1:] = [(now, msg.utime)]
+        if len(self.frame_span) == 1:
+            self.frame_span.append((now, msg.utime))
+        self.arrived[msg.frame_seq] = now
         if len(self.arrived) > 500:
             for seq in sorted(self.arrived)[:250]:
                 del self.arrived[seq]
@@ -88,13 +170,44 @@ class DryRunMonitor:
         self.first_cmd = now if self.first_cmd is None else self.first_cmd
         self.last_cmd = now
         if msg.frame_seq in self.arrived:
+            self.frames_answered += 1
             self.latencies_ms.append(1000 * (now - self.arrived.pop(msg.frame_seq)))
+
+    def rates(self) -> tuple[float, float]:
+        """(frames per wall second, real-time factor: message time per wall time) of the frames seen."""
+        if len(self.frame_span) < 2 or self.frame_span[1][0] <= self.frame_span[0][0]:
+            return 0.0, 0.0
+        (w0, u0), (w1, u1) = self.frame_span
+        return (self.frames_seen - 1) / (w1 - w0), (u1 - u0) * 1e-6 / (w1 - w0)
+
+    def rate_line(self) -> str:
+        fps, rtf = self.rates()
+        return f"{fps:.1f} frames/s x{rtf:.1f} real time"
 
     def summary(self) -> dict:
         span = (self.last_cmd - self.first_cmd) if self.commands > 1 else 0.0
         lat = np.asarray(self.latencies_ms)
-        return {"open_loop": True, "robot_cmd_count": self.commands,
+        fps, rtf = self.rates()
+        return {"open_loop": True, "log": str(self.log_path), "frames_in_log": self.frames_in_log,
+                "frames_played": (self.player_result or {}).get("frames", self.frames_seen),
+                "frames_seen": self.frames_seen, "frames_unanswered": self.frames_seen - self.frames_answered,
+                "log_damage": self.scan.damage(self.frame_channel), "frames_lost_to_damage": self.scan.lost[self.frame_channel],
+                "frames_per_s": fps, "real_time_factor": rtf, "robot_cmd_count": self.commands,
                 "robot_cmd_hz": (self.commands - 1) / span if span > 0 else 0.0,
                 "frame_to_cmd_latency_ms_median": float(np.median(lat)) if len(lat) else None,
                 "frame_to_cmd_latency_ms_p99": float(np.percentile(lat, 99)) if len(lat) else None,
                 "mux_reasons": dict(self.reasons.most_common(6))}
+
+
+def dry_run_verdict(d: dict, accept_damaged_log: bool) -> list[str]:
+    """What makes a finished dry run a failure (exit 1): frames of the log not played, frames the stack
+    did not answer, a damaged log the user did not accept."""
+    problems = []
+    if d["log_damage"] and not accept_damaged_log:
+        problems.append(f"dry run: {d['log']} {d['log_damage']} (--accept-damaged-log to accept)")
+    readable = d["frames_in_log"] - d["frames_lost_to_damage"]
+    if d["frames_played"] < readable:
+        problems.append(f"dry run: played {d['frames_played']} of the {readable} readable frames of the log")
+    if d["frames_unanswered"]:
+        problems.append(f"dry run: {d['frames_unanswered']} of {d['frames_seen']} frames got no ROBOT_CMD")
+    return problems

@@ -141,7 +141,7 @@ def service_args(ns: argparse.Namespace) -> dict[str, list[str]]:
     for item in ns.extra:
         name, _, arg = item.partition(":")
         if name not in args:
-            raise SystemExit(f"--extra {item!r}: unknown service {name!r}; valid: {', '.join(args)}")
+            raise KeyError(f"--extra {item!r}: unknown service {name!r}; valid: {', '.join(args)}")
         args[name].append(arg)
     return args
 

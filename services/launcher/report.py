@@ -61,7 +61,9 @@ def write_report(report_dir: Path, summary: dict, metrics: TrialMetrics) -> None
     m = summary["metrics"]
     lines = ["# aquatrack run", "", "| setting | value |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in cfg.items() if v not in (None, [], "")]
-    lines += ["", f"- command: `{summary['command']}`", f"- wall time: {summary['wall_s']:.1f} s",
+    rate = (f"{summary['frames_per_s_running']:.0f} frames/s from the first frame, "
+            if summary.get("frames_per_s_running") else "") + f"{summary['frames_per_s']:.0f} frames/s with the stack's start"
+    lines += ["", f"- command: `{summary['command']}`", f"- wall time: {summary['wall_s']:.1f} s ({rate})",
               f"- frames: {m['frames']} (tracking length {m['tracking_length']}, "
               f"lost beyond recovery: {m['lost_beyond_recovery']})",
               f"- cumulative reward: yaw {m['cumulative_reward_yaw']:.1f}, pitch {m['cumulative_reward_pitch']:.1f}",
@@ -84,6 +86,10 @@ def write_report(report_dir: Path, summary: dict, metrics: TrialMetrics) -> None
         lines[-3:-3] = ["", "## Dry run (open loop)", "",
                         "The recorded frames came as recorded: the commands moved nothing, so the reward above is "
                         "the recorded run's, not this stack's result.", "",
+                        f"- frames: {dry['frames_played']} played of {dry['frames_in_log']} in the log, "
+                        f"{dry['frames_unanswered']} without a ROBOT_CMD; {dry['frames_per_s']:.1f} frames/s "
+                        f"(x{dry['real_time_factor']:.1f} real time)",
+                        *([f"- **damaged log**: {dry['log_damage']}"] if dry["log_damage"] else []),
                         f"- ROBOT_CMD: {dry['robot_cmd_count']} commands, {dry['robot_cmd_hz']:.1f} Hz",
                         f"- frame -> ROBOT_CMD latency: median {latency:.1f} ms, p99 "
                         f"{dry['frame_to_cmd_latency_ms_p99']:.1f} ms" if latency is not None else

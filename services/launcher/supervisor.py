@@ -60,14 +60,31 @@ class Child:
         return self.cpu_s_ended + self.cpu_s_current
 
 
+USAGE_EXIT = 2
+"""Exit status of a configuration, usage or model-file error (argparse's own, and run_service's): the
+cause is the input, so the service is never restarted for it."""
+
+
+def reason_line(log_path: Path) -> str:
+    """The one line a service printed last (its error), from its log file."""
+    lines = log_path.read_text(errors="replace").splitlines() if log_path.is_file() else []
+    return next((line.strip() for line in reversed(lines) if line.strip()), "(no output)")
+
+
 class StartupFailure(RuntimeError):
-    """A service keeps crashing right after it starts: a bad argument, file or device, not bad luck."""
+    """The stack cannot run: a service exited with a configuration error (exit 2), or keeps crashing
+    right after it starts (a bad device, a bug), not bad luck."""
 
     def __init__(self, child: Child, code: int, log_path: Path):
         lines = log_path.read_text(errors="replace").splitlines() if log_path.is_file() else []
-        self.service, self.code, self.log_tail = child.proc.name, code, lines[-12:]
-        super().__init__(f"{self.service} exited with {code} within {QUICK_CRASH_S:.0f} s of starting, "
-                         f"{child.quick_crashes} times in a row; stopping the stack. Last lines of {log_path}:")
+        self.service, self.code = child.proc.name, code
+        if code == USAGE_EXIT:  # its own one-line reason says it all
+            self.log_tail: list[str] = []
+            super().__init__(f"{self.service}: {reason_line(log_path)} (exit 2: configuration; stopping the stack)")
+        else:
+            self.log_tail = lines[-12:]
+            super().__init__(f"{self.service} exited with {code} within {QUICK_CRASH_S:.0f} s of starting, "
+                             f"{child.quick_crashes} times in a row; stopping the stack. Last lines of {log_path}:")
 
 
 class Supervisor:
@@ -80,6 +97,12 @@ class Supervisor:
         self.last_beat: dict[str, float] = {}
         """Monotonic time of each running child's last heartbeat (from its own pid)."""
         self.last_cpu_sample = 0.0
+        self.running = False
+        """True once start_all has started every child (start-up is over)."""
+        self.may_fail: set[str] = set()
+        """Children whose configuration error, once the stack runs, leaves the rest running (the DQN)."""
+        self.config_failures: dict[str, str] = {}
+        """Children stopped by a configuration error while the stack ran: their one-line reason."""
         self.foreign: dict[str, int] = {}
         """Foreign messages (second sender, replayed, failed authentication) each service dropped, from
         its last heartbeat that had any."""
@@ -144,6 +167,7 @@ class Supervisor:
         for child in self.children:
             if child.proc.name == last:
                 self.start(child)
+        self.running = True
 
     def sample_cpu(self, force: bool = False) -> dict[str, float]:
         """Samples the children's CPU times (at most every CPU_SAMPLE_S unless forced); returns the
@@ -160,13 +184,15 @@ class Supervisor:
 
     def poll(self, finished: set[str]) -> list[str]:
         """Restarts crashed children; returns the names that exited by themselves with code 0 and are
-        in ``finished`` (their exit ends the run)."""
+        in ``finished`` (their exit ends the run). A configuration error (exit 2) is never restarted: it
+        stops the stack (StartupFailure), except for a child in ``may_fail`` once the stack runs (the
+        DQN: the mux then leaves the PID in charge), which is recorded in ``config_failures``."""
         self.sample_cpu()  # before any exit is reaped: a reaped process's times are gone
         done = []
         now = time.monotonic()
         for child in self.children:
             if child.popen is None:
-                if child.started_at and now >= child.next_start:  # crashed earlier: its restart is due
+                if child.started_at and child.next_start and now >= child.next_start:  # crashed earlier: restart due
                     self.start(child)
                 continue
             code = child.popen.poll()
@@ -176,16 +202,27 @@ class Supervisor:
                 done.append(child.proc.name)
                 continue
             self.events.append({"t": time.time(), "event": "exit", "service": child.proc.name, "code": code})
-            child.quick_crashes = child.quick_crashes + 1 if now - child.started_at < QUICK_CRASH_S else 0
-            if child.quick_crashes >= QUICK_CRASHES_MAX:
-                child.popen = None
-                raise StartupFailure(child, code, self.log_dir / f"{child.proc.name}.log")
-            log.warning("%s exited with %s; restart in %.1f s", child.proc.name, code, child.backoff_s)
-            child.popen = None
-            child.restarts += 1
-            child.next_start = now + child.backoff_s
-            child.backoff_s = min(8.0, child.backoff_s * 2)
+            self.on_exit(child, code, now)
         return done
+
+    def on_exit(self, child: Child, code: int, now: float) -> None:
+        log_path = self.log_dir / f"{child.proc.name}.log"
+        child.popen = None
+        if code == USAGE_EXIT:
+            if not (self.running and child.proc.name in self.may_fail):
+                raise StartupFailure(child, code, log_path)
+            self.config_failures[child.proc.name] = reason_line(log_path)
+            child.next_start = 0.0  # never restarted
+            log.error("%s stopped with a configuration error, not restarted: %s", child.proc.name,
+                      self.config_failures[child.proc.name])
+            return
+        child.quick_crashes = child.quick_crashes + 1 if now - child.started_at < QUICK_CRASH_S else 0
+        if child.quick_crashes >= QUICK_CRASHES_MAX:
+            raise StartupFailure(child, code, log_path)
+        log.warning("%s exited with %s; restart in %.1f s", child.proc.name, code, child.backoff_s)
+        child.restarts += 1
+        child.next_start = now + child.backoff_s
+        child.backoff_s = min(8.0, child.backoff_s * 2)
 
     def stop_all(self, timeout_s: float = 3.0) -> None:
         self.sample_cpu(force=True)

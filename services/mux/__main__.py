@@ -9,6 +9,7 @@ starts again from 0) with the machine's load.
 """
 from __future__ import annotations
 
+import argparse
 import time
 
 from services.mux.core import FRAME_PERIOD_S, MuxConfig, MuxCore
@@ -78,13 +79,20 @@ class MuxShell:
         return FRAME_PERIOD_S
 
 
-def create(argv=None) -> ServiceRunner:
+def build_parser() -> argparse.ArgumentParser:
+    """Every flag of the service: what its create() parses, and what the launcher checks its arguments
+    against before it starts anything."""
     parser = service_parser(NAME, "Shield/mux: DQN, PID or spiral drives; safety; the only ROBOT_CMD publisher.",
                             MuxConfig)
     parser.add_argument("--input-wait-s", type=float, default=0.03,
                         help="wall time to wait for a frame's controller outputs before deciding without them [s]")
     parser.add_argument("--max-frame-lag-s", type=float, default=0.0,
                         help="drop TRACKS arriving later than this beyond the quickest (realtime); 0: order only [s]")
+    return parser
+
+
+def create(argv=None) -> ServiceRunner:
+    parser = build_parser()
     ns, config = parse_config(parser, MuxConfig, argv)
     runner = MuxShell(bus_from_args(ns), config, ns.input_wait_s, ns.max_frame_lag_s).runner
     runner.apply_args(ns)

@@ -21,6 +21,7 @@ import numpy as np
 import aquatrack
 from services.runtime import channels as ch
 from services.runtime.config import param
+from services.runtime.limits import RATE_MAX_RAD_S, SPEED_MAX_M_S
 
 FRAME_PERIOD_S = 1.0 / ch.FRAME_RATE_HZ
 """One decision per frame [s]: the rate limiter's step."""
@@ -33,7 +34,7 @@ MODES = {"pid_only": S.MODE_PID_ONLY, "shared": S.MODE_SHARED, "rl_only": S.MODE
 
 @dataclass(frozen=True)
 class MuxConfig:
-    mode: str = param("shared", "who may drive: pid_only (baseline), shared (curriculum), rl_only")
+    mode: str = param("shared", "who may drive: pid_only (baseline), shared (curriculum), rl_only", choices=MODES)
     outer_margin_start: float = param(0.2, "outer-region margin at the start, fraction of the image size [-]")
     outer_margin_end: float = param(0.0, "outer-region margin at the end of the schedule [-]")
     outer_margin_decay_frames: int = param(0, "frames over which the margin shrinks linearly; 0 keeps the start [frames]")
@@ -47,9 +48,9 @@ class MuxConfig:
     max_depth_m: float = param(25.0, "depth above which the robot rises [m]")
     rise_heave_m_s: float = param(0.3, "heave speed while too deep [m/s]")
     search_speed_m_s: float = param(0.1, "forward speed during the spiral search [m/s]")
-    yaw_rate_max_rad_s: float = param(0.5, "yaw-rate saturation [rad/s]")
-    pitch_rate_max_rad_s: float = param(0.5, "pitch-rate saturation [rad/s]")
-    speed_max_m_s: float = param(1.0, "forward-speed saturation [m/s]")
+    yaw_rate_max_rad_s: float = param(RATE_MAX_RAD_S, "yaw-rate saturation [rad/s]")
+    pitch_rate_max_rad_s: float = param(RATE_MAX_RAD_S, "pitch-rate saturation [rad/s]")
+    speed_max_m_s: float = param(SPEED_MAX_M_S, "forward-speed saturation [m/s]")
     rate_accel_max_rad_s2: float = param(6.0, "largest change of yaw or pitch rate per second [rad/s^2]")
     speed_accel_max_m_s2: float = param(1.0, "largest change of forward speed per second [m/s^2]")
     seed: int = param(0, "seed of the exploration draws [-]")

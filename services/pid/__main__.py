@@ -1,6 +1,8 @@
 """Bus shell of the PID service: TRACKS in, PID_RATE and PID_SPEED out."""
 from __future__ import annotations
 
+import argparse
+
 from services.pid.core import PidConfig, PidCore
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
@@ -22,9 +24,15 @@ def build(bus: Bus, config: PidConfig) -> ServiceRunner:
     return runner
 
 
-def create(argv=None) -> ServiceRunner:
-    parser = service_parser(NAME, "Forward-speed PID on the target area and yaw/pitch PIDs on the box centre.",
+def build_parser() -> argparse.ArgumentParser:
+    """Every flag of the service: what its create() parses, and what the launcher checks its arguments
+    against before it starts anything."""
+    return service_parser(NAME, "Forward-speed PID on the target area and yaw/pitch PIDs on the box centre.",
                             PidConfig)
+
+
+def create(argv=None) -> ServiceRunner:
+    parser = build_parser()
     ns, config = parse_config(parser, PidConfig, argv)
     runner = build(bus_from_args(ns), config)
     runner.apply_args(ns)

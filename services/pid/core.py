@@ -15,6 +15,7 @@ import numpy as np
 
 import aquatrack
 from services.runtime.config import param
+from services.runtime.limits import RATE_MAX_RAD_S, SPEED_MAX_M_S
 
 
 @dataclass(frozen=True)
@@ -76,14 +77,14 @@ class PidConfig:
     pitch_kp: float = param(0.6, "pitch rate per unit y_c error [rad/s]")
     pitch_ki: float = param(0.05, "pitch integral gain [rad/s per (unit y_c * s)]")
     pitch_kd: float = param(0.08, "pitch derivative gain [rad/s per (unit y_c / s)]")
-    rate_max_rad_s: float = param(0.5, "saturation of yaw and pitch rate outputs [rad/s]")
+    rate_max_rad_s: float = param(RATE_MAX_RAD_S, "saturation of yaw and pitch rate outputs [rad/s]")
     derivative_tau_s: float = param(0.2, "low-pass time constant of the error before the derivative [s]")
     area_setpoint: float = param(0.04, "target box area as a fraction of the image area to hold [-]")
     speed_kp: float = param(8.0, "forward speed per unit area error [m/s]")
     speed_ki: float = param(0.5, "speed integral gain [m/s per (unit area * s)]")
     speed_kd: float = param(0.0, "speed derivative gain [m/s per (unit area / s)]")
     speed_base_m_s: float = param(0.4, "feed-forward forward speed when the area is at its setpoint [m/s]")
-    speed_max_m_s: float = param(1.0, "largest forward speed command [m/s]")
+    speed_max_m_s: float = param(SPEED_MAX_M_S, "largest forward speed command [m/s]")
     random_setpoints: bool = param(False, "stage-1 exploration: move the x_c/y_c setpoint at random")
     random_setpoint_max: float = param(0.6, "largest |setpoint| in random-setpoint mode [-]")
     random_setpoint_period_s: float = param(4.0, "time between random setpoint changes [s]")

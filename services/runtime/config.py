@@ -1,7 +1,10 @@
 """Frozen-dataclass configs with a docstring per field, CLI overrides and a resolved-config log line.
 
-Declare a field with ``param(default, "what it is [unit]")``; ``add_config_args`` turns every field into
-``--field-name`` and ``config_from_args`` builds the frozen config back (CleanRL's ``Args``).
+Declare a field with ``param(default, "what it is [unit]")``, with its validation beside it where it
+has one (``choices=`` the valid values, ``minimum=`` the smallest valid number); ``add_config_args``
+turns every field into ``--field-name`` (a bad value is then the parser's one-line error, which the
+launcher meets before it starts anything) and ``config_from_args`` builds the frozen config back
+(CleanRL's ``Args``).
 """
 from __future__ import annotations
 
@@ -12,11 +15,25 @@ import typing
 from typing import Any
 
 
-def param(default: Any, doc: str, **kwargs) -> Any:
-    """A dataclass field with its documentation (shown by --help)."""
+def param(default: Any, doc: str, choices=None, minimum: float | None = None, **kwargs) -> Any:
+    """A dataclass field with its documentation (shown by --help) and its validation: the valid values
+    (``choices``) or the smallest valid number (``minimum``)."""
     if isinstance(default, (list, dict, set)):
         raise TypeError("use a tuple for sequence defaults: configs are frozen")
-    return dataclasses.field(default=default, metadata={"doc": doc}, **kwargs)
+    metadata = {"doc": doc, "choices": tuple(choices) if choices is not None else None, "minimum": minimum}
+    return dataclasses.field(default=default, metadata=metadata, **kwargs)
+
+
+def at_least(kind: type, minimum: float):
+    """An argparse type: a number of ``kind`` not below ``minimum``."""
+    def parse(text: str):
+        value = kind(text)
+        if not value >= minimum:  # also refuses NaN
+            raise argparse.ArgumentTypeError(f"{text!r} is below the smallest valid value {minimum:g}")
+        return value
+
+    parse.__name__ = kind.__name__  # argparse names the type in its error
+    return parse
 
 
 def _parse_bool(text: str) -> bool:
@@ -44,7 +61,9 @@ def add_config_args(parser: argparse.ArgumentParser, cls: type) -> None:
             group.add_argument(flag, type=_parse_bool if item is bool else item, nargs="+", default=f.default,
                                help=help_text)
         else:
-            group.add_argument(flag, type=kind, default=f.default, help=help_text)
+            minimum, choices = f.metadata.get("minimum"), f.metadata.get("choices")
+            group.add_argument(flag, type=kind if minimum is None else at_least(kind, minimum), default=f.default,
+                               choices=choices, help=help_text)
 
 
 def config_from_args(cls: type, ns: argparse.Namespace):

@@ -18,7 +18,6 @@ import aquatrack
 from services.runtime import channels
 from services.runtime.bus import Bus, BusKeyError, read_key
 from services.runtime.config import add_config_args, config_from_args, config_to_json
-from services.runtime.modelfile import ModelFileError
 
 POLL_S = 0.05
 """Longest wait in the bus before timers and the stop flag are looked at again [s]; bounds exit time."""
@@ -198,10 +197,11 @@ class ServiceRunner:
 def run_service(create: Callable[..., ServiceRunner], argv=None) -> int:
     """``python -m services.<name>``: build the service from argv with its create(), run it, and end
     the process with run()'s exit code. A model or key file that must not be used ends the service
-    with one line naming the file and the problem: returns 2."""
+    with one line naming the file and the problem: returns 2; so does a value that a core refuses at
+    start (a ValueError from the configs: its message names the value and the valid ones)."""
     try:
         runner = create(argv)
-    except (ModelFileError, BusKeyError) as exc:
+    except (ValueError, BusKeyError) as exc:  # ModelFileError is a ValueError
         print(f"{sys.argv[0].split('/')[-2] if '/' in sys.argv[0] else 'service'}: {exc}", file=sys.stderr)
         return 2
     code = runner.run(runner.duration_s)

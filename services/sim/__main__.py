@@ -12,6 +12,7 @@ arrival (realtime), then acts after the configured transport delay and lag.
 """
 from __future__ import annotations
 
+import argparse
 import logging
 import time
 import typing
@@ -135,13 +136,20 @@ class SimShell:
         return max(0.0, self._next_frame_wall - time.monotonic())
 
 
-def create(argv=None) -> ServiceRunner:
+def build_parser() -> argparse.ArgumentParser:
+    """Every flag of the service: what its create() parses, and what the launcher checks its arguments
+    against before it starts anything."""
     parser = service_parser(NAME, "PyBullet Aqua-class swimmer, diver and camera on the bus.",
                             tuple(WORLD_GROUPS.values()))
     parser.add_argument("--clock", default=CLOCKS[0], choices=CLOCKS, help="clock mode")
     parser.add_argument("--lockstep-timeout-s", type=float, default=1.0,
                         help="lockstep: wall time to wait for the command of a frame [s]")
     parser.add_argument("--max-frames", type=int, default=0, help="stop after this many frames (0: never)")
+    return parser
+
+
+def create(argv=None) -> ServiceRunner:
+    parser = build_parser()
     ns, configs = parse_config(parser, tuple(WORLD_GROUPS.values()), argv)
     world = WorldParams(**dict(zip(WORLD_GROUPS, configs)))
     if world.camera.rate_hz != ch.FRAME_RATE_HZ:  # the mux's rate limits and every rate check assume it

@@ -1,6 +1,8 @@
 """Bus shell of the spiral search: TRACKS in, SPIRAL_RATE out (valid only while the target is lost)."""
 from __future__ import annotations
 
+import argparse
+
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
 from services.runtime.service import ServiceRunner, bus_from_args, parse_config, run_service, service_parser
@@ -16,9 +18,15 @@ def build(bus: Bus, config: SpiralConfig) -> ServiceRunner:
     return runner
 
 
-def create(argv=None) -> ServiceRunner:
-    parser = service_parser(NAME, "Spiral search toward the last-seen side, with doubling segment durations.",
+def build_parser() -> argparse.ArgumentParser:
+    """Every flag of the service: what its create() parses, and what the launcher checks its arguments
+    against before it starts anything."""
+    return service_parser(NAME, "Spiral search toward the last-seen side, with doubling segment durations.",
                             SpiralConfig)
+
+
+def create(argv=None) -> ServiceRunner:
+    parser = build_parser()
     ns, config = parse_config(parser, SpiralConfig, argv)
     runner = build(bus_from_args(ns), config)
     runner.apply_args(ns)

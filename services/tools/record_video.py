@@ -52,6 +52,28 @@ def draw(rgb: np.ndarray, tracks: aquatrack.track_list_t | None, dets: aquatrack
     return bgr
 
 
+def read_log(path: Path, max_frames: int) -> tuple[list, dict[str, dict[int, object]], set[str]]:
+    """The camera frames, the TRACKS, DETECTIONS and MUX_STATUS of each frame, and every channel seen."""
+    kinds = {ch.TRACKS: aquatrack.track_list_t, ch.DETECTIONS: aquatrack.detection_list_t,
+             ch.MUX_STATUS: aquatrack.mux_status_t}
+    by_frame: dict[str, dict[int, object]] = {c: {} for c in kinds}
+    images: list[aquatrack.image_t] = []
+    seen: set[str] = set()
+    for event in lcm.EventLog(str(path), "r"):
+        seen.add(event.channel)
+        try:
+            if event.channel == ch.CAMERA_IMAGE:
+                images.append(aquatrack.image_t.decode(event.data))
+            elif event.channel in kinds:
+                msg = kinds[event.channel].decode(event.data)
+                by_frame[event.channel][msg.frame_seq] = msg
+        except ValueError:
+            continue  # a packet of another type on the channel: skip it
+        if max_frames and len(images) >= max_frames:
+            break
+    return images, by_frame, seen
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m services.tools.record_video", description=__doc__,
                                      formatter_class=HelpFormatter)
@@ -62,32 +84,11 @@ def main(argv=None) -> int:
     ns = parser.parse_args(argv)
     if ns.out.suffix.lower() not in (".mp4", ".gif"):
         parser.error("--out must end in .mp4 or .gif")
-    tracks: dict[int, aquatrack.track_list_t] = {}
-    dets: dict[int, aquatrack.detection_list_t] = {}
-    statuses: dict[int, aquatrack.mux_status_t] = {}
-    images: list[aquatrack.image_t] = []
-    seen: set[str] = set()
     if not ns.log.is_file():
         print(f"record_video: {ns.log}: no such file", file=sys.stderr)
         return 2
-    for event in lcm.EventLog(str(ns.log), "r"):
-        seen.add(event.channel)
-        try:
-            if event.channel == ch.CAMERA_IMAGE:
-                images.append(aquatrack.image_t.decode(event.data))
-            elif event.channel == ch.TRACKS:
-                msg = aquatrack.track_list_t.decode(event.data)
-                tracks[msg.frame_seq] = msg
-            elif event.channel == ch.DETECTIONS:
-                msg = aquatrack.detection_list_t.decode(event.data)
-                dets[msg.frame_seq] = msg
-            elif event.channel == ch.MUX_STATUS:
-                msg = aquatrack.mux_status_t.decode(event.data)
-                statuses[msg.frame_seq] = msg
-        except ValueError:
-            continue  # a packet of another type on the channel: skip it
-        if ns.max_frames and len(images) >= ns.max_frames:
-            break
+    images, by_frame, seen = read_log(ns.log, ns.max_frames)
+    tracks, dets, statuses = (by_frame[c] for c in (ch.TRACKS, ch.DETECTIONS, ch.MUX_STATUS))
     frames = []
     for img in images:
         try:

@@ -10,6 +10,7 @@ from services.detector.core import DetectorConfig, DetectorCore, pixel_state
 from services.detector.sort import SortConfig, box_from
 from services.runtime.errors import InputError
 from services.runtime.messages import decode_image, image_message
+from services.runtime.modelfile import ModelFileError
 
 
 def image_msg(rgb, encoding=aquatrack.image_t.ENCODING_RGB8, seq=0):
@@ -132,5 +133,5 @@ def test_onnx_yolo_decodes_both_layouts_with_nms(tmp_path, layout):
     assert out.shape == (1, 5)
     np.testing.assert_allclose(out[0, :4], [(22 - 0) / 0.5, (27 - 16) / 0.5, (42 - 0) / 0.5, (37 - 16) / 0.5], atol=1e-4)
     assert out[0, 4] == pytest.approx(0.9 * 0.95, rel=1e-5)
-    with pytest.raises(FileNotFoundError, match="YOLO ONNX model not found"):
+    with pytest.raises(ModelFileError, match="YOLO ONNX model not found"):
         OnnxYoloDetector(YoloConfig(yolo_model=str(tmp_path / "missing.onnx")))

@@ -103,15 +103,16 @@ def test_bad_scenario_stops_at_once_with_the_valid_list():
     assert len(res.stderr.strip().splitlines()) == 1
 
 
-def test_a_service_that_keeps_crashing_at_start_stops_the_stack_with_its_log(tmp_path):
+def test_a_bad_service_value_is_one_line_before_anything_starts(tmp_path):
+    """The service's own parser checks the value in the launcher: nothing starts, no report folder."""
     t0 = time.monotonic()
     res = run([sys.executable, "-m", "services.launcher", "--frames", "100", "--no-record", "--quiet",
-               "--extra", "pid:--yaw-kp=abc", "--report-dir", str(tmp_path)], timeout=120)
+               "--extra", "pid:--yaw-kp=abc", "--report-dir", str(tmp_path / "report")], timeout=120)
     assert time.monotonic() - t0 < 30.0
     assert res.returncode == 2
-    assert "pid exited with 2" in res.stderr and "3 times in a row" in res.stderr
-    assert "invalid float value: 'abc'" in res.stderr  # the failing service's own last lines
-    assert "Traceback" not in res.stderr
+    assert res.stderr.strip().splitlines() == ["launcher: pid: argument --yaw-kp: invalid float value: 'abc' "
+                                               "(python -m services.pid --help)"]
+    assert not (tmp_path / "report").exists()
 
 
 @pytest.mark.parametrize("cmd, expect", [
