@@ -73,13 +73,13 @@ class sim_control_t(object):
 
         self.sender_seq = 0
         """
-        messages this sender published on this channel before this one [count]
+        send time on the sender's wall clock, strictly rising per sender and channel: max(previous + 1, microseconds since the Unix epoch) [us]
         LCM Type: int64_t
         """
 
         self.auth_tag = [ 0 for dim0 in range(32) ]
         """
-        HMAC-SHA256 of the message encoded with this field zeroed, keyed by the run's bus key file; all zero on an unauthenticated bus [-]
+        HMAC-SHA256 of the message encoded with this field zeroed, keyed by HMAC-SHA256(the run's bus key, "aquatrack bus channel", a zero byte, the channel name); all zero on an unauthenticated bus [-]
         LCM Type: int8_t[32]
         """
 

@@ -9,13 +9,30 @@ input.
 
 Command and control channels (``Channel.signed`` in the registry: ROBOT_CMD, SIM_CONTROL and the rate
 proposals) carry the publisher's identity: ``publish`` stamps ``sender_id`` (random per Bus, so a
-restarted service is a new sender), ``sender_seq`` (per channel, from 0) and, on a bus opened with a
-key, ``auth_tag`` = HMAC-SHA256(key, the message encoded with the tag zeroed). A receiver keeps one
-sender per such channel: the first one heard, or a new one once the previous has been silent for
-TAKEOVER_S (a restart). It drops, counts as ``foreign`` and logs: a message from a second sender while
-the first is active (and marks the channel ``conflicted`` for TAKEOVER_S, on which the robot side
-stops), a sequence number that does not move forward (a replayed packet) and, with a key, a message
-whose tag does not verify. A Bus that publishes such a channel is its sender from the start.
+restarted service is a new sender), ``sender_seq`` (the send time on the wall clock [us], strictly
+rising per sender and channel, and so across a sender's restarts too) and, on a bus opened with a key,
+``auth_tag`` = HMAC-SHA256(channel key, the message encoded with the tag zeroed), where the channel key
+is HMAC-SHA256(key, "aquatrack bus channel\0" + channel name) (``channel_key``): a message signed for
+one channel does not verify on another (PID_RATE and DQN_RATE share a type). A receiver drops, counts
+as ``foreign`` and logs (at most once a second per channel) a message whose tag does not verify (with a
+key), and one that services/runtime/senders.py's ``ChannelGate`` refuses: a ``sender_seq`` not above
+every one the channel has accepted (so a recording played back after its sender restarted, however
+long the new instance has been silent, takes nothing over), one sent before this receiver started or
+more than MAX_AGE_S ago (so a restarted receiver obeys no old recording) or ahead of its clock, and a
+message from a second sender while the first is active (which marks the channel ``conflicted`` for
+TAKEOVER_S, on which the robot side stops); a new sender takes over once the previous one has been
+silent TAKEOVER_S (a restart). A Bus that publishes such a channel is its sender from the start.
+
+Why these rules: a nonce or counter kept beside the key would need a writable key folder on every
+host and still would not tell a restarted receiver what is old; the send time needs only clocks that
+agree within CLOCK_SKEW_S, says how old a message is without any state, and rises across restarts by
+itself. It is the sender's wall clock, not ``utime`` (simulated time in lockstep), so it holds in both
+clock modes. The clock rules need a network bus: on memq:// (in-process; nothing recorded off a
+network can come in) only the order and sender rules hold, which is what lets a test play a recorded
+log into a service, and ``sender_seq`` counts from 0 (reproducible outputs). Unauthenticated (no key),
+anyone on the bus can forge any message with a fresh ``sender_seq``: the rules then still drop
+verbatim replays (an lcm-logplayer left running on the live bus), but only a key keeps forgers out.
+``one_sender=False`` (tools watching who publishes) checks the tag only.
 
 On udpm the Bus has the kernel drop the packets of channels it did not subscribe to
 (services/runtime/channel_filter.py), so its receive thread wakes only for its own channels; a raw
@@ -40,6 +57,9 @@ from services.runtime import channel_filter
 from services.runtime.channels import channel as channel_spec
 from services.runtime.errors import InputError
 from services.runtime.ratelog import RateLimitedLog
+from services.runtime.senders import CLOCK_SKEW_S, ChannelGate, next_seq
+from services.runtime.senders import MAX_AGE_S as MAX_AGE_S  # re-exported: the bus's rules in one place
+from services.runtime.senders import TAKEOVER_S as TAKEOVER_S
 from services.runtime.validate import first_non_finite, first_out_of_range
 
 DEFAULT_URL = "udpm://239.255.76.67:7667?ttl=0&recv_buf_size=8388608"
@@ -51,14 +71,13 @@ UDPM_DEFAULT_PORT = 7667
 """LCM's udpm port when a URL names none."""
 INTERRUPTED_WAITS_MAX = 100
 """Failed waits in a row (signals arriving) before Bus.handle gives up and raises."""
-TAKEOVER_S = 1.0
-"""A new sender takes a one-owner channel over once the previous sender has been silent this long
-(wall time) [s]: longer than a frame gap, shorter than a service's restart (backoff 0.5 s + start-up)."""
 AUTH_TAG_BYTES = 32
 """Length of the HMAC-SHA256 tag in ``auth_tag`` [bytes]."""
 KEY_BYTES_MIN = 32
 """Shortest accepted bus key [bytes] (the launcher writes 32 random bytes)."""
 ZERO_TAG = [0] * AUTH_TAG_BYTES
+CHANNEL_KEY_LABEL = b"aquatrack bus channel\0"
+"""What the bus key signs, followed by the channel name, to make that channel's key (``channel_key``)."""
 
 
 class BusKeyError(ValueError):
@@ -100,11 +119,14 @@ def auth_tag(key: bytes, msg) -> list[int]:
     return list(struct.unpack(f">{AUTH_TAG_BYTES}b", digest))
 
 
-@dataclass
-class Sender:
-    sender_id: int
-    last_seq: int
-    last_heard_s: float
+def channel_key(key: bytes, name: str) -> bytes:
+    """The key of channel ``name``'s tags: HMAC-SHA256(key, CHANNEL_KEY_LABEL + name)."""
+    return hmac.new(key, CHANNEL_KEY_LABEL + name.encode(), hashlib.sha256).digest()
+
+
+def wall_us() -> int:
+    """The wall clock [us since the Unix epoch]: what ``sender_seq`` is made of and checked against."""
+    return time.time_ns() // 1000
 
 
 def resolve_url(url: str | None) -> str:
@@ -139,12 +161,17 @@ class Bus:
         self.key = key
         """HMAC key of the signed channels; None: unauthenticated (identity and order still checked)."""
         self.sender_id = secrets.randbits(63)
+        self.started_us = wall_us()
+        """This Bus's start on the wall clock [us]: no message sent before it (less CLOCK_SKEW_S) is new here."""
+        self._clock_rules = not self.url.startswith("memq://")
+        """The send-time rules (services/runtime/senders.py) hold on a network bus, not in-process; there
+        ``sender_seq`` counts from 0 instead, so an in-process run (a replay test) is reproducible."""
+        self._channel_keys: dict[str, bytes] = {}
+        self._gates: dict[str, ChannelGate] = {}
         self.counters = Counters()
         self._ratelog = RateLimitedLog(log)
         self._publish_types: dict[str, type] = {}
         self._published_seq: dict[str, int] = {}
-        self._senders: dict[str, Sender] = {}
-        self._conflict_until: dict[str, float] = {}
         self._failed_waits = 0
         self._channels: set[str] = set()
         """Channels subscribed through ``subscribe``: the kernel filter passes these."""
@@ -195,31 +222,34 @@ class Bus:
     def conflicted(self, name: str) -> bool:
         """True while a second sender on signed channel ``name`` was heard within TAKEOVER_S: the robot
         side stops rather than follow two sources."""
-        return time.monotonic() < self._conflict_until.get(name, 0.0)
+        gate = self._gates.get(name)
+        return gate is not None and gate.conflicted(time.monotonic())
+
+    def _gate(self, name: str) -> ChannelGate:
+        gate = self._gates.get(name)
+        if gate is None:
+            floor = self.started_us - round(CLOCK_SKEW_S * 1e6) if self._clock_rules else None
+            gate = self._gates[name] = ChannelGate(channel_spec(name).owner, floor)
+        return gate
+
+    def _channel_key(self, name: str) -> bytes:
+        key = self._channel_keys.get(name)
+        if key is None:
+            key = self._channel_keys[name] = channel_key(self.key, name)
+        return key
 
     def _accept_sender(self, name: str, msg, one_sender: bool) -> str | None:
         """None when ``msg`` may pass on signed channel ``name``, else why it is dropped."""
-        if self.key is not None and not hmac.compare_digest(bytes(b & 0xFF for b in msg.auth_tag),
-                                                            bytes(b & 0xFF for b in auth_tag(self.key, msg))):
-            return "authentication failed (wrong or no key)"
+        if self.key is not None and not hmac.compare_digest(
+                bytes(b & 0xFF for b in msg.auth_tag), bytes(b & 0xFF for b in auth_tag(self._channel_key(name), msg))):
+            return "authentication failed (wrong or no key, or signed for another channel)"
         if not one_sender:
             return None
-        now = time.monotonic()
-        current = self._senders.get(name)
-        if current is None or (msg.sender_id != current.sender_id and now - current.last_heard_s > TAKEOVER_S):
-            if current is not None:
-                log.info("%s: sender %x took over from %x (silent %.1f s)", name, msg.sender_id, current.sender_id,
-                         now - current.last_heard_s)
-            self._senders[name] = Sender(msg.sender_id, msg.sender_seq, now)
-            return None
-        if msg.sender_id != current.sender_id:
-            self._conflict_until[name] = now + TAKEOVER_S
-            return (f"second sender {msg.sender_id:x} while {current.sender_id:x} is active "
-                    f"(the channel's owner: {channel_spec(name).owner})")
-        if msg.sender_seq <= current.last_seq:
-            return f"sequence number {msg.sender_seq} not after {current.last_seq} (replayed)"
-        current.last_seq, current.last_heard_s = msg.sender_seq, now
-        return None
+        gate = self._gate(name)
+        why = gate.check(msg.sender_id, msg.sender_seq, time.monotonic(), wall_us())
+        if why is None and gate.took_over is not None:
+            log.info("%s: sender %x took over from %x (silent %.1f s)", name, msg.sender_id, *gate.took_over)
+        return why
 
     def subscribe(self, name: str, handler: Callable[[object], None], validate: bool = True,
                   one_sender: bool = True):
@@ -281,16 +311,16 @@ class Bus:
         if expected is None:
             expected = self._publish_types[name] = channel_spec(name).msg_type
             if channel_spec(name).signed:  # our own channel: anyone else on it is a second sender
-                self._published_seq[name] = 0
-                self._senders[name] = Sender(self.sender_id, -1, float("inf"))
+                self._published_seq[name] = -1
+                self._gate(name).own(self.sender_id)
         if type(msg) is not expected:
             raise TypeError(f"{name} carries {expected.__name__}, not {type(msg).__name__}")
-        seq = self._published_seq.get(name)
-        if seq is not None:
+        previous = self._published_seq.get(name)
+        if previous is not None:
+            seq = self._published_seq[name] = next_seq(previous, wall_us() if self._clock_rules else 0)
             msg.sender_id, msg.sender_seq, msg.auth_tag = self.sender_id, seq, ZERO_TAG
             if self.key is not None:
-                msg.auth_tag = auth_tag(self.key, msg)
-            self._published_seq[name] = seq + 1
+                msg.auth_tag = auth_tag(self._channel_key(name), msg)
         self.lcm.publish(name, msg.encode())
         self.counters.published += 1
 

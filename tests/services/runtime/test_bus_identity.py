@@ -65,19 +65,30 @@ def test_replayed_or_repeated_sequence_numbers_are_dropped():
     assert [m.sender_seq for m in got] == [0, 1, 2] and bus.counters.foreign == 2
 
 
-def test_publish_stamps_sender_and_a_tag_equal_to_hmac_sha256_of_the_untagged_encoding():
+def test_publish_stamps_sender_a_send_time_seq_and_a_tag_equal_to_hmac_sha256_under_the_channel_key(udpm_url):
     key = bytes(range(32))
-    bus = Bus("memq://", key)
+    bus = Bus(udpm_url, key)
     raw = []
     bus.subscribe_raw(ch.ROBOT_CMD, lambda _c, data: raw.append(bytes(data)))
+    before_us = time.time_ns() // 1000
     bus.publish(ch.ROBOT_CMD, command(0.3))
     bus.publish(ch.ROBOT_CMD, command(0.3))
+    after_us = time.time_ns() // 1000
+    time.sleep(0.05)
     drain(bus)
     first, second = (aquatrack.robot_cmd_t.decode(d) for d in raw)
-    assert first.sender_id == second.sender_id == bus.sender_id and (first.sender_seq, second.sender_seq) == (0, 1)
+    assert first.sender_id == second.sender_id == bus.sender_id
+    assert before_us <= first.sender_seq < second.sender_seq <= after_us + 1  # the send time [us], rising
+    in_process = Bus("memq://")
+    in_process.subscribe_raw(ch.ROBOT_CMD, lambda _c, data: raw.append(bytes(data)))
+    in_process.publish(ch.ROBOT_CMD, command(0.3))
+    in_process.publish(ch.ROBOT_CMD, command(0.3))
+    drain(in_process)
+    assert [aquatrack.robot_cmd_t.decode(d).sender_seq for d in raw[2:]] == [0, 1]  # memq: counts, reproducibly
     tag = struct.pack(">32b", *first.auth_tag)
     first.auth_tag = [0] * 32
-    assert tag == hmac.new(key, first.encode(), hashlib.sha256).digest()  # RFC 2104 by the standard library
+    channel_key = hmac.new(key, b"aquatrack bus channel\0ROBOT_CMD", hashlib.sha256).digest()
+    assert tag == hmac.new(channel_key, first.encode(), hashlib.sha256).digest()  # RFC 2104 by the standard library
 
 
 def test_keyed_receiver_drops_unkeyed_and_wrongly_keyed_senders(udpm_url):

@@ -1,6 +1,8 @@
 """The kernel channel filter of the udpm Bus (services/runtime/channel_filter.py), on a real udpm socket
 inside the isolated bus: what the Bus did not subscribe to never reaches LCM in its process; what it
 did (short or long names, empty payloads, fragmented images) does; a raw subscription turns it off."""
+import time
+
 import lcm
 import numpy as np
 
@@ -8,6 +10,12 @@ from services.runtime import channels as ch
 from services.runtime.bus import Bus
 from services.runtime.messages import image_message
 from tests.helpers import valid_message
+
+
+def sent_now(msg):
+    """``msg`` with the sender_seq a sender stamps now (its send time, services/runtime/senders.py)."""
+    msg.sender_seq = time.time_ns() // 1000
+    return msg
 
 
 def pump(bus: Bus, rounds: int = 15) -> None:
@@ -34,7 +42,7 @@ def test_unsubscribed_channels_are_dropped_before_lcm_subscribed_ones_pass(udpm_
     assert sorted(bypass) == [ch.TRACKS]
     assert bus.counters.decode_errors == 1  # the empty DEPTH packet reached the Bus
     bus.subscribe(ch.PID_RATE, lambda m: got.append(("PID_RATE", m.frame_seq)))
-    sender.publish(ch.PID_RATE, valid_message(ch.PID_RATE, 2).encode())
+    sender.publish(ch.PID_RATE, sent_now(valid_message(ch.PID_RATE, 2)).encode())
     pump(bus)
     assert ("PID_RATE", 2) in got and ch.PID_RATE in bypass  # re-attached with the new channel
 
