@@ -72,6 +72,9 @@ class LogScan:
     def damage(self, frame_channel: str) -> str | None:
         if self.damage_offset is None:
             return None
+        if not self.lost:
+            return (f"unreadable from byte {self.damage_offset} of {self.size}: its last event is cut off (a "
+                    f"truncated log: frames past it are lost, how many the log cannot tell)")
         return (f"unreadable from byte {self.damage_offset} of {self.size}: {self.lost[frame_channel]} "
                 f"{frame_channel} frames past it are lost ({sum(self.lost.values())} events)")
 
@@ -96,12 +99,13 @@ def scan_log(path: Path) -> LogScan:
     for events (what is lost)."""
     log = lcm.EventLog(str(path), "r")
     scan = LogScan(size=log.size())
+    reached = 0  # the end of the last whole event: a partial or garbled one after it ends LCM's reading
     try:
         for event in log:
             scan.readable[event.channel] += 1
-        reached = log.tell()
+            reached = log.tell()
     except (OSError, ValueError):
-        reached = log.tell()
+        pass
     log.close()
     if reached < scan.size:
         scan.damage_offset = reached

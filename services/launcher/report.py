@@ -27,6 +27,16 @@ def cpu_report(marks: list[tuple[float, dict[str, float]]]) -> dict | None:
             "cores_busy": round(total / wall_s, 3) if wall_s > 0 else None, "cores": os.cpu_count()}
 
 
+def rate_text(summary: dict) -> str:
+    """The simulator's frames per second, from the first frame and with the stack's start ('' without
+    simulated frames: a dry run's rates are its own)."""
+    if summary.get("dry_run") or not summary.get("frames_simulated"):
+        return ""
+    running = summary.get("frames_per_s_running")
+    return ((f"{running:.0f} frames/s from the first frame, " if running else "")
+            + f"{summary['frames_per_s']:.0f} frames/s with the stack's start")
+
+
 def write_report(report_dir: Path, summary: dict, metrics: TrialMetrics) -> None:
     import matplotlib
 
@@ -61,9 +71,9 @@ def write_report(report_dir: Path, summary: dict, metrics: TrialMetrics) -> None
     m = summary["metrics"]
     lines = ["# aquatrack run", "", "| setting | value |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in cfg.items() if v not in (None, [], "")]
-    rate = (f"{summary['frames_per_s_running']:.0f} frames/s from the first frame, "
-            if summary.get("frames_per_s_running") else "") + f"{summary['frames_per_s']:.0f} frames/s with the stack's start"
-    lines += ["", f"- command: `{summary['command']}`", f"- wall time: {summary['wall_s']:.1f} s ({rate})",
+    rate = rate_text(summary)
+    lines += ["", f"- command: `{summary['command']}`",
+              f"- wall time: {summary['wall_s']:.1f} s" + (f" ({rate})" if rate else ""),
               f"- frames: {m['frames']} (tracking length {m['tracking_length']}, "
               f"lost beyond recovery: {m['lost_beyond_recovery']})",
               f"- cumulative reward: yaw {m['cumulative_reward_yaw']:.1f}, pitch {m['cumulative_reward_pitch']:.1f}",

@@ -18,7 +18,7 @@ import lcm
 
 from services.launcher.checks import Checked
 from services.launcher.dryrun import DryRunMonitor, dry_run_verdict
-from services.launcher.report import write_report
+from services.launcher.report import rate_text, write_report
 from services.launcher.stack import resolved_config
 from services.launcher.supervisor import Child, StartupFailure, Supervisor, stop_logger
 from services.launcher.watch import RunWatch
@@ -202,8 +202,7 @@ def print_summary(report_dir: Path, summary: dict, config: dict) -> None:
     mux = ", ".join(f"{k} {v:.1%}" for k, v in m["mux_share"].items())
     settings = ", ".join(f"{k} {v}" for k, v in config.items()
                          if k in ("mode", "backend", "scenario", "seed", "policy", "dqn_learning", "hydro"))
-    rate = (f"{summary['frames_per_s_running']:.0f} frames/s from the first frame, "
-            if summary["frames_per_s_running"] else "") + f"{summary['frames_per_s']:.0f} frames/s with the stack's start"
+    rate = rate_text(summary)
     print(f"\n== summary ({report_dir}) ==\n{settings}\nframes {m['frames']}  tracking length {m['tracking_length']}  "
           f"reward yaw {m['cumulative_reward_yaw']:.0f} pitch {m['cumulative_reward_pitch']:.0f}  "
           f"(immediate {m['immediate_reward_yaw']:.3f} / {m['immediate_reward_pitch']:.3f})\n"

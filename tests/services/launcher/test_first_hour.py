@@ -84,6 +84,57 @@ def test_dry_run_that_cannot_work_stops_with_one_line(sim_logs, tmp_path):
     assert res.returncode == 2 and "no such file" in res.stderr and "Traceback" not in res.stderr
 
 
+@pytest.mark.parametrize("speed", ["0", "8"])
+def test_a_fast_dry_run_plays_and_answers_every_frame_of_the_log(sim_logs, tmp_path, speed):
+    """As fast as the stack answers (0) or faster than it may keep up (8): the player waits for each
+    frame's ROBOT_CMD, so every recorded frame is played and answered, and the rates are the real ones."""
+    res, summary = dry_run(["--dry-run", str(sim_logs["oracle"]), "--replay-speed", speed], tmp_path)
+    assert res.returncode == 0, res.stdout + res.stderr
+    dry = summary["dry_run"]
+    assert dry["frames_in_log"] == dry["frames_played"] == dry["frames_seen"] == 150, dry
+    assert dry["frames_unanswered"] == 0 and dry["log_damage"] is None
+    assert dry["frames_per_s"] > 0 and dry["real_time_factor"] > 0
+    assert dry["real_time_factor"] == pytest.approx(dry["frames_per_s"] / 25.0, rel=0.1)
+    assert summary["metrics"]["mux_share"].get("stop", 0.0) < 0.05, summary["metrics"]["mux_share"]
+    assert "played 150 of 150 frames" in res.stdout
+
+
+def damaged_copy(log, tmp_path, how: str):
+    data = bytearray(log.read_bytes())
+    if how == "flipped":
+        for k in range(200):  # 200 bytes flipped a third of the way in
+            data[len(data) // 3 + k] ^= 0xFF
+    else:
+        data = data[: len(data) * 2 // 3]
+    out = tmp_path / f"{how}.lcmlog"
+    out.write_bytes(bytes(data))
+    return out
+
+
+@pytest.mark.parametrize("how", ["flipped", "truncated"])
+def test_a_damaged_log_is_refused_with_where_and_what_is_lost_unless_accepted(sim_logs, tmp_path, how):
+    log = damaged_copy(sim_logs["oracle"], tmp_path, how)
+    res, summary = dry_run(["--dry-run", str(log), "--replay-speed", "0"], tmp_path)
+    assert res.returncode == 2 and summary is None, res.stdout + res.stderr
+    line = res.stderr.strip().splitlines()[-1]
+    assert "unreadable from byte" in line and "frames past it are lost" in line and "--accept-damaged-log" in line
+    assert "Traceback" not in res.stderr
+    res, summary = dry_run(["--dry-run", str(log), "--replay-speed", "0", "--accept-damaged-log"], tmp_path)
+    assert res.returncode == 0, res.stdout + res.stderr
+    dry = summary["dry_run"]
+    assert 0 < dry["frames_played"] < 150 and dry["frames_unanswered"] == 0 and "unreadable from byte" in dry["log_damage"]
+    if how == "flipped":  # the events past the damage are still there: counted as lost
+        assert dry["frames_in_log"] == 150 and dry["frames_played"] + dry["frames_lost_to_damage"] >= 149
+    else:  # what was never written cannot be counted: the log says it was cut off
+        assert dry["frames_in_log"] == dry["frames_played"] and "truncated" in dry["log_damage"]
+    assert "damaged log" in (tmp_path / "dry" / "summary.md").read_text()
+
+
+def test_a_folder_given_as_the_log_says_so(tmp_path):
+    res, _ = dry_run(["--dry-run", str(tmp_path)], tmp_path)
+    assert res.returncode == 2 and "is a folder, not an lcm-log" in res.stderr and "Traceback" not in res.stderr
+
+
 def test_record_video_explains_an_oracle_log(sim_logs, tmp_path):
     res = run([sys.executable, "-m", "services.tools.record_video", str(sim_logs["oracle"]), "--out",
                str(tmp_path / "v.mp4")])
