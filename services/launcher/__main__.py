@@ -21,9 +21,9 @@ from pathlib import Path
 
 from services.detector import BACKENDS
 from services.dqn.core import ControllerConfig
-from services.dqn.reward import RewardConfig
 from services.launcher.checks import UsageError, check_before_start
 from services.launcher.metrics import LOST_LIMIT_FRAMES
+from services.launcher.processes import add_shortcuts
 from services.launcher.run import StackRun
 from services.mux.core import MODES as MUX_MODES
 from services.mux.core import MuxConfig
@@ -31,7 +31,7 @@ from services.runtime import channels as ch
 from services.runtime.service import setup_logging
 from services.sim import CLOCKS
 from sim.diver import DEFAULT_SCENARIO, SCENARIOS
-from sim.params import FLIPPERS, FOG_REGIONS, HYDRO_MODELS, CameraParams, SwimmerParams
+from sim.params import FLIPPERS
 
 log = logging.getLogger("aquatrack.launcher")
 
@@ -52,7 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the run")
     p.add_argument("--bus-auth", action=argparse.BooleanOptionalAction, default=False,
                    help="authenticate ROBOT_CMD, SIM_CONTROL and the rate proposals: HMAC-SHA256 with a key made "
-                        "for this run (mode 0600, in a private temporary folder, deleted at the end)")
+                        "for this run (mode 0600, in a private temporary folder, deleted at the end); "
+                        "deploy/start-sim.sh and deploy/start-robot.sh turn it on")
     p.add_argument("--bus-key-file", type=Path, default=None,
                    help="authenticate with this existing key (mode 0600) instead, e.g. one the robot's driver also "
                         "reads; implies --bus-auth")
@@ -72,18 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, default=ch.TRIAL_FRAMES,
                    help="frames to simulate (sim): 3 min of simulated time; 0: until stopped (Ctrl-C)")
     p.add_argument("--faulty-flipper", action="append", default=[], choices=FLIPPERS, help="a dead flipper (repeat)")
-    p.add_argument("--hydro", default=SwimmerParams.hydro, choices=HYDRO_MODELS,
-                   help="simulator hydrodynamics: coupled 6-DOF or the simple per-axis model (sim)")
-    p.add_argument("--angular-damping-scale", type=float, default=SwimmerParams.angular_damping_scale,
-                   help="angular damping multiplier (sim)")
-    p.add_argument("--buoyancy-coef", type=float, default=SwimmerParams.buoyancy_coef, help="B_coef (sim)")
-    p.add_argument("--fog-region", default=CameraParams.fog_region, choices=tuple(FOG_REGIONS), help="fog region (sim)")
-    p.add_argument("--confidence-weight", type=float, default=RewardConfig.confidence_weight,
-                   help="detection-confidence reward term (DQN)")
+    add_shortcuts(p)
     p.add_argument("--random-setpoints", action="store_true", help="PID random setpoints (curriculum stage 1)")
-    p.add_argument("--outer-margin-start", type=float, default=MuxConfig.outer_margin_start, help="mux outer margin at the start")
-    p.add_argument("--outer-margin-decay-frames", type=int, default=MuxConfig.outer_margin_decay_frames,
-                   help="frames to shrink the margin to 0")
     p.add_argument("--lost-limit-frames", type=int, default=LOST_LIMIT_FRAMES, help="lost this long = lost beyond recovery")
     p.add_argument("--on-lost", default="reset", choices=("reset", "stop", "continue"),
                    help="sim: when the target is lost beyond recovery, reset the scenario (a new trial), end the "

@@ -13,11 +13,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from services.detector import IMAGE_BACKENDS
-from services.detector.cnn import DEFAULT_WEIGHTS
 from services.launcher.dryrun import DryRunError, LogScan, pick_backend, scan_log
 from services.launcher.processes import PROCESSES, Process, service_args
-from services.launcher.stack import extra_value, resolve_policy
+from services.launcher.stack import resolve_policy
 from services.runtime.bus import BusKeyError, read_key
 from services.runtime.modelfile import ModelFileError, verify_file
 
@@ -77,19 +75,18 @@ def check_policy(ns: argparse.Namespace, policy: Path | None) -> None:
         raise UsageError(f"--policy: {exc}") from None
 
 
-def check_backend(ns: argparse.Namespace) -> None:
-    """The detector backend's model file, where it needs one."""
+def check_backend(backend: str, detector: dict) -> None:
+    """The detector backend's model file, where it needs one (``detector``: its resolved flags)."""
     try:
-        if ns.backend == "cnn":
-            verify_file(Path(extra_value(ns, "detector", "weights", str(DEFAULT_WEIGHTS))), "CNN weights")
-        if ns.backend == "yolo":
-            model = extra_value(ns, "detector", "yolo_model", "")
-            if not model:
+        if backend == "cnn":
+            verify_file(Path(detector["weights"]), "CNN weights")
+        if backend == "yolo":
+            if not detector["yolo_model"]:
                 raise UsageError("--backend yolo needs the robot's YOLO ONNX model: --extra detector:--yolo-model=PATH")
-            if not Path(model).is_file():
-                raise UsageError(f"--extra detector:--yolo-model={model}: no such file")
+            if not Path(detector["yolo_model"]).is_file():
+                raise UsageError(f"--extra detector:--yolo-model={detector['yolo_model']}: no such file")
     except ModelFileError as exc:
-        raise UsageError(f"--backend {ns.backend}: {exc}") from None
+        raise UsageError(f"--backend {backend}: {exc}") from None
 
 
 def check_replay(ns: argparse.Namespace) -> tuple[str | None, LogScan | None]:
@@ -156,8 +153,6 @@ def check_before_start(ns: argparse.Namespace) -> Checked:
     frame_channel, log_scan = check_replay(ns)
     if ns.backend is None:
         ns.backend = "oracle" if ns.target == "sim" else "cnn"
-    if ns.backend in IMAGE_BACKENDS or ns.backend == "oracle":
-        check_backend(ns)
     ns.report_dir = ns.report_dir or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
     check_report_dir(ns.report_dir)
     if ns.bus_key_file is not None:
@@ -175,4 +170,5 @@ def check_before_start(ns: argparse.Namespace) -> Checked:
     if ns.replay is not None:
         wanted = [p for p in wanted if p.name != "camera"]
     resolved = {p.name: parse_service_args(p, args[p.name]) for p in wanted}
+    check_backend(ns.backend, resolved["detector"])
     return Checked(wanted, args, resolved, frame_channel, log_scan, policy)

@@ -5,14 +5,56 @@ garbage flood on every input of every variant) and the README read it; nothing r
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import typing
 from collections.abc import Callable
 from dataclasses import dataclass
 
 from services.detector import IMAGE_BACKENDS
+from services.dqn.reward import RewardConfig
 from services.launcher.stack import resolve_policy
-from services.mux.core import MuxCore
+from services.mux.core import MuxConfig, MuxCore
 from services.runtime import channels as ch
-from sim.params import FLIPPERS
+from services.runtime.config import at_least
+from sim.params import FLIPPERS, CameraParams, SwimmerParams
+
+
+@dataclass(frozen=True)
+class Shortcut:
+    """A service setting the launcher offers as a flag of its own: the same flag, type, valid values and
+    doc as the service's config field, no default of its own (not given: the service's own applies), and
+    passed to that service only when given. Any other service flag: --extra SERVICE:--flag=value."""
+
+    service: str
+    config: type
+    field: str
+
+    @property
+    def flag(self) -> str:
+        return "--" + self.field.replace("_", "-")
+
+
+SHORTCUTS = (Shortcut("sim", SwimmerParams, "hydro"), Shortcut("sim", SwimmerParams, "angular_damping_scale"),
+             Shortcut("sim", SwimmerParams, "buoyancy_coef"), Shortcut("sim", CameraParams, "fog_region"),
+             Shortcut("dqn", RewardConfig, "confidence_weight"), Shortcut("mux", MuxConfig, "outer_margin_start"),
+             Shortcut("mux", MuxConfig, "outer_margin_decay_frames"))
+"""The service settings the launcher names itself (experiments vary them)."""
+
+
+def add_shortcuts(parser: argparse.ArgumentParser) -> None:
+    for s in SHORTCUTS:
+        f = next(f for f in dataclasses.fields(s.config) if f.name == s.field)
+        kind, minimum = typing.get_type_hints(s.config)[s.field], f.metadata.get("minimum")
+        parser.add_argument(s.flag, type=kind if minimum is None else at_least(kind, minimum), default=argparse.SUPPRESS,
+                            choices=f.metadata.get("choices"),
+                            help=(f"{s.service}: {f.metadata['doc']} (default: the {s.service}'s own, "
+                                  f"{f.default})").replace("%", "%%"))
+
+
+def shortcut_args(ns: argparse.Namespace, service: str) -> list[str]:
+    """The shortcut flags the user gave for this service."""
+    return [part for s in SHORTCUTS if s.service == service and hasattr(ns, s.field)
+            for part in (s.flag, str(getattr(ns, s.field)))]
 
 
 @dataclass(frozen=True)
@@ -68,9 +110,7 @@ def frame_lag_s(ns: argparse.Namespace) -> float:
 def sim_args(ns: argparse.Namespace) -> list[str]:
     faulty = ["true" if f in ns.faulty_flipper else "false" for f in FLIPPERS]
     return ["--clock", ns.clock, "--max-frames", str(ns.frames), "--scenario", ns.scenario, "--seed", str(ns.seed),
-            "--mode", "oracle" if ns.backend == "oracle" else "render", "--flipper-faulty", *faulty, "--hydro", ns.hydro,
-            "--angular-damping-scale", str(ns.angular_damping_scale), "--buoyancy-coef", str(ns.buoyancy_coef),
-            "--fog-region", ns.fog_region]
+            "--mode", "oracle" if ns.backend == "oracle" else "render", "--flipper-faulty", *faulty]
 
 
 def detector_args(ns: argparse.Namespace) -> list[str]:
@@ -83,8 +123,7 @@ def pid_args(ns: argparse.Namespace) -> list[str]:
 
 def dqn_args(ns: argparse.Namespace) -> list[str]:
     policy = resolve_policy(ns)
-    return (["--history", str(ns.history), "--training", ns.training, "--seed", str(ns.seed),
-             "--confidence-weight", str(ns.confidence_weight)]
+    return (["--history", str(ns.history), "--training", ns.training, "--seed", str(ns.seed)]
             + ([("--onnx" if policy.suffix == ".onnx" else "--checkpoint"), str(policy)] if policy else [])
             + (["--save-path", str(ns.save_policy)] if ns.save_policy else [])
             + (["--tensorboard-dir", str(ns.report_dir / "tensorboard")] if ns.tensorboard else []))
@@ -93,8 +132,7 @@ def dqn_args(ns: argparse.Namespace) -> list[str]:
 def mux_args(ns: argparse.Namespace) -> list[str]:
     # the lockstep simulator: simulated time stands still until each frame's command
     sim_waits = ns.target == "sim" and ns.clock == "lockstep" and ns.replay is None
-    return (["--mode", ns.mode, "--seed", str(ns.seed), "--outer-margin-start", str(ns.outer_margin_start),
-             "--outer-margin-decay-frames", str(ns.outer_margin_decay_frames),
+    return (["--mode", ns.mode, "--seed", str(ns.seed),
              # lockstep: wait for every live controller (a dead one is skipped after 3 misses), so a loaded
              # machine slows the run instead of changing it; realtime: the mux's default, a frame's budget
              *(["--input-wait-s", "0.5"] if ns.clock == "lockstep" else []), "--max-frame-lag-s", str(frame_lag_s(ns))]
@@ -137,7 +175,7 @@ def process(name: str) -> Process:
 
 def service_args(ns: argparse.Namespace) -> dict[str, list[str]]:
     """Every process's arguments for this launcher run, then its --extra SERVICE:ARG ones."""
-    args = {p.name: [*p.launch_args(ns), "--log-level", "INFO"] for p in PROCESSES}
+    args = {p.name: [*p.launch_args(ns), *shortcut_args(ns, p.name), "--log-level", "INFO"] for p in PROCESSES}
     for item in ns.extra:
         name, _, arg = item.partition(":")
         if name not in args:

@@ -6,8 +6,7 @@ import argparse
 import os
 from pathlib import Path
 
-from services.dqn.config import ROBOT_DQN_DEFAULTS, shipped_policy
-from services.mux.core import MuxConfig
+from services.dqn.config import shipped_policy
 from services.runtime.modelfile import sha256_of
 
 
@@ -19,40 +18,29 @@ def resolve_policy(ns: argparse.Namespace) -> Path | None:
     return None if str(ns.policy) == "none" else ns.policy
 
 
-def extra_value(ns: argparse.Namespace, service: str, flag: str, default):
-    """The last --extra SERVICE:--flag=value for a flag, else the default."""
-    value = default
-    for item in ns.extra:
-        name, _, arg = item.partition(":")
-        key, _, text = arg.partition("=")
-        if name == service and key == "--" + flag.replace("_", "-"):
-            value = type(default)(text)
-    return value
-
-
-def resolved_config(ns: argparse.Namespace, policy: Path | None) -> dict:
-    """The settings that decide what a run means, for the top of its report."""
+def resolved_config(ns: argparse.Namespace, policy: Path | None, services: dict[str, dict]) -> dict:
+    """The settings that decide what a run means, for the top of its report; a service's setting as
+    its own parser resolved it (``services``: each process's flags, from the launcher's checks)."""
+    dqn, mux = services["dqn"], services["mux"]
     dqn_runs = ns.mode != "pid_only"
     learning = dqn_runs and ns.training == "true"
-    eps = {k: extra_value(ns, "dqn", k, ROBOT_DQN_DEFAULTS[k]) for k in ("epsilon_start", "epsilon_end",
-                                                                        "epsilon_decay_steps")}
-    random_p = extra_value(ns, "mux", "random_action_prob", MuxConfig().random_action_prob)
     config = {"target": ns.target, "mode": ns.mode, "backend": ns.backend, "seed": ns.seed,
               "policy": (str(policy) if policy else "fresh weights") if dqn_runs else "none (PID only)",
               "policy_sha256": sha256_of(policy) if dqn_runs and policy and policy.is_file() else None,
               "history": ns.history if dqn_runs else None, "dqn_learning": learning,
-              "dqn_exploration": (f"epsilon {eps['epsilon_start']} -> {eps['epsilon_end']} over "
-                                  f"{eps['epsilon_decay_steps']} steps" if learning else "none (greedy)")
+              "dqn_exploration": (f"epsilon {dqn['epsilon_start']} -> {dqn['epsilon_end']} over "
+                                  f"{dqn['epsilon_decay_steps']} steps" if learning else "none (greedy)")
               if dqn_runs else "none",
-              "shield_exploration": f"random actions with p = {random_p} in the outer region"
-              if ns.mode == "shared" and random_p > 0 else "none",
-              "confidence_weight": ns.confidence_weight, "extra": list(ns.extra),
+              "shield_exploration": f"random actions with p = {mux['random_action_prob']} in the outer region"
+              if ns.mode == "shared" and mux["random_action_prob"] > 0 else "none",
+              "confidence_weight": dqn["confidence_weight"], "extra": list(ns.extra),
               "bus": {"1": "private network namespace", "ttl0": "host network, ttl=0"}.get(
                   os.environ.get("AQUATRACK_ISOLATED", ""), "host network")}
     if ns.target == "sim":
-        config.update({"scenario": ns.scenario, "frames": ns.frames, "clock": ns.clock, "hydro": ns.hydro,
-                       "faulty_flippers": list(ns.faulty_flipper), "angular_damping_scale": ns.angular_damping_scale,
-                       "buoyancy_coef": ns.buoyancy_coef, "fog_region": ns.fog_region,
+        sim = services["sim"]
+        config.update({"scenario": ns.scenario, "frames": ns.frames, "clock": ns.clock, "hydro": sim["hydro"],
+                       "faulty_flippers": list(ns.faulty_flipper), "angular_damping_scale": sim["angular_damping_scale"],
+                       "buoyancy_coef": sim["buoyancy_coef"], "fog_region": sim["fog_region"],
                        "lost_limit_frames": ns.lost_limit_frames, "on_lost": ns.on_lost})
     if ns.replay is not None:
         config.update({"replay": str(ns.replay), "replay_speed": ns.replay_speed})
