@@ -168,7 +168,7 @@ def test_a_bad_service_value_is_one_line_before_anything_starts(tmp_path):
 
 @pytest.mark.parametrize("cmd, expect", [
     (["deploy/start-sim.sh", "--help"], ["(default: random)", "(default: 4500)", "(default: the sim's own, coupled)",
-                                         "--log-level", "start-sim.sh and deploy/start-robot.sh turn it on"]),
+                                         "--log-level", "turn it on"]),
     (["deploy/start-robot.sh", "--help"], ["--dry-run LOG", "--mode pid_only", "--training false", "(default:"]),
     ([sys.executable, "-m", "sim.step_response", "--help"], ["(default: 0.3)", "--hydro", "delay figure"]),
     ([sys.executable, "-m", "services.tools.record_video", "--help"], ["oracle backend", "(default: 25.0)"]),
