@@ -84,6 +84,20 @@ def test_dry_run_that_cannot_work_stops_with_one_line(sim_logs, tmp_path):
     assert res.returncode == 2 and "no such file" in res.stderr and "Traceback" not in res.stderr
 
 
+def test_the_log_holds_every_message_of_a_lockstep_run(sim_logs):
+    """lcm-logger stopped after the stack: each per-frame channel has one message per simulated frame."""
+    from collections import Counter
+
+    import lcm
+
+    counts = Counter(event.channel for event in lcm.EventLog(str(sim_logs["oracle"]), "r"))
+    per_frame = ("ORACLE_DETECTIONS", "DETECTIONS", "TRACKS", "PID_RATE", "PID_SPEED", "DQN_RATE", "SPIRAL_RATE",
+                 "ROBOT_CMD", "MUX_STATUS", "ROBOT_STATE", "DEPTH", "SIM_TICK", "LEARNER_STATS")
+    assert {c: counts[c] for c in per_frame} == {c: 150 for c in per_frame}
+    summary = json.loads((sim_logs["oracle"].parent / "summary.json").read_text())
+    assert summary["cpu"]["cpu_s"]["lcm-logger"] > 0  # the logger itself, not a wrapper waiting for it
+
+
 @pytest.mark.parametrize("speed", ["0", "8"])
 def test_a_fast_dry_run_plays_and_answers_every_frame_of_the_log(sim_logs, tmp_path, speed):
     """As fast as the stack answers (0) or faster than it may keep up (8): the player waits for each
