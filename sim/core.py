@@ -27,9 +27,11 @@ MODES = ("oracle", "render", "both")
 
 @dataclass(frozen=True)
 class SimConfig:
-    scenario: str = param(DEFAULT_SCENARIO, f"diver scenario: {', '.join(sorted(SCENARIOS))}")
+    scenario: str = param(DEFAULT_SCENARIO, f"diver scenario: {', '.join(sorted(SCENARIOS))}",
+                          choices=sorted(SCENARIOS))
     seed: int = param(0, "seed of the scenario, the oracle noise and the render noise [-]")
-    mode: str = param("oracle", "oracle: publish noisy ground-truth detections, no images; render: images; both")
+    mode: str = param("oracle", "oracle: publish noisy ground-truth detections, no images; render: images; both",
+                      choices=MODES)
     physics_rate_hz: float = param(PHYSICS_RATE_HZ, "physics rate; the camera rate must divide it [Hz]")
     start_depth_m: float = param(9.0, "robot (and diver) depth at reset: the middle of the diver's 6-12 m band [m]")
     command_timeout_s: float = param(0.2, "robot stops (zero command) when no command came for this long [s]")

@@ -31,7 +31,8 @@ PHYSICS_RATE_HZ = 100.0
 @dataclass(frozen=True)
 class SwimmerParams:
     hydro: str = param("coupled", "hydrodynamic model: coupled (added mass, Munk moment, drag at the centre of "
-                       "pressure, flipper limits, autopilot) or simple (per-axis drag, exact gait inverse)")
+                       "pressure, flipper limits, autopilot) or simple (per-axis drag, exact gait inverse)",
+                       choices=HYDRO_MODELS)
     length_m: float = param(0.65, "body length along x [m] (Aqua: about 0.65 m)")
     width_m: float = param(0.45, "body width along y [m] (Aqua: about 0.45 m)")
     height_m: float = param(0.13, "body height along z [m] (Aqua: about 0.13 m)")
@@ -103,7 +104,7 @@ class SwimmerParams:
 @dataclass(frozen=True)
 class WaterParams:
     water: str = param("auto", "auto: currents and waves in the random scenario, still water in the scripted ones; "
-                       "on: always; off: still water")
+                       "on: always; off: still water", choices=WATER_MODES)
     current_m_s: tuple[float, ...] = param((0.0, 0.0, 0.0), "fixed part of the mean current, world frame [m/s]")
     current_max_m_s: tuple[float, ...] = param((0.2, 0.2, 0.05), "per-axis bound of the mean current drawn at each "
                                                "reset (uniform), world x, y, z [m/s]")
@@ -125,7 +126,8 @@ class CameraParams:
     far_m: float = param(40.0, "far clip plane [m]")
     attenuation_per_m: float = param(0.12, "clear-water attenuation: visibility = exp(-c d) [1/m]")
     turbidity: float = param(0.0, "extra attenuation and scatter noise, 0 clear .. 1 murky [-]")
-    fog_region: str = param("none", "image region with strong fog: none | left | left_half | right")
+    fog_region: str = param("none", "image region with strong fog: none | left | left_half | right",
+                             choices=tuple(FOG_REGIONS))
     fog_attenuation_per_m: float = param(0.5, "attenuation inside the fog region [1/m]")
     water_rgb: tuple[int, ...] = param((20, 85, 110), "colour of deep water [0..255]")
     light_decay_per_m: float = param(0.04, "sunlight falls as exp(-k depth) [1/m]")

@@ -40,7 +40,7 @@ class OneLineErrors(argparse.ArgumentParser):
     """A bad flag or value: one line naming it (with the valid values for a choice), not the whole usage."""
 
     def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+        self.exit(2, f"launcher: {message} (see --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:

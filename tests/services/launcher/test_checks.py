@@ -33,6 +33,9 @@ def launch(*args, timeout=120):
     (["--extra", "nosuch:--x=1"], "unknown service 'nosuch'"),
     (["--extra", "mux:--mode=fast"], "mux: argument --mode: invalid choice: 'fast'"),
     (["--extra", "mux:--no-such-flag=1"], "mux: unrecognized arguments: --no-such-flag=1"),
+    (["--extra", "sim:--hydro=bogus"], "sim: argument --hydro: invalid choice: 'bogus'"),
+    (["--hydro", "bogus"], "argument --hydro: invalid choice: 'bogus'"),
+    (["--buoyancy-coef", "abc"], "argument --buoyancy-coef: invalid float value: 'abc'"),
     (["--bus-key-file", "missing.key"], "missing.key"),
     (["--target", "sim", "--replay", "README.md"], "--replay is a dry run of the robot stack"),
 ])
