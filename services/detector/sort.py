@@ -1,41 +1,10 @@
-"""SORT (Bewley et al., "Simple Online and Realtime Tracking", ICIP 2016).
+"""SORT (Bewley et al., "Simple Online and Realtime Tracking", ICIP 2016): a constant-velocity Kalman
+filter per box, IoU association by the Hungarian method, births and deaths by hit counts and age.
 
-Each track is a constant-velocity Kalman filter over a box state; detections are associated to the
-predicted tracks by IoU with the Hungarian method (scipy), matches below the IoU threshold are
-rejected, unmatched detections start tracks, and tracks unmatched for more than max_age frames die.
-
-Two state layouts:
-- classic: the published implementation's behaviour (abewley/sort, ``sort.py``), rule by rule, in this
-  project's own code (checked against that implementation's output on the 11 MOT15 sequences):
-  x = [u, v, s, r, u', v', s'], z = [u, v, s, r] (centre, area, aspect); defaults max_age=1,
-  min_hits=3, iou_threshold=0.3. A track is born with hits = hit_streak = 0 (its first detection is
-  not counted as a hit); each frame every track predicts first (a rate that would make the area
-  negative is zeroed before the predict), tracks whose predicted box is NaN are removed, then the
-  association, the updates of matched tracks, the births (in the order the association lists the
-  unmatched detections: those in no candidate pair first, then the rejected pairs'), and then one
-  pass over the tracks from the newest to the oldest reports a track when it was matched or born this
-  frame and has hit_streak >= min_hits or the frame number is <= min_hits, and deletes it when
-  time_since_update > max_age. Ids count up from 1 in birth order (the published one adds 1 to a
-  global counter: the same ids up to renaming); the reported list is oldest first.
-- paper (the diver-tracking paper): x = [u, v, s, r, c] and their rates, z = [u, v, s, r, c] (pixels;
-  the track list normalises them to x_c, y_c, area), the detection confidence c filtered too. It keeps
-  its own counters on purpose: the birth counts as the first hit, and a track is reported from its
-  min_hits-th detection for as long as it lives, predicted through detection gaps (up to max_age
-  frames), because the controllers need a box in every frame the diver is briefly missed, where
-  classic SORT reports nothing. The association and the predict/associate/update/delete order are
-  the classic ones.
-
-The association (both modes): IoU of every detection with every predicted box; when every row and
-every column of (IoU > threshold) holds exactly one candidate at most and at least one exists, those
-pairs are taken as they are, else the Hungarian method on -IoU; pairs with IoU < threshold are then
-rejected (so a pair at exactly the threshold is kept, as in the published code).
-
-The filter is filterpy's (predict: P = F P F' + Q; update: Joseph form), held in a form that exploits
-its structure: with the constant-velocity F, H = [I 0] and diagonal Q, R and initial P, the covariance
-stays block-diagonal forever, one 2x2 block per measured quantity and its rate (1x1 for the classic
-ratio, which has none). So each track runs independent scalar 2-state filters in plain floats, exactly
-(tests compare with filterpy's KalmanFilter on MOT15), without the per-call cost that makes small
-matrix libraries slow here.
+Two layouts: ``classic`` behaves rule by rule as the published implementation (abewley/sort; checked
+against its output on the 11 MOT15 sequences), ``paper`` filters the detection confidence too and
+reports the target through short detection gaps, as the controllers need. Every rule, the association
+and why the filter runs as independent 2-state blocks: services/detector/README.md.
 """
 from __future__ import annotations
 

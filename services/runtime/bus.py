@@ -1,42 +1,10 @@
 """Typed publish/subscribe over LCM with the counters every service reports in its heartbeat.
 
-Every packet is decoded with the type the channel registry names for it. A packet that fails to decode
-(random bytes, truncated, another type) counts as a decode error; a decoded message with a NaN or
-infinite number, a value outside its documented range or enum (services/runtime/validate.py), or
-one the handler rejects with InputError, counts as dropped. Either is logged at
-most once a second per channel and never reaches the handler's caller: the service never crashes on
-input.
-
-Command and control channels (``Channel.signed`` in the registry: ROBOT_CMD, SIM_CONTROL and the rate
-proposals) carry the publisher's identity: ``publish`` stamps ``sender_id`` (random per Bus, so a
-restarted service is a new sender), ``sender_seq`` (the send time on the wall clock [us], strictly
-rising per sender and channel, and so across a sender's restarts too) and, on a bus opened with a key,
-``auth_tag`` = HMAC-SHA256(channel key, the message encoded with the tag zeroed), where the channel key
-is HMAC-SHA256(key, "aquatrack bus channel\0" + channel name) (``channel_key``): a message signed for
-one channel does not verify on another (PID_RATE and DQN_RATE share a type). A receiver drops, counts
-as ``foreign`` and logs (at most once a second per channel) a message whose tag does not verify (with a
-key), and one that services/runtime/senders.py's ``ChannelGate`` refuses: a ``sender_seq`` not above
-every one the channel has accepted (so a recording played back after its sender restarted, however
-long the new instance has been silent, takes nothing over), one sent before this receiver started or
-more than MAX_AGE_S ago (so a restarted receiver obeys no old recording) or ahead of its clock, and a
-message from a second sender while the first is active (which marks the channel ``conflicted`` for
-TAKEOVER_S, on which the robot side stops); a new sender takes over once the previous one has been
-silent TAKEOVER_S (a restart). A Bus that publishes such a channel is its sender from the start.
-
-Why these rules: a nonce or counter kept beside the key would need a writable key folder on every
-host and still would not tell a restarted receiver what is old; the send time needs only clocks that
-agree within CLOCK_SKEW_S, says how old a message is without any state, and rises across restarts by
-itself. It is the sender's wall clock, not ``utime`` (simulated time in lockstep), so it holds in both
-clock modes. The clock rules need a network bus: on memq:// (in-process; nothing recorded off a
-network can come in) only the order and sender rules hold, which is what lets a test play a recorded
-log into a service, and ``sender_seq`` counts from 0 (reproducible outputs). Unauthenticated (no key),
-anyone on the bus can forge any message with a fresh ``sender_seq``: the rules then still drop
-verbatim replays (an lcm-logplayer left running on the live bus), but only a key keeps forgers out.
-``one_sender=False`` (tools watching who publishes) checks the tag only.
-
-On udpm the Bus has the kernel drop the packets of channels it did not subscribe to
-(services/runtime/channel_filter.py), so its receive thread wakes only for its own channels; a raw
-subscription (a regex, for tools) turns that off.
+Every packet is decoded with the type the channel registry names; what cannot be used (a decode error,
+a NaN or out-of-range value, an InputError) is counted and dropped, never a crash. On the signed
+channels ``publish`` stamps sender id, ``sender_seq`` (the send time) and the HMAC tag, and receivers
+accept one sender at a time and no replayed message (``senders.ChannelGate``). The rules and why they
+are these: services/runtime/README.md.
 """
 from __future__ import annotations
 

@@ -1,29 +1,9 @@
 """Who may send on one signed channel, and which of its messages are new: the pure core of the bus's
-sender rules (services/runtime/bus.py stamps and verifies; this decides). No LCM, no clock: the caller
-passes the monotonic time [s] and the wall time [us] of each decision.
-
-``sender_seq`` is the sender's send time: ``max(previous + 1, wall clock [us])`` per sender and
-channel (``next_seq``), so it rises strictly within a run *and* across a sender's restarts (a new
-instance starts at its own start time, after every message of the old one), and it says when a
-message was sent on any clock mode (``utime`` is the frame's time, simulated in lockstep; it takes no
-part here). A receiver's ``ChannelGate`` accepts a message only if:
-
-- clock rules (a network bus; ``floor_us`` None turns them off, for memq:// where nothing recorded off
-  a network can come in): its ``sender_seq`` is not before the receiver started (less CLOCK_SKEW_S),
-  not older than MAX_AGE_S and not more than CLOCK_SKEW_S ahead of the receiver's wall clock;
-- it is above every ``sender_seq`` the channel has accepted from any sender (``high_seq``): a replayed
-  recording can take no channel over, whoever sent it and however long its owner has been silent;
-- it comes from the channel's sender: the first heard, or a new one once that one has been silent
-  TAKEOVER_S (a restart); a second sender while the first is active is dropped and marks the channel
-  conflicted for TAKEOVER_S (the robot side stops).
-
-So a recording played back after its sender restarted is below ``high_seq``, and one played back to a
-restarted receiver is below its floor. What is left: a message the receiver never got (held back by
-someone on the network) can still come in once, in order, within MAX_AGE_S of its sending. The clocks
-of the sending and receiving hosts must agree within CLOCK_SKEW_S (NTP/chrony); a backward step of a
-sender's clock larger than that makes its messages look ahead until the clock has caught up, and a
-restarted sender whose clock is behind the last accepted message is refused until then: both drop
-commands (the robot stops), never obey old ones.
+sender rules (bus.py stamps and verifies; this decides). No LCM, no clock: the caller passes the
+monotonic time [s] and the wall time [us] of each decision. ``sender_seq`` is the send time, rising
+across restarts; a message is accepted only above every one accepted before, after the receiver's own
+start and from the channel's one sender. The rules, what they leave open, and why:
+services/runtime/README.md.
 """
 from __future__ import annotations
 
