@@ -42,10 +42,11 @@ relative to the water (nu_c the current in the body frame) and M = M_RB + M_A di
 
 Numerically: the added-mass terms depend on the acceleration, and feeding them back from the last step
 (as forces on a Bullet body of mass m) diverges once an added mass exceeds the body's mass, which the
-heave added mass does. So the equations are solved here for nu_dot with the whole M (diagonal: one
-division per axis), nu is integrated semi-implicitly (velocity first), and PyBullet, with gravity off,
-integrates the pose from the new velocity, holds the body for the camera and renders it; Bullet's own
-velocity after the step is not used (it would add its gyroscopic term a second time).
+heave added mass does. So the equations are solved for nu_dot with the whole M (diagonal: one division
+per axis), nu is integrated semi-implicitly (velocity first) and the pose by our own quaternion
+integration (sim/dynamics.py, which holds these equations once for N swimmers: SwimmerSim steps them
+with N = 1, the batched twin research/engine/twin.py with N environments). PyBullet does not integrate
+the coupled model at all: it only receives the pose (resetBasePositionAndOrientation) for the camera.
 
 The robot's low-level autopilot (Autopilot) closes the loop on the IMU, as Aqua's does: the delayed
 command sets body-rate setpoints (roll: hold zero roll angle), a proportional rate loop on the noisy
@@ -55,6 +56,8 @@ flipper, more damping) leaves a steady rate error of 1 / (1 + autopilot_rate_gai
 
 simple: per-axis drag at the CG, no added mass, the gait inverts the nominal robot's steady state
 exactly (GaitModel), flippers saturate only at flipper_thrust_max_n: the model of the first releases.
+It stays on its own path: forces on the Bullet body, Bullet integrates it (not batched; the twin is the
+coupled model's).
 """
 from __future__ import annotations
 
@@ -66,26 +69,24 @@ import numpy as np
 import pybullet
 
 from services.runtime.config import replace
+from sim.dynamics import (
+    LEVEL_ROWS,
+    N_LEVELS,
+    CoupledModel,
+    CoupledState,
+    allocate,
+    allocation_matrix,
+    clamp_commands,
+    coupled_step,
+    flipper_mounts,
+    rotation_matrices,
+    water_draws,
+    water_flow,
+    water_state,
+    world_velocity,
+)
 from sim.hydro import ellipsoid_added_mass, slender_lift
 from sim.params import HYDRO_MODELS, N_FLIPPERS, PHYSICS_RATE_HZ, WATER_MODES, CameraParams, SwimmerParams, WaterParams
-
-
-def flipper_mounts(p: SwimmerParams) -> np.ndarray:
-    """Mount points of the six flippers in the body frame, order of FLIPPERS [m], shape (6, 3): the
-    simple model puts them in the CG's plane, the coupled one at the hips' real height."""
-    z = p.buoyancy_offset_m + p.flipper_z_m if p.hydro == "coupled" else 0.0
-    left = [(x, p.flipper_y_m, z) for x in p.flipper_x_m]
-    right = [(x, -p.flipper_y_m, z) for x in p.flipper_x_m]
-    return np.array(left + right)
-
-
-def allocation_matrix(mounts: np.ndarray) -> np.ndarray:
-    """Rows F_x, F_z, M_x, M_y, M_z about the CG; columns (T_x, T_z) of each flipper (its body x-z plane)."""
-    alloc = np.zeros((5, 2 * len(mounts)))
-    for i, (x, y, z) in enumerate(mounts):
-        alloc[:, 2 * i] = (1.0, 0.0, 0.0, z, -y)       # T_x: F_x, M_y = z T_x, M_z = -y T_x
-        alloc[:, 2 * i + 1] = (0.0, 1.0, y, -x, 0.0)   # T_z: F_z, M_x = y T_z, M_y = -x T_z
-    return alloc
 
 
 class FlipperGeometry:
@@ -149,19 +150,7 @@ SATURATION_PRIORITY = (("roll moment", (2,)), ("pitch and yaw moments", (3, 4)),
 flippers serve the desired wrench when it exceeds their limits: each level gets the largest share (0..1)
 of its part that still fits after the levels before it, so the robot keeps its attitude and steering and
 gives up speed first."""
-
-
-def _largest_share(a: list[float], b: list[float], limit: float) -> float:
-    """Largest s in [0, 1] with |a + s b| <= limit for 2-vectors a, b (|a| <= limit holds)."""
-    bb = b[0] * b[0] + b[1] * b[1]
-    if bb == 0.0:
-        return 1.0
-    ab = a[0] * b[0] + a[1] * b[1]
-    aa = a[0] * a[0] + a[1] * a[1]
-    # |a + s b|^2 = limit^2: s = (-ab + sqrt(ab^2 - bb (aa - limit^2))) / bb, the positive root
-    disc = ab * ab - bb * (aa - limit * limit)
-    s = (-ab + math.sqrt(max(0.0, disc))) / bb
-    return min(1.0, max(0.0, s))
+assert tuple(rows for _level, rows in SATURATION_PRIORITY) == LEVEL_ROWS
 
 
 class FlipperAllocator(FlipperGeometry):
@@ -173,83 +162,27 @@ class FlipperAllocator(FlipperGeometry):
     together are bounded by a total budget (the drive's power): the hull's drag at the top speed,
     sum |T_i| <= 1/2 rho C_d,x A_x u_top^2. The wrench is split by levels (SATURATION_PRIORITY), each
     allocated least-norm over the six flippers' (T_x, T_z) and scaled down until every flipper and the
-    total fit. A dead flipper gives no force; the gait does not know it (as on the robot).
+    total fit. A dead flipper gives no force; the gait does not know it (as on the robot). The arithmetic
+    is sim/dynamics.py's allocate with N = 1 (the coupled model and the batched twin call it).
     """
 
     def __init__(self, p: SwimmerParams):
         super().__init__(p)
-        pinv = np.linalg.pinv(self.alloc)
-        # flipper thrust per unit of each wrench component: columns of the pseudo-inverse
-        self._unit = [pinv[:, k].tolist() for k in range(5)]
-        self._levels = tuple(rows for _level, rows in SATURATION_PRIORITY)
-        self._k_force = 0.5 * p.rho_kg_m3 * p.flipper_area_m2 * p.flipper_force_coef
-        self._flap2 = p.flipper_flap_speed_m_s ** 2
-        self.budget_n = p.drag_coefs()[0] * p.speed_top_m_s ** 2
-        self.shares = [1.0] * len(self._levels)
+        self._model = CoupledModel.from_params([replace(p, flipper_faulty=(False,) * N_FLIPPERS)], 1.0)
+        self.budget_n = float(self._model.budget_n[0])
+        self.shares = [1.0] * N_LEVELS
         """Share of each priority level served in the last call (1: in full) [-]."""
 
     def flipper_limit_n(self, forward_flow_m_s: float) -> float:
-        return self._k_force * (self._flap2 + forward_flow_m_s * forward_flow_m_s)
+        m = self._model
+        return float(m.k_force[0] * (m.flap2[0] + forward_flow_m_s * forward_flow_m_s))
 
     def thrusts(self, wrench, forward_flow_m_s: float, faulty) -> list[list[float]]:
         """[T_x, T_z] per flipper [N], order of FLIPPERS, for the desired [F_x, F_z, M_x, M_y, M_z]."""
-        limit = self.flipper_limit_n(forward_flow_m_s)
-        parts = []
-        for rows in self._levels:
-            part = [0.0] * (2 * N_FLIPPERS)
-            for k in rows:
-                wk, unit = wrench[k], self._unit[k]
-                if wk:
-                    for j in range(2 * N_FLIPPERS):
-                        part[j] += unit[j] * wk
-            parts.append(part)
-        acc = [sum(col) for col in zip(*parts)]
-        norms = [math.hypot(acc[2 * i], acc[2 * i + 1]) for i in range(N_FLIPPERS)]
-        if max(norms) <= limit and sum(norms) <= self.budget_n:  # the usual case: everything fits
-            self.shares = [1.0] * len(parts)
-        else:
-            acc = [0.0] * (2 * N_FLIPPERS)
-            for level, part in enumerate(parts):
-                share = 1.0
-                for i in range(N_FLIPPERS):
-                    share = min(share, _largest_share(acc[2 * i:2 * i + 2], part[2 * i:2 * i + 2], limit))
-                if self._total(acc, part, share) > self.budget_n:  # convex in the share: bisect the budget
-                    lo, hi = 0.0, share
-                    for _ in range(20):
-                        mid = 0.5 * (lo + hi)
-                        lo, hi = (mid, hi) if self._total(acc, part, mid) <= self.budget_n else (lo, mid)
-                    share = lo
-                self.shares[level] = share
-                for j in range(2 * N_FLIPPERS):
-                    acc[j] += share * part[j]
-        return [[0.0, 0.0] if faulty[i] else [acc[2 * i], acc[2 * i + 1]] for i in range(N_FLIPPERS)]
-
-    @staticmethod
-    def _total(acc, part, share) -> float:
-        return sum(math.hypot(acc[2 * i] + share * part[2 * i], acc[2 * i + 1] + share * part[2 * i + 1])
-                   for i in range(N_FLIPPERS))
-
-
-class Autopilot:
-    """The robot's low-level controller (coupled model): body-rate setpoints from the delayed command
-    (roll: hold zero roll), a proportional loop on the gyro with the nominal damping as feed-forward
-    for the moments, open-loop drag feed-forward for speed and heave (the gait's amplitude)."""
-
-    def __init__(self, p: SwimmerParams, rotational_inertia_kg_m2):
-        self._k_speed, _, self._k_heave = p.drag_coefs()
-        self._ff = tuple(float(d) for d in p.angular_damping_nms)  # the nominal robot's damping
-        # gain per axis for the closed-loop time constant: (I + I_a) / (D + K) = tau
-        self._kp = tuple(max(0.0, i / p.autopilot_tau_s - d) if p.autopilot_tau_s > 0 else 0.0
-                         for i, d in zip(rotational_inertia_kg_m2, self._ff))
-        self._k_roll = p.autopilot_roll_gain_1_s
-
-    def wrench(self, cmd, gyro_body, roll_rad: float) -> list[float]:
-        """[F_x, F_z, M_x, M_y, M_z] for a command (speed, roll, pitch, yaw, heave), the measured body
-        rates [rad/s] and roll angle [rad]."""
-        speed, roll_rate, pitch_rate, yaw_rate, heave = cmd
-        setpoint = (roll_rate - self._k_roll * roll_rad, pitch_rate, -yaw_rate)
-        m = [ff * sp + kp * (sp - g) for ff, kp, sp, g in zip(self._ff, self._kp, setpoint, gyro_body)]
-        return [self._k_speed * speed * abs(speed), self._k_heave * heave * abs(heave), m[0], m[1], m[2]]
+        shares = np.ones((1, N_LEVELS))
+        flat = allocate(self._model, np.array([wrench], dtype=float), np.array([float(forward_flow_m_s)]), shares)[0]
+        self.shares = shares[0].tolist()
+        return [[0.0, 0.0] if faulty[i] else [float(flat[2 * i]), float(flat[2 * i + 1])] for i in range(N_FLIPPERS)]
 
 
 class ActuationDelay:
@@ -325,27 +258,20 @@ class SwimmerSim:
         self.gait = GaitModel(params)
         self.allocator = FlipperAllocator(params)
         self.added_mass = ellipsoid_added_mass(*params.hull_semi_axes_m, params.rho_kg_m3)
-        m, inertia = params.mass_kg, params.inertia_kg_m2
-        self._mass_diag = tuple(m + a for a in self.added_mass.linear) + tuple(
-            i + a for i, a in zip(inertia, self.added_mass.angular))
-        self.autopilot = Autopilot(params, self._mass_diag[3:])
+        # the coupled model's constants (sim/dynamics.py, N = 1); the delay line keeps its length until a reset
+        self.model = CoupledModel.from_params([params], self.dt_s)
+        cs = getattr(self, "cs", None)
+        if cs is not None:
+            self.model.delay_steps = cs.fifo.shape[1]
+            self.ws = water_state([water], self.ws.on, self.ws.current_mean, self.ws.current_phase, params.gravity_m_s2)
+        self._mass_diag = tuple(float(v) for v in self.model.mass_diag[0])
         self.faulty = tuple(bool(f) for f in params.flipper_faulty)
         self.damping = tuple(d * params.angular_damping_scale for d in params.angular_damping_nms)
         p = params
         self.lift = slender_lift(p.length_m, p.width_m, p.height_m, p.flipper_area_m2 / p.flipper_span_m,
                                  p.flipper_span_m, p.rho_kg_m3)
-        s = p.lift_scale
-        self._lift_k = (s * self.lift.hull_heave_kg_m, s * self.lift.hull_sway_kg_m, s * self.lift.flipper_kg_m)
-        mounts = flipper_mounts(p)
-        xs, ys = mounts[:, 0], mounts[:, 1]
-        # sums over the six flippers for their lift's force and moments (module docstring)
-        self._fin_sums = tuple(float(v) for v in (len(xs), ys.sum(), xs.sum(), (ys * ys).sum(), (xs * ys).sum(),
-                                                  (xs * xs).sum()))
         self._drag_k = tuple(-k for k in p.drag_coefs())
         self._buoyancy_n = p.mass_kg * p.gravity_m_s2 * p.buoyancy_coef
-        self._cmd_low = np.array([-p.speed_max_m_s, -p.rate_max_rad_s, -p.rate_max_rad_s, -p.rate_max_rad_s,
-                                  -p.heave_max_m_s])
-        self._cmd_high = -self._cmd_low
         if self.body is not None:
             self._set_body_dynamics()
 
@@ -377,24 +303,38 @@ class SwimmerSim:
         col = pybullet.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half, physicsClientId=c)
         vis = pybullet.createVisualShape(pybullet.GEOM_BOX, halfExtents=half, rgbaColor=[0.2, 0.2, 0.25, 1],
                                          physicsClientId=c)
-        orn = pybullet.getQuaternionFromEuler([0, 0, yaw_rad])
-        self.body = pybullet.createMultiBody(p.mass_kg, col, vis, list(position_m), orn, physicsClientId=c)
-        self._set_body_dynamics()
         self.delay = ActuationDelay(p.transport_delay_s, p.lag_tau_s, self.dt_s)
+        # the coupled model's state (sim/dynamics.py, N = 1): pose, body velocity, delay line, lag
+        self.model.delay_steps = self.delay.delay_steps
+        self.cs = CoupledState.at_rest(np.array([position_m], dtype=float), np.array([yaw_rad]), self.delay.delay_steps)
+        self.body = pybullet.createMultiBody(p.mass_kg, col, vis, list(position_m), self.cs.quat[0].tolist(),
+                                             physicsClientId=c)
+        self._set_body_dynamics()
         self.command = (0.0,) * 5
         self.t_s = 0.0
         self.steps = 0
-        self.rng = np.random.default_rng(seed)
-        w = self.water
-        self._current_phase = self.rng.uniform(0, 2 * np.pi, size=3)
-        drawn = self.rng.uniform(-1.0, 1.0, size=3) * np.asarray(w.current_max_m_s, dtype=float)
         self.water_on = bool(water_on)
-        if not draw_current:
-            drawn = np.zeros(3)
-        self.current_mean_m_s = (np.asarray(w.current_m_s, dtype=float) + drawn) if water_on else np.zeros(3)
+        self._current_phase, self.current_mean_m_s = water_draws(seed, self.water, self.water_on, draw_current)
+        self.ws = water_state([self.water], [self.water_on], [self.current_mean_m_s], [self._current_phase],
+                              p.gravity_m_s2)
         self.imu_rng = np.random.default_rng(seed + 7)
-        self.nu = [0.0] * 6  # coupled model: body-frame velocity (u, v, w, p, q, r) [m/s, rad/s]
         self.clamped_commands = 0
+
+    @property
+    def nu(self) -> list[float]:
+        """Coupled model: body-frame velocity (u, v, w, p, q, r) [m/s, rad/s]."""
+        return self.cs.nu[0].tolist()
+
+    @nu.setter
+    def nu(self, value) -> None:
+        self.cs.nu[0] = value
+
+    def set_pose(self, position_m, orientation_xyzw) -> None:
+        """Puts the body at a pose (world position [m], quaternion xyzw), keeping its velocity."""
+        self.cs.position[0] = position_m
+        self.cs.quat[0] = np.asarray(orientation_xyzw, dtype=float) / np.linalg.norm(orientation_xyzw)
+        pybullet.resetBasePositionAndOrientation(self.body, list(position_m), self.cs.quat[0].tolist(),
+                                                 physicsClientId=self.client)
 
     def set_faults(self, faulty) -> None:
         self.configure(replace(self.params, flipper_faulty=tuple(bool(f) for f in faulty)))
@@ -410,10 +350,12 @@ class SwimmerSim:
         if not np.all(np.isfinite(cmd)):
             self.rejected_commands += 1
             return False
-        clamped = np.clip(cmd, self._cmd_low, self._cmd_high)
-        if np.any(clamped != cmd):
+        clamped, was_clamped = clamp_commands(self.model, cmd[None])
+        clamped = clamped[0]
+        if was_clamped[0]:
             self.clamped_commands += 1
         self.command = tuple(float(v) for v in clamped)
+        self.cs.command[0] = self.command
         return True
 
     # -- water ---------------------------------------------------------------------------------------
@@ -422,29 +364,8 @@ class SwimmerSim:
         mean current plus a slow sinusoid per axis, plus linear deep-water waves travelling along
         world x, whose orbital velocity a omega exp(-k d) falls with the depth d below the surface
         (k = omega^2 / g, the deep-water dispersion relation; Airy theory)."""
-        w = self.water
-        if not self.water_on:
-            return [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
-        vel = self.current_mean_m_s.tolist()
-        acc = [0.0, 0.0, 0.0]
-        if w.current_variation_m_s:
-            omega_c = 2 * math.pi / w.current_period_s
-            for i in range(3):
-                phase = omega_c * t_s + self._current_phase[i]
-                vel[i] += w.current_variation_m_s * math.sin(phase)
-                acc[i] += w.current_variation_m_s * omega_c * math.cos(phase)
-        if w.wave_amplitude_m:
-            omega = 2 * math.pi / w.wave_period_s
-            k = omega * omega / self.params.gravity_m_s2
-            depth = max(0.0, w.surface_z_m - position_m[2])
-            amp = w.wave_amplitude_m * omega * math.exp(-k * depth)
-            theta = k * position_m[0] - omega * t_s
-            cos_t, sin_t = math.cos(theta), math.sin(theta)
-            vel[0] += amp * cos_t
-            vel[2] += amp * sin_t
-            acc[0] += amp * omega * sin_t
-            acc[2] -= amp * omega * cos_t
-        return vel, acc
+        vel, acc = water_flow(self.ws, np.array([position_m], dtype=float), np.array([t_s], dtype=float))
+        return vel[0].tolist(), acc[0].tolist()
 
     def water_velocity(self, position_m, t_s: float) -> np.ndarray:
         """Water velocity at a world point [m/s] (water_flow without the acceleration)."""
@@ -491,77 +412,15 @@ class SwimmerSim:
         pybullet.stepSimulation(physicsClientId=c)
 
     def _step_coupled(self) -> None:
-        """Fossen's equations in the body frame (module docstring) solved for nu_dot, nu integrated
-        semi-implicitly, then Bullet integrates the pose from the new velocity."""
-        c, body, p = self.client, self.body, self.params
-        pos, orn = pybullet.getBasePositionAndOrientation(body, physicsClientId=c)
-        r0, r1, r2, r3, r4, r5, r6, r7, r8 = pybullet.getMatrixFromQuaternion(orn, physicsClientId=c)
-        u, v, w, pr, qr, rr = self.nu
-        # the water in the body frame (R^T x); its body-frame rate of change adds -omega x nu_c
-        (wx, wy, wz), (awx, awy, awz) = self.water_flow(pos, self.t_s)
-        cu, cv, cw = r0 * wx + r3 * wy + r6 * wz, r1 * wx + r4 * wy + r7 * wz, r2 * wx + r5 * wy + r8 * wz
-        au, av, aw = r0 * awx + r3 * awy + r6 * awz, r1 * awx + r4 * awy + r7 * awz, r2 * awx + r5 * awy + r8 * awz
-        ur, vr, wr = u - cu, v - cv, w - cw
-        # the IMU: gyro and roll angle with white noise; roll = atan2(R_zy, R_zz)
-        n = self.imu_rng.standard_normal(4)
-        gn, rn = p.gyro_noise_rad_s, p.roll_noise_rad
-        gyro = (pr + gn * n[0], qr + gn * n[1], rr + gn * n[2])
-        roll = math.atan2(r7, r8) + rn * n[3]
-        wrench = self.autopilot.wrench(self.delay.step(self.command), gyro, roll)
-        thrusts = self.allocator.thrusts(wrench, ur, self.faulty)
-        tfx, tfz, tmx, tmy, tmz = self.allocator.body_wrench(thrusts)
-        a1, a2, a3 = self.added_mass.linear
-        m = p.mass_kg
-        m_u, m_v, m_w, i_p, i_q, i_r = self._mass_diag
-        h = p.buoyancy_offset_m
-        # drag at the centre of pressure (0, 0, h): force and moment (0, 0, h) x F = (-h F_y, h F_x, 0)
-        kx, ky, kz = self._drag_k
-        fdx, fdy, fdz = kx * ur * abs(ur), ky * vr * abs(vr), kz * wr * abs(wr)
-        # gravity at the CG, buoyancy at the centroid; world up in the body frame is R^T e_z = (r6, r7, r8)
-        b = self._buoyancy_n
-        net = b - m * p.gravity_m_s2
-        # Coriolis-centripetal: rigid body on nu, added mass on nu_r
-        px_, py_, pz_ = m * u + a1 * ur, m * v + a2 * vr, m * w + a3 * wr
-        qx_, qy_, qz_ = a1 * ur, a2 * vr, a3 * wr
-        lx, ly, lz = i_p * pr, i_q * qr, i_r * rr
-        # flow acceleration: Froude-Krylov rho V a plus M_A nu_c_dot, nu_c_dot = a_b - omega x nu_c
-        rho_v = m * p.buoyancy_coef
-        dcu, dcv, dcw = au - (qr * cw - rr * cv), av - (rr * cu - pr * cw), aw - (pr * cv - qr * cu)
-        ex, ey, ez = self.extra_force_body_n
-        fx = tfx + fdx + net * r6 - (qr * pz_ - rr * py_) + rho_v * au + a1 * dcu + ex
-        fy = fdy + net * r7 - (rr * px_ - pr * pz_) + rho_v * av + a2 * dcv + ey
-        fz = tfz + fdz + net * r8 - (pr * py_ - qr * px_) + rho_v * aw + a3 * dcw + ez
-        dpx, dpy, dpz = self.damping
-        mx = tmx - h * fdy - h * b * r7 - dpx * pr - (qr * lz - rr * ly) - (vr * qz_ - wr * qy_)
-        my = tmy + h * fdx + h * b * r6 - dpy * qr - (rr * lx - pr * lz) - (wr * qx_ - ur * qz_)
-        mz = tmz - dpz * rr - (pr * ly - qr * lx) - (ur * qy_ - vr * qx_)
-        # lift (sim/hydro.py slender_lift), linear in the forward flow |u_r| and the local cross-flow
-        k_lz, k_ly, k_lf = self._lift_k
-        if k_lz or k_ly or k_lf:
-            ua = abs(ur)
-            # the hull's: at the downstream edge x_T of the hull's centre plane, height h; there the cross-flow
-            # is v_r + r x_T - p h and w_r - q x_T ((omega x r) at (x_T, 0, h))
-            x_t = -0.5 * p.length_m if ur >= 0.0 else 0.5 * p.length_m
-            flz = -k_lz * ua * (wr - qr * x_t)
-            fly = -k_ly * ua * (vr + rr * x_t - pr * h)
-            # the flippers': at each hip (x_i, y_i), heave cross-flow w_r + p y_i - q x_i; summed over the six
-            n_f, sy, sx, syy, sxy, sxx = self._fin_sums
-            kf = k_lf * ua
-            ffz = -kf * (n_f * wr + sy * pr - sx * qr)
-            fy += fly
-            fz += flz + ffz
-            mx += -h * fly - kf * (sy * wr + syy * pr - sxy * qr)
-            my += -x_t * flz + kf * (sx * wr + sxy * pr - sxx * qr)
-            mz += x_t * fly
-        dt = self.dt_s
-        self.nu = nu = [u + dt * fx / m_u, v + dt * fy / m_v, w + dt * fz / m_w,
-                        pr + dt * mx / i_p, qr + dt * my / i_q, rr + dt * mz / i_r]
-        vel = [r0 * nu[0] + r1 * nu[1] + r2 * nu[2], r3 * nu[0] + r4 * nu[1] + r5 * nu[2],
-               r6 * nu[0] + r7 * nu[1] + r8 * nu[2]]
-        ang = [r0 * nu[3] + r1 * nu[4] + r2 * nu[5], r3 * nu[3] + r4 * nu[4] + r5 * nu[5],
-               r6 * nu[3] + r7 * nu[4] + r8 * nu[5]]
-        pybullet.resetBaseVelocity(body, vel, ang, physicsClientId=c)
-        pybullet.stepSimulation(physicsClientId=c)
+        """Fossen's equations in the body frame (module docstring), sim/dynamics.py's coupled_step with N = 1
+        (our own integrator); PyBullet only holds the resulting pose for the camera."""
+        cs = self.cs
+        vel, acc = water_flow(self.ws, cs.position, np.array([self.t_s]))
+        extra = np.array([self.extra_force_body_n], dtype=float) if any(self.extra_force_body_n) else None
+        coupled_step(self.model, cs, vel, acc, self.imu_rng.standard_normal(4)[None], extra)
+        self.allocator.shares = cs.shares[0].tolist()
+        pybullet.resetBasePositionAndOrientation(self.body, cs.position[0].tolist(), cs.quat[0].tolist(),
+                                                 physicsClientId=self.client)
 
     def step_control(self) -> SwimmerState:
         """Advances one control period (substeps physics steps) and returns the new state."""
@@ -571,11 +430,12 @@ class SwimmerSim:
 
     def state(self) -> SwimmerState:
         c = self.client
+        if self.coupled:  # the dynamics' own pose and velocity (sim/dynamics.py)
+            cs = self.cs
+            return SwimmerState(self.t_s, cs.position[0].copy(), cs.quat[0].copy(), rotation_matrices(cs.quat)[0],
+                                world_velocity(cs)[0], cs.nu[0, 3:].copy())
         pos, orn = pybullet.getBasePositionAndOrientation(self.body, physicsClientId=c)
         rot = np.array(pybullet.getMatrixFromQuaternion(orn, physicsClientId=c)).reshape(3, 3)
-        if self.coupled:  # the dynamics' own velocity, not Bullet's after its step
-            return SwimmerState(self.t_s, np.array(pos), np.array(orn), rot, rot @ np.array(self.nu[:3]),
-                                np.array(self.nu[3:]))
         lin, ang = pybullet.getBaseVelocity(self.body, physicsClientId=c)
         return SwimmerState(self.t_s, np.array(pos), np.array(orn), rot, np.array(lin), rot.T @ np.array(ang))
 

@@ -92,9 +92,7 @@ def test_munk_moment_pitches_a_nose_up_body_further_up_at_the_linearised_rate():
 def test_roll_righting_period_from_buoyancy_lever_and_roll_inertia_with_added_inertia():
     p = replace(SwimmerParams(), **BARE)
     sim = SwimmerSim(p)
-    pos, _ = pybullet.getBasePositionAndOrientation(sim.body, physicsClientId=sim.client)
-    pybullet.resetBasePositionAndOrientation(sim.body, pos, pybullet.getQuaternionFromEuler([0.05, 0.0, 0.0]),
-                                             physicsClientId=sim.client)
+    sim.set_pose(sim.state().position_m, pybullet.getQuaternionFromEuler([0.05, 0.0, 0.0]))
     rolls, times = [], []
     for _ in range(2000):
         sim.step_physics()
