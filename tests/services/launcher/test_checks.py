@@ -106,3 +106,18 @@ def test_a_shipped_policy_copied_with_its_checksum_starts(tmp_path):
     shutil.copy(str(shipped_policy(20)) + ".sha256", str(policy) + ".sha256")
     res, _ = launch("--policy", str(policy), "--frames", "30", "--report-dir", str(tmp_path / "run"))
     assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_truncated_cnn_weights_stop_the_start_up_with_the_detectors_reason(tmp_path):
+    """The detector, not the simulator, is named: its own load refuses the file (no checksum beside it)."""
+    from services.detector.cnn import DEFAULT_WEIGHTS
+
+    weights = tmp_path / "cnn.pt"
+    data = DEFAULT_WEIGHTS.read_bytes()
+    weights.write_bytes(data[: len(data) // 3])
+    res, took_s = launch("--backend", "cnn", "--extra", f"detector:--weights={weights}", "--frames", "20",
+                         "--report-dir", str(tmp_path / "run"))
+    assert res.returncode == 2, res.stdout + res.stderr
+    last = res.stderr.strip().splitlines()[-1]
+    assert last.startswith("launcher: detector: ") and str(weights) in last and "sim.log" not in last
+    assert "Traceback" not in res.stderr and took_s < 60.0
