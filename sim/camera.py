@@ -36,6 +36,62 @@ def yaw_rotation(yaw_rad: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def attenuation_map(p: CameraParams) -> np.ndarray:
+    """Attenuation coefficient of the water per image column [1/m]: clear water (with turbidity) and the fog region."""
+    clear = p.attenuation_per_m * (1.0 + 2.0 * p.turbidity)
+    cols = np.full(p.width_px, clear)
+    if p.fog_region not in FOG_REGIONS:
+        raise ValueError(f"unknown fog_region {p.fog_region!r}; valid: {', '.join(FOG_REGIONS)}")
+    lo, hi = FOG_REGIONS[p.fog_region]
+    cols[int(round(lo * p.width_px)):int(round(hi * p.width_px))] = p.fog_attenuation_per_m
+    return cols
+
+
+@dataclass
+class TargetViews:
+    """TargetView of N cameras as arrays; box rows are meaningful where has_box."""
+    box: np.ndarray         # (N, 4) x1, y1, x2, y2 [px]
+    has_box: np.ndarray     # (N,) bool
+    distance_m: np.ndarray  # (N,)
+    visibility: np.ndarray  # (N,)
+    in_fog: np.ndarray      # (N,) bool
+
+
+def target_views(p: CameraParams, attenuation_cols: np.ndarray, position_m: np.ndarray, rotation: np.ndarray,
+                 diver_position_m: np.ndarray, diver_yaw_rad: np.ndarray) -> TargetViews:
+    """The diver's ground-truth box for N robots: robot positions (N, 3) and rotations world-from-body
+    (N, 3, 3), divers' positions (N, 3) and headings (N,); attenuation_cols per image column (attenuation_map,
+    as the camera holds it). The box is the projected hull of the diver's box corners, clipped to the image;
+    none when all corners are behind the near plane, when it is under a pixel, or when the water's
+    transmission exp(-c d) at its centre column is below min_visibility. Camera.target_view is this with N = 1."""
+    eye = position_m + rotation[:, :, 0] * p.mount_x_m
+    c, s = np.cos(diver_yaw_rad), np.sin(diver_yaw_rad)
+    x, y, z = DIVER_CORNERS[:, 0], DIVER_CORNERS[:, 1], DIVER_CORNERS[:, 2]
+    corners = np.stack([c[:, None] * x - s[:, None] * y, s[:, None] * x + c[:, None] * y,
+                        np.broadcast_to(z, (len(c), len(z)))], axis=2) + diver_position_m[:, None, :]
+    d = corners - eye[:, None, :]
+    # camera coordinates: (points - eye) @ rot, written out per axis
+    cam = [d[:, :, 0] * rotation[:, None, 0, i] + d[:, :, 1] * rotation[:, None, 1, i] + d[:, :, 2] * rotation[:, None, 2, i]
+           for i in range(3)]
+    e = diver_position_m - eye
+    centre = [e[:, 0] * rotation[:, 0, i] + e[:, 1] * rotation[:, 1, i] + e[:, 2] * rotation[:, 2, i] for i in range(3)]
+    distance = np.sqrt(centre[0] ** 2 + centre[1] ** 2 + centre[2] ** 2)
+    ahead = np.any(cam[0] >= p.near_m, axis=1)
+    depth = np.maximum(cam[0], p.near_m)
+    u = p.width_px / 2 - p.fx_px * cam[1] / depth
+    v = p.height_px / 2 - p.fy_px * cam[2] / depth
+    x1, x2 = np.maximum(0.0, u.min(axis=1)), np.minimum(float(p.width_px), u.max(axis=1))
+    y1, y2 = np.maximum(0.0, v.min(axis=1)), np.minimum(float(p.height_px), v.max(axis=1))
+    seen = ahead & (x2 - x1 >= 1.0) & (y2 - y1 >= 1.0)
+    cu = 0.5 * (x1 + x2)
+    col = np.minimum(p.width_px - 1, np.maximum(0.0, cu)).astype(int)
+    att = attenuation_cols[col].astype(float)
+    visibility = np.where(seen, np.exp(-att * distance), 0.0)
+    in_fog = seen & (att == p.fog_attenuation_per_m) & (p.fog_region != "none")
+    return TargetViews(np.stack([x1, y1, x2, y2], axis=1), seen & (visibility >= p.min_visibility), distance,
+                       visibility, in_fog)
+
+
 class Camera:
     def __init__(self, params: CameraParams, client: int):
         self.params = params
@@ -73,34 +129,14 @@ class Camera:
         return float(self._attenuation_cols[col])
 
     def _attenuation_map(self) -> np.ndarray:
-        p = self.params
-        clear = p.attenuation_per_m * (1.0 + 2.0 * p.turbidity)
-        cols = np.full(p.width_px, clear)
-        if p.fog_region not in FOG_REGIONS:
-            raise ValueError(f"unknown fog_region {p.fog_region!r}; valid: {', '.join(FOG_REGIONS)}")
-        lo, hi = FOG_REGIONS[p.fog_region]
-        cols[int(round(lo * p.width_px)):int(round(hi * p.width_px))] = p.fog_attenuation_per_m
-        return cols
+        return attenuation_map(self.params)
 
     def target_view(self, state: SwimmerState, diver: DiverPose) -> TargetView:
-        eye, rot = self.pose(state)
-        corners_world = diver.position_m + DIVER_CORNERS @ yaw_rotation(diver.yaw_rad).T
-        cam = self.to_camera(corners_world, eye, rot)
-        centre = self.to_camera(diver.position_m[None, :], eye, rot)[0]
-        distance = float(np.linalg.norm(centre))
-        p = self.params
-        if np.all(cam[:, 0] < p.near_m):
-            return TargetView(None, distance, 0.0, False)
-        u, v = self.project(cam)
-        x1, x2 = max(0.0, float(u.min())), min(float(p.width_px), float(u.max()))
-        y1, y2 = max(0.0, float(v.min())), min(float(p.height_px), float(v.max()))
-        if x2 - x1 < 1.0 or y2 - y1 < 1.0:
-            return TargetView(None, distance, 0.0, False)
-        cu = 0.5 * (x1 + x2)
-        visibility = math.exp(-self.attenuation_at(cu) * distance)
-        in_fog = self.attenuation_at(cu) == p.fog_attenuation_per_m and p.fog_region != "none"
-        box = (x1, y1, x2, y2) if visibility >= p.min_visibility else None
-        return TargetView(box, distance, visibility, in_fog)
+        """The diver's ground-truth box seen from this state: target_views with N = 1."""
+        v = target_views(self.params, self._attenuation_cols, state.position_m[None], state.rotation[None],
+                         diver.position_m[None], np.array([diver.yaw_rad]))
+        box = tuple(float(c) for c in v.box[0]) if v.has_box[0] else None
+        return TargetView(box, float(v.distance_m[0]), float(v.visibility[0]), bool(v.in_fog[0]))
 
     # -- rendering -------------------------------------------------------------------------------------
     def _ensure_diver_body(self) -> int:
