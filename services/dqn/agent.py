@@ -147,7 +147,12 @@ class DoubleDqnAgent:
 
     def learn_step(self) -> float:
         """One gradient step on a replay minibatch; returns the Huber loss summed over the heads."""
-        states, actions, rewards, next_states, dones = self.memory.sample(self.config.batch_size)
+        return self.learn_batch(self.memory.sample(self.config.batch_size))
+
+    def learn_batch(self, batch: tuple[torch.Tensor, ...]) -> float:
+        """One gradient step on ``batch`` = (states, actions [n, heads], rewards, next states, dones), as
+        ReplayMemory.sample gives it; returns the Huber loss summed over the heads."""
+        states, actions, rewards, next_states, dones = batch
         targets = self.td_targets(rewards, next_states, dones)
         q_all = self.q_current(states)  # Q_C(s_t, .) per head; the gradient flows through this pass only
         loss = sum(F.smooth_l1_loss(q.gather(1, actions[:, d:d + 1]).squeeze(1), targets[d])  # Huber

@@ -1,0 +1,326 @@
+"""A fused learner: DoubleDqnAgent.learn_batch (double-DQN targets, Huber loss over the heads, backward,
+gradient-norm clip, Adam, soft target update) as one numba-compiled call on flat float32 vectors.
+
+Why: at batch 50 the eager torch update spends most of its ~1.2-2 ms per step in per-op dispatch, not in
+the ~15 MFLOP of arithmetic. Here the whole step is one call; the matmuls go to the MKL sgemm that torch
+ships (numpy's BLAS where torch exports none), the rest are plain loops. The weights and Adam state load
+from a DoubleDqnAgent and store back into it (``load_from`` / ``store_into``), so the trainer still saves
+the torch .pt the DQN service loads. Same update to float32 rounding (tests/research/engine/test_learner.py);
+argmax ties go to the first maximal action, as torch's argmax does. Speed: tests/benchmarks/bench_learner.py.
+"""
+from __future__ import annotations
+
+import ctypes
+import os
+
+import numba as nb
+import numpy as np
+import torch
+
+from services.dqn.config import DqnConfig
+
+BETA1, BETA2, ADAM_EPS = 0.9, 0.999, 1e-8
+"""torch.optim.Adam's defaults, which the agent uses."""
+
+
+def _torch_sgemm():
+    """The Fortran sgemm_ exported by torch's CPU library (MKL in the PyPI wheels), or None."""
+    try:
+        fn = ctypes.CDLL(os.path.join(os.path.dirname(torch.__file__), "lib", "libtorch_cpu.so")).sgemm_
+    except (OSError, AttributeError):
+        return None
+    fn.restype, fn.argtypes = None, [ctypes.c_void_p] * 13
+    return fn
+
+
+_SGEMM = _torch_sgemm()
+HAVE_MKL = _SGEMM is not None
+
+
+@nb.njit  # no cache=True: numba cannot cache a function holding a ctypes pointer
+def _gemm_blas(a, ta, b, tb, c):
+    """Row-major c = op(a) @ op(b) through column-major sgemm_: c^T = op(b)^T op(a)^T."""
+    m, n = c.shape
+    ints = np.empty(6, np.int32)
+    ints[0], ints[1], ints[2] = n, m, (a.shape[0] if ta else a.shape[1])
+    ints[3], ints[4], ints[5] = b.shape[1], a.shape[1], n
+    flags = np.empty(2, np.uint8)
+    flags[0], flags[1] = (84 if tb else 78), (84 if ta else 78)  # 'T' / 'N'
+    scalars = np.empty(2, np.float32)
+    scalars[0], scalars[1] = 1.0, 0.0
+    _SGEMM(flags[0:].ctypes.data, flags[1:].ctypes.data, ints[0:].ctypes.data, ints[1:].ctypes.data,
+           ints[2:].ctypes.data, scalars[0:].ctypes.data, b.ctypes.data, ints[3:].ctypes.data, a.ctypes.data,
+           ints[4:].ctypes.data, scalars[1:].ctypes.data, c.ctypes.data, ints[5:].ctypes.data)
+
+
+@nb.njit
+def _gemm_numpy(a, ta, b, tb, c):
+    np.dot(a.T if ta else a, b.T if tb else b, c)
+
+
+_gemm = _gemm_blas if HAVE_MKL else _gemm_numpy
+
+
+@nb.njit(fastmath=True)
+def _sum_of_squares(v):
+    """sum v^2 in float64; fastmath lets the sum vectorise (a sequential sum is ~4 cycles an element)."""
+    sq = 0.0
+    for k in range(v.size):
+        sq += np.float64(v[k]) * v[k]
+    return sq
+
+
+@nb.njit
+def _forward(params, inp, dims, buf):
+    """The net on inp [rows, state_dim]; layer outputs (ReLU but the last) one after the other in buf."""
+    rows = inp.shape[0]
+    po, ao = 0, 0
+    n_layers = dims.shape[0] - 1
+    for layer in range(n_layers):
+        din, dout = dims[layer], dims[layer + 1]
+        w = params[po:po + dout * din].reshape((dout, din))
+        b = params[po + dout * din:po + dout * din + dout]
+        out = buf[ao:ao + rows * dout].reshape((rows, dout))
+        _gemm(inp, False, w, True, out)
+        relu = layer < n_layers - 1
+        for i in range(rows):
+            for j in range(dout):
+                v = out[i, j] + b[j]
+                out[i, j] = (v if v > 0 else np.float32(0.0)) if relu else v
+        inp = out
+        po += dout * din + dout
+        ao += rows * dout
+
+
+@nb.njit
+def _offsets(dims, layer, rows):
+    """Where layer ``layer`` starts in the flat parameters and in an activation buffer of ``rows`` rows."""
+    po, ao = 0, 0
+    for ll in range(layer):
+        po += dims[ll + 1] * dims[ll] + dims[ll + 1]
+        ao += rows * dims[ll + 1]
+    return po, ao
+
+
+@nb.njit
+def _loss_and_head_grads(P, G, dims, head_starts, a, r, d, acts, tacts, dh, gamma):
+    """Double-DQN targets, the Huber loss summed over the heads, the heads' gradients and the gradient dh
+    [B, width] at the last hidden layer: one nonzero output gradient per head and sample."""
+    B = a.shape[0]
+    n_layers = dims.shape[0] - 1
+    n_heads = head_starts.shape[0] - 1
+    o_w, o_a = _offsets(dims, n_layers - 1, 2 * B)
+    o_ta = _offsets(dims, n_layers - 1, B)[1]
+    hid, n_out = dims[n_layers - 1], dims[n_layers]
+    q = acts[o_a:o_a + 2 * B * n_out].reshape((2 * B, n_out))  # rows B.. : the next states
+    tq = tacts[o_ta:o_ta + B * n_out].reshape((B, n_out))
+    h_last = acts[o_a - 2 * B * hid:o_a].reshape((2 * B, hid))
+    w_head = P[o_w:o_w + n_out * hid].reshape((n_out, hid))
+    gw_head = G[o_w:o_w + n_out * hid].reshape((n_out, hid))
+    gb_head = G[o_w + n_out * hid:o_w + n_out * hid + n_out]
+    dh[:] = 0.0
+    loss = 0.0
+    gamma32 = np.float32(gamma)
+    inv_b = np.float32(1.0) / np.float32(B)
+    for i in range(B):
+        for hd in range(n_heads):
+            lo, hi = head_starts[hd], head_starts[hd + 1]
+            best, best_q = lo, q[B + i, lo]
+            for j in range(lo + 1, hi):  # strict >: ties go to the first maximal action, as torch.argmax
+                if q[B + i, j] > best_q:
+                    best, best_q = j, q[B + i, j]
+            y = r[i] + gamma32 * (np.float32(1.0) - d[i]) * tq[i, best]
+            row = lo + a[i, hd]
+            e = q[i, row] - y
+            if abs(e) < 1.0:
+                loss += 0.5 * e * e / B
+                g = e * inv_b
+            else:
+                loss += (abs(e) - 0.5) / B
+                g = (np.float32(1.0) if e > 0 else np.float32(-1.0)) * inv_b
+            gb_head[row] += g
+            for k in range(hid):
+                gw_head[row, k] += g * h_last[i, k]
+                dh[i, k] += g * w_head[row, k]
+    return loss
+
+
+@nb.njit
+def _backward_trunk(P, G, dims, s, acts, grads, dh):
+    """From dh at the last hidden layer down to the first layer's weight gradient."""
+    B = s.shape[0]
+    go = 0
+    for layer in range(dims.shape[0] - 3, -1, -1):
+        din, dout = dims[layer], dims[layer + 1]
+        po, ao = _offsets(dims, layer, 2 * B)
+        h_out = acts[ao:ao + 2 * B * dout].reshape((2 * B, dout))[:B]
+        h_in = acts[ao - 2 * B * din:ao].reshape((2 * B, din))[:B] if layer > 0 else s
+        gw = G[po:po + dout * din].reshape((dout, din))
+        gb = G[po + dout * din:po + dout * din + dout]
+        for i in range(B):
+            for j in range(dout):
+                if h_out[i, j] <= 0:
+                    dh[i, j] = 0.0
+                gb[j] += dh[i, j]
+        _gemm(dh, True, h_in, False, gw)
+        if layer > 0:
+            go += B * dout
+            dprev = grads[go:go + B * din].reshape((B, din))
+            _gemm(dh, False, P[po:po + dout * din].reshape((dout, din)), False, dprev)
+            dh = dprev
+
+
+@nb.njit
+def _clip_adam_soft(P, T, G, M, V, lr, t, max_norm, tau, soft):
+    """Gradient-norm clip (clip_grad_norm_), Adam (torch's fused formula), soft target update (lerp)."""
+    coef = np.float32(1.0)
+    if max_norm > 0:
+        coef = np.float32(min(max_norm / (np.sqrt(_sum_of_squares(G)) + 1e-6), 1.0))
+    step_size = np.float32(lr / (1.0 - BETA1 ** t))
+    bc2_sqrt = np.float32(np.sqrt(1.0 - BETA2 ** t))
+    b1, b2, eps, tau32 = np.float32(1.0 - BETA1), np.float32(BETA2), np.float32(ADAM_EPS), np.float32(tau)
+    one_b2 = np.float32(1.0 - BETA2)
+    for k in range(G.size):
+        g = G[k] * coef
+        G[k] = g
+        m = M[k] + b1 * (g - M[k])
+        v = V[k] * b2 + one_b2 * g * g
+        M[k], V[k] = m, v
+        p = P[k] - step_size * m / (np.sqrt(v) / bc2_sqrt + eps)
+        P[k] = p
+        if soft:
+            T[k] = T[k] + tau32 * (p - T[k])
+
+
+@nb.njit
+def _fused_step(P, T, G, M, V, dims, head_starts, s, a, r, s2, d, x, acts, tacts, grads,
+                gamma, lr, t, max_norm, tau, soft):
+    """One update in place on the flat parameters P, target T, gradient G, Adam moments M, V.
+    dims: [state_dim, hidden..., sum of head sizes]; head_starts: first output column of each head (+ end).
+    x [2B, state_dim] workspace; acts / tacts / grads: flat workspaces of the activations of the current
+    net on [batch; next states], of the target net on the next states, and of the backward pass.
+    Returns the Huber loss summed over the heads."""
+    B = s.shape[0]
+    x[:B] = s
+    x[B:] = s2
+    G[:] = 0.0
+    _forward(P, x, dims, acts)  # the current net on the batch and the next states in one pass
+    _forward(T, s2, dims, tacts)
+    dh = grads[:B * dims[-2]].reshape((B, dims[-2]))
+    loss = _loss_and_head_grads(P, G, dims, head_starts, a, r, d, acts, tacts, dh, gamma)
+    _backward_trunk(P, G, dims, s, acts, grads, dh)
+    _clip_adam_soft(P, T, G, M, V, lr, t, max_norm, tau, soft)
+    return loss
+
+
+class FusedLearner:
+    """DoubleDqnAgent's update on flat float32 vectors, one compiled call per gradient step.
+
+    ``learner = FusedLearner.from_agent(agent)``; ``learner.step(agent.memory.sample(n))`` per step;
+    ``learner.store_into(agent)`` before the agent saves, acts or is compared (its nets, Adam state and
+    update count become the learner's); ``learner.load_from(agent)`` after the agent changed them."""
+
+    def __init__(self, state_dim: int, n_actions: tuple[int, ...], config: DqnConfig = DqnConfig()):
+        self.state_dim, self.n_actions, self.config = state_dim, tuple(n_actions), config
+        if not config.hidden_sizes:
+            raise ValueError("the fused learner needs at least one hidden layer")
+        widths = (state_dim, *config.hidden_sizes)
+        self.dims = np.array([*widths, sum(self.n_actions)], np.int64)
+        self.head_starts = np.cumsum([0, *self.n_actions]).astype(np.int64)
+        # flat layout: W, b of each trunk layer, then the heads' weights stacked [sum n_actions, width], then
+        # their biases; _slices maps each of the agent's parameters (its parameters() order) to its place
+        self._slices, o = [], 0
+        for din, dout in zip(widths[:-1], widths[1:]):
+            self._slices += [(o, (dout, din)), (o + dout * din, (dout,))]
+            o += dout * din + dout
+        hid, n_out = widths[-1], sum(self.n_actions)
+        for start, n in zip(self.head_starts[:-1], self.n_actions):
+            self._slices += [(o + int(start) * hid, (n, hid)), (o + n_out * hid + int(start), (n,))]
+        self.size = o + n_out * hid + n_out
+        self.params, self.target, self.grad, self.exp_avg, self.exp_avg_sq = (np.zeros(self.size, np.float32)
+                                                                            for _ in range(5))
+        self.adam_steps = 0
+        self.updates = 0
+        self.last_loss = float("nan")
+        self._workspace_batch = -1
+
+    @classmethod
+    def from_agent(cls, agent) -> FusedLearner:
+        learner = cls(agent.state_dim, agent.n_actions, agent.config)
+        learner.load_from(agent)
+        return learner
+
+    def _views(self, flat: np.ndarray) -> list[np.ndarray]:
+        return [flat[o:o + int(np.prod(shape))].reshape(shape) for o, shape in self._slices]
+
+    def load_from(self, agent) -> None:
+        """Takes the agent's current and target nets, Adam moments and step, and update count."""
+        state = agent.optimizer.state
+        steps = {int(state[p]["step"]) for p in agent.current_params if p in state}
+        if len(steps) > 1:
+            raise ValueError(f"the agent's Adam steps differ between parameters: {sorted(steps)}")
+        self.adam_steps = steps.pop() if steps else 0
+        with torch.no_grad():
+            for view, p in zip(self._views(self.params), agent.current_params):
+                view[...] = p.detach().numpy()
+            for view, t in zip(self._views(self.target), agent.target_params):
+                view[...] = t.detach().numpy()
+            for key, flat in (("exp_avg", self.exp_avg), ("exp_avg_sq", self.exp_avg_sq)):
+                for view, p in zip(self._views(flat), agent.current_params):
+                    view[...] = state[p][key].numpy() if p in state else 0.0
+        self.updates = agent.updates
+
+    def store_into(self, agent) -> None:
+        """Writes the nets, Adam moments and step, and update count into the agent (for saving, acting)."""
+        state = agent.optimizer.state
+        with torch.no_grad():
+            for view, p in zip(self._views(self.params), agent.current_params):
+                p.copy_(torch.from_numpy(view))
+            for view, t in zip(self._views(self.target), agent.target_params):
+                t.copy_(torch.from_numpy(view))
+            for p, m, v in zip(agent.current_params, self._views(self.exp_avg), self._views(self.exp_avg_sq)):
+                if self.adam_steps == 0 and p not in state:
+                    continue
+                s = state[p]
+                s["step"] = torch.tensor(float(self.adam_steps), dtype=torch.float32)
+                s["exp_avg"] = torch.from_numpy(m.copy())
+                s["exp_avg_sq"] = torch.from_numpy(v.copy())
+        for group in agent.optimizer.param_groups:
+            group["lr"] = self.lr(getattr(agent, "steps", 0))
+        agent.updates = self.updates
+        agent.last_loss = self.last_loss
+
+    def lr(self, env_steps: int = 0) -> float:
+        """The step size at ``env_steps`` stored transitions (the agent's ``lr_decay_steps`` schedule)."""
+        c = self.config
+        if c.lr_decay_steps > 0:
+            return c.learning_rate * max(0.0, 1.0 - env_steps / c.lr_decay_steps)
+        return c.learning_rate
+
+    def _workspaces(self, batch: int) -> None:
+        if batch != self._workspace_batch:
+            widths = self.dims[1:]
+            self._x = np.zeros((2 * batch, self.state_dim), np.float32)
+            self._acts = np.zeros(int(2 * batch * widths.sum()), np.float32)
+            self._tacts = np.zeros(int(batch * widths.sum()), np.float32)
+            self._grads = np.zeros(int(batch * widths[:-1].sum()) + 1, np.float32)
+            self._workspace_batch = batch
+
+    def step(self, batch, env_steps: int = 0) -> float:
+        """One gradient step on ``batch`` = (states, actions [n, heads], rewards, next states, dones), torch
+        tensors (as ReplayMemory.sample gives) or arrays; ``env_steps``: the agent's ``steps``, for the
+        step-size schedule. Returns the Huber loss summed over the heads, as DoubleDqnAgent.learn_batch."""
+        s, a, r, s2, d = (x.numpy() if isinstance(x, torch.Tensor) else np.asarray(x) for x in batch)
+        s, s2 = np.ascontiguousarray(s, np.float32), np.ascontiguousarray(s2, np.float32)
+        a = np.ascontiguousarray(a, np.int64)
+        r, d = np.ascontiguousarray(r, np.float32), np.ascontiguousarray(d, np.float32)
+        self._workspaces(len(s))
+        c = self.config
+        self.adam_steps += 1
+        self.updates += 1
+        loss = _fused_step(self.params, self.target, self.grad, self.exp_avg, self.exp_avg_sq, self.dims,
+                           self.head_starts, s, a, r, s2, d, self._x, self._acts, self._tacts, self._grads,
+                           c.gamma, self.lr(env_steps), self.adam_steps, c.max_grad_norm, c.tau,
+                           self.updates % c.target_update_every == 0)
+        self.last_loss = float(loss)
+        return self.last_loss
