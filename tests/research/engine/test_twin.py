@@ -1,0 +1,120 @@
+"""BatchedWorld against N separate SimCore runs (the PyBullet stack's simulator): per frame, the swimmer's
+state, its commands (the one the gait follows and the one acting after the delay and lag), the diver and
+the oracle's noise-free geometry agree to 1e-6 (absolute, SI units and pixels) over 2,000 frames, coupled
+model, random scenario with water, one world with a failed flipper; commands from a seeded random walk
+with rejected (NaN) and out-of-range ones and a gap that trips the command timeout."""
+import numpy as np
+import pytest
+
+import aquatrack
+from research.engine.twin import BatchedWorld, with_faults
+from sim.core import SimConfig, SimCore, WorldParams
+from sim.params import SwimmerParams
+
+TOL = 1e-6
+FAULTS = ((False,) * 6, (False,) * 6, (False, True, False, False, False, False))
+
+
+def commands(frames: int, n: int, seed: int) -> np.ndarray:
+    """(frames, n, 5) commands: a smooth random walk, some beyond the saturation, a few NaN rows (no
+    command) and a 12-frame gap in world 0 (its command times out)."""
+    rng = np.random.default_rng(seed)
+    walk = np.cumsum(rng.normal(0.0, 0.05, (frames, n, 5)), axis=0)
+    cmd = np.tanh(walk) * np.array([1.4, 0.3, 0.5, 1.2, 0.6])  # speed, roll, pitch, yaw rates, heave
+    cmd[rng.random((frames, n)) < 0.02] = np.nan
+    cmd[300:312, 0] = np.nan
+    return cmd
+
+
+def robot_cmd(row) -> aquatrack.robot_cmd_t:
+    c = aquatrack.robot_cmd_t()
+    c.speed_m_s, c.roll_rate_rad_s, c.pitch_rate_rad_s, c.yaw_rate_rad_s, c.heave_m_s = (float(v) for v in row)
+    return c
+
+
+def flat(core: SimCore) -> np.ndarray:
+    """One world's frame as the vector compared: state, commands, diver, view."""
+    s = core.swimmer.state()
+    d = core.diver.pose
+    v = core.camera.target_view(s, d)
+    box = v.box if v.box is not None else (0.0, 0.0, 0.0, 0.0)
+    return np.concatenate([s.position_m, s.orientation_xyzw, s.linear_velocity_m_s, s.angular_velocity_body_rad_s,
+                           core.swimmer.cs.command[0], core.swimmer.cs.lag[0], d.position_m, [d.yaw_rad], d.velocity_m_s,
+                           box, [v.box is not None, v.distance_m, v.visibility, v.in_fog, core.swimmer.t_s,
+                                 core.command_timed_out]])
+
+
+def flat_twin(w) -> np.ndarray:
+    v = w.view
+    box = np.where(v.has_box[:, None], v.box, 0.0)
+    return np.concatenate([w.position_m, w.orientation_xyzw, w.linear_velocity_m_s, w.angular_velocity_body_rad_s,
+                           w.command, w.acting_command, w.diver_position_m, w.diver_yaw_rad[:, None], w.diver_velocity_m_s,
+                           box, np.stack([v.has_box, v.distance_m, v.visibility, v.in_fog, w.t_s], axis=1)], axis=1)
+
+
+def run_both(seeds, worlds, twin_worlds, frames: int):
+    cores = [SimCore(w) for w in worlds]
+    twin = BatchedWorld(len(seeds), seeds, twin_worlds)
+    cmds = commands(frames, len(seeds), 99)
+    worst = np.zeros(flat(cores[0]).shape[0])
+    timed_out = saturated = 0
+    for k in range(frames):
+        got = flat_twin(twin.observe())
+        got = np.concatenate([got, twin.command_timed_out[:, None]], axis=1)
+        want = np.array([flat(c) for c in cores])
+        worst = np.maximum(worst, np.abs(got - want).max(axis=0))
+        timed_out += int(twin.command_timed_out.sum())
+        saturated += int((twin.cs.shares < 1.0).any(axis=1).sum())
+        for i, core in enumerate(cores):
+            core.apply_command(robot_cmd(cmds[k, i]))
+            core.advance()
+        twin.step(cmds[k])
+    stats = dict(rejected=[c.swimmer.rejected_commands for c in cores], twin_rejected=twin.rejected_commands.tolist(),
+                 clamped=[c.swimmer.clamped_commands for c in cores], twin_clamped=twin.clamped_commands.tolist(),
+                 timed_out_frames=timed_out, saturated_frames=saturated)
+    for c in cores:
+        c.close()
+    return worst, stats, twin
+
+
+def worlds_for(seeds, faults):
+    return [with_faults(WorldParams(sim=SimConfig(seed=s, scenario="random")), f) for s, f in zip(seeds, faults)]
+
+
+def test_twin_equals_separate_simcore_runs_over_2000_frames_with_water_and_a_failed_flipper():
+    seeds = [0, 1, 2]
+    worlds = worlds_for(seeds, FAULTS)
+    worst, stats, twin = run_both(seeds, worlds, worlds, 2000)
+    print("max abs difference per field:", np.array2string(worst, precision=2))
+    assert worst.max() <= TOL
+    assert stats["rejected"] == stats["twin_rejected"] and stats["clamped"] == stats["twin_clamped"]
+    assert min(stats["clamped"]) > 0 and min(stats["rejected"]) > 0
+    assert twin.water_on.all() and np.abs(twin.ws.current_mean).max() > 0.01  # the water did act
+    assert stats["timed_out_frames"] > 0 and stats["saturated_frames"] > 0  # the timeout and the flippers' limits acted
+
+
+def test_twin_comparison_fails_when_the_twin_differs():
+    """The check can fail: the twin with the failed flipper in another world differs by far more than TOL."""
+    seeds = [0, 1, 2]
+    worlds = worlds_for(seeds, FAULTS)
+    wrong = worlds_for(seeds, (FAULTS[2], FAULTS[0], FAULTS[0]))
+    worst, _stats, _twin = run_both(seeds, worlds, wrong, 150)
+    assert worst.max() > 1e-3
+
+
+def test_twin_reset_of_some_rows_equals_a_fresh_world():
+    seeds = [4, 5, 6]
+    worlds = worlds_for(seeds, FAULTS)
+    twin = BatchedWorld(3, seeds, worlds)
+    cmds = commands(50, 3, 1)
+    for k in range(50):
+        twin.step(cmds[k])
+    twin.reset([9], rows=[1])
+    fresh = BatchedWorld(1, [9], [worlds[1]])
+    for k in range(50):
+        twin.step(cmds[k])
+        fresh.step(cmds[k][1:2])
+    a, b = flat_twin(twin.observe())[1], flat_twin(fresh.observe())[0]
+    np.testing.assert_allclose(a, b, atol=0, rtol=0)
+    with pytest.raises(ValueError, match="coupled"):
+        BatchedWorld(1, [0], [WorldParams(swimmer=SwimmerParams(hydro="simple"))])
