@@ -8,7 +8,9 @@ diver, in sight, is missed (no detection with IoU >= 0.5; Laplace's estimate (mi
 confidence; over all frames the false positives per frame; and along consecutive frames of simulated
 runs (the diver swimming straight ahead of a robot that follows at its speed) the mean length of a
 run of misses, which sets the two-state Markov chain of sim/oracle.py. The seeds differ from the
-training set's (research.detector.train_cnn), so the detector never saw these frames.
+training set's (research.detector.train_cnn), so the detector never saw these frames. The table goes to
+runs/perception_calibration.json unless --out says otherwise: the oracle's committed model
+(sim/perception_calibration.json) changes only with that explicit --out.
 """
 from __future__ import annotations
 
@@ -123,7 +125,8 @@ def main(argv=None) -> int:
     parser.add_argument("--burst-frames", type=int, default=150, help="consecutive frames per simulated run")
     parser.add_argument("--seed", type=int, default=4242, help="render seed (not a training seed)")
     parser.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="CNN weights")
-    parser.add_argument("--out", type=Path, default=Path("sim/perception_calibration.json"), help="output table")
+    parser.add_argument("--out", type=Path, default=Path("runs/perception_calibration.json"),
+                        help="output table (the oracle's model: --out sim/perception_calibration.json)")
     ns = parser.parse_args(argv)
     detector = CnnDetector(ns.weights)
     t0 = time.perf_counter()
@@ -134,6 +137,7 @@ def main(argv=None) -> int:
              "detector": "cnn (services/detector/weights)", "distance_edges_m": list(DISTANCE_EDGES_M),
              "turbidities": list(TURBIDITIES), "cells": cells, "box_noise": box, "bursts": bursts,
              "wall_s": round(time.perf_counter() - t0, 1)}
+    ns.out.parent.mkdir(parents=True, exist_ok=True)
     ns.out.write_text(json.dumps(table, indent=1) + "\n")
     print(json.dumps({"out": str(ns.out), **box, **bursts}))
     return 0

@@ -7,7 +7,8 @@ Frames vary robot depth and attitude, diver distance, bearing and heading, water
 light and fog (research.detector.dataset); 10% hold no diver. Augmentation: horizontal flips and
 brightness/contrast jitter. Loss: per-pixel binary cross-entropy plus soft Dice on the 1/4-resolution
 mask. At the end the held-out evaluation (research.detector.evaluate, another seed) runs and its
-figures go into the weights' metadata with the command that made them.
+figures go into the weights' metadata with the command that made them. Without --out the weights go to
+runs/diver_cnn.pt: the shipped detector (services/detector/weights/) changes only with that explicit --out.
 """
 from __future__ import annotations
 
@@ -24,6 +25,8 @@ import torch.nn.functional as F
 from research.detector.dataset import render_samples
 from research.detector.evaluate import evaluate
 from services.detector.cnn import DEFAULT_WEIGHTS, CnnDetector, DiverNet, save_weights
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def build_dataset(frames: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -66,8 +69,10 @@ def main(argv=None) -> int:
     parser.add_argument("--eval-frames", type=int, default=300)
     parser.add_argument("--time-budget-s", type=float, default=800.0, help="stop training after this long")
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--out", type=Path, default=DEFAULT_WEIGHTS)
+    parser.add_argument("--out", type=Path, default=Path("runs/diver_cnn.pt"),
+                        help=f"weights file (the shipped detector: --out {DEFAULT_WEIGHTS.relative_to(ROOT)})")
     ns = parser.parse_args(argv)
+    ns.out.parent.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(ns.seed)
     torch.set_num_threads(ns.threads)
     t0 = time.perf_counter()

@@ -1,6 +1,6 @@
 """A sweep of the DQN's settings on the vectorised trainer, with Ray Tune and Optuna as its searcher.
 
-    .venv/bin/python -m research.dqn.sweep --out results/sweep --samples 24 [--ray-address ADDR]
+    .venv/bin/python -m research.dqn.sweep --out runs/sweep --samples 24 [--ray-address ADDR]
 
 Each trial trains the curriculum (research.dqn.vector_train) with one setting of step size, gamma,
 history size, trunk width and learning every k frames, and reports the greedy validation tracking

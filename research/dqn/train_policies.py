@@ -4,6 +4,9 @@ chosen on them (never on the evaluation seeds) and shipped.
 
     .venv/bin/python -m research.dqn.train_policies --out results/policies --histories 5 10 20 30 --seeds 0 1 2 --ship
 
+(the recorded campaign; --ship installs the chosen policies in services/dqn/policies/). OUT defaults to
+runs/policies (git-ignored): the committed results/policies change only with an explicit --out.
+
 Per (H, seed): ``research.dqn.vector_train`` under OUT/h<H>/seed<S> (resumable: finished stages are
 skipped), then ``--validation-trials`` greedy in-process trials of ``--validation-frames`` on seeds
 800+. Chosen per H: the highest mean validation tracking length, ties broken by the immediate reward.
@@ -95,7 +98,8 @@ def plot_curves(out: Path, folders: dict) -> None:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m research.dqn.train_policies", description=__doc__,
                                 formatter_class=HelpFormatter)
-    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--out", type=Path, default=Path("runs/policies"),
+                   help="output folder (the recorded campaign: --out results/policies)")
     p.add_argument("--histories", type=int, nargs="+", default=list(PAPER_HISTORIES))
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds per history size")
     p.add_argument("--workers", type=int, default=2, help="trainings side by side (one core each)")
@@ -107,6 +111,7 @@ def main(argv=None) -> int:
     add_config_args(p, TrainerConfig)
     ns = p.parse_args(argv)
     cfg = config_from_args(TrainerConfig, ns)
+    ns.out = ns.out.resolve()  # the trainings run with cwd ROOT: a relative --out means this cwd's
     t0 = time.perf_counter()
     runs = [(h, s) for h in ns.histories for s in ns.seeds]
     # processes, not threads: the trainings and the in-process validations are Python-bound

@@ -3,15 +3,21 @@
     deploy/isolated-bus.sh .venv/bin/python -m research.studies.experiments table  --trials 3 --frames 45000 --workers 2
     ... experiments study2 --trials 4 --frames 4500
     ... experiments study3 --trials 2 --frames 4500
-    ... experiments models --trials 5 --frames 9000 --out results/sim
+    ... experiments models --trials 5 --frames 9000
     ... experiments all --quick        # every experiment, small: what CI runs
+    ... experiments table --trials 10 --frames 45000 --workers 2 --out results   # the recorded table
+
+Output: OUT/<experiment>/ (report.md, the plots, a folder per trial); OUT is runs/experiments (with
+--quick: runs/experiments-quick), so the committed results/ change only with an explicit --out results
+(results/README.md gives each recorded command).
 
 Every trial is a whole stack (services.launcher: every service its own process) on a bus of its own
 (a private network namespace per trial), so --workers trials run side by side without crosstalk.
 A trial ends at --frames or when the target is lost beyond recovery (the tracking length), except in
 study 2, whose trials all run their whole length. A trial whose summary.json records the same launcher
 command is not run again (rerun the command to resume after an interruption); remove --out's folders
-to rerun after a change of code or policies. Metrics, as in the paper: cumulative reward per axis,
+to rerun after a change of code or policies. The report's time line says how many trials ran now (and
+their own run time) and how many were reused from earlier runs. Metrics, as in the paper: cumulative reward per axis,
 tracking length, immediate reward average per axis; per column mean, std, a 95% bootstrap CI of the
 mean, and the trials censored at the frame limit (research/studies/statistics.py).
 - table: the shipped DQN policies with history 5, 10, 20, 30, evaluated greedily (fixed weights, no
@@ -51,6 +57,12 @@ from services.runtime.progress import progress_bar
 from sim.params import FOG_REGIONS, HYDRO_MODELS, SwimmerParams
 
 ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_OUT = ROOT / "runs" / "experiments"
+QUICK_OUT = ROOT / "runs" / "experiments-quick"
+"""Default output folders (git-ignored); the committed results/ only with an explicit --out results."""
+REUSED = "reused"
+"""Key run_trial adds to the summary it returns (not to summary.json): True when an earlier run's trial
+was reused, False when the trial ran now."""
 PR_SET_PDEATHSIG = 1
 """prctl option: the signal a process gets when its parent dies (linux/prctl.h)."""
 AXES = ("cumulative_reward_yaw", "cumulative_reward_pitch", "tracking_length", "immediate_reward_yaw",
@@ -84,7 +96,8 @@ def run_trial(out: Path, args: list[str]) -> dict:
         summary = json.loads(summary_path.read_text())
         if (summary.get("command") == command and summary["config"].get("policy_sha256") == policy_sha256(args)
                 and not summary.get("stopped_early")):
-            return summary  # resumed: this trial ran to its end with these arguments and the same policy file
+            # resumed: this trial ran to its end with these arguments and the same policy file
+            return {**summary, REUSED: True}
     env = {k: v for k, v in os.environ.items() if k != "AQUATRACK_ISOLATED"}  # force a new namespace
     cmd = [str(ROOT / "deploy" / "isolated-bus.sh"), sys.executable, "-m", "services.launcher", *launcher_args]
     (out / "worker.json").write_text(json.dumps({"host": socket.gethostname(), "pid": os.getpid()}))
@@ -93,7 +106,7 @@ def run_trial(out: Path, args: list[str]) -> dict:
         # e.g. a Ray worker killed mid-trial, whose retry then runs the trial again from the start
         subprocess.run(cmd, check=True, env=env, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT,
                        preexec_fn=stop_with_parent)
-    return json.loads(summary_path.read_text())
+    return {**json.loads(summary_path.read_text()), REUSED: False}
 
 
 def stop_with_parent() -> None:
@@ -383,9 +396,11 @@ class ProgressPool:
     def __init__(self, pool, desc: str):
         self.pool, self.frames = pool, 0
         self.bar = progress_bar(0, desc, "job")
+        self.futures: list = []
 
     def submit(self, fn, *args):
         future = self.pool.submit(fn, *args)
+        self.futures.append(future)
         self.bar.total += 1
         self.bar.refresh()
         future.add_done_callback(self._done)
@@ -397,6 +412,25 @@ class ProgressPool:
             self.frames += sum(s["metrics"]["frames"] for s in (result if isinstance(result, list) else [result]))
         self.bar.set_postfix(frames=self.frames, refresh=False)
         self.bar.update()
+
+    def time_line(self, wall: float, workers: int) -> str:
+        """The report's time line: the command's wall time, the trials run now and their own run time,
+        and the trials reused from earlier runs (counted apart: their run time was not spent now). From
+        the finished jobs' results (not the done callbacks, which may still be running)."""
+        ran, reused = [], []
+        for future in self.futures:
+            if future.done() and future.exception() is None:
+                result = future.result()
+                for s in result if isinstance(result, list) else [result]:
+                    (reused if s.get(REUSED) else ran).append(float(s["wall_s"]))
+        line = (f"wall time: {wall:.0f} s ({workers} workers); trials run now: {len(ran)}, their own run time "
+                f"{sum(ran):.0f} s")
+        if reused:
+            line += (f"; reused from earlier runs of the same command: {len(reused)} (their run time then: "
+                     f"{sum(reused):.0f} s, not spent now)")
+        else:
+            line += "; none reused from earlier runs"
+        return line
 
     def close(self) -> None:
         self.bar.close()
@@ -412,13 +446,17 @@ def main(argv=None) -> int:
     p.add_argument("--hydro", default=SwimmerParams.hydro, choices=HYDRO_MODELS, help="simulator hydrodynamics")
     p.add_argument("--study3-backend", default="oracle", choices=("oracle", "cnn"), help="detector of study 3")
     p.add_argument("--quick", action="store_true", help="CI size: 1 trial (studies 2 and 3: 2 in sequence) of 300 frames")
-    p.add_argument("--out", type=Path, default=ROOT / "results")
+    p.add_argument("--out", type=Path, default=None,
+                   help=f"output folder, one subfolder per experiment (default: {rel(DEFAULT_OUT)}/, with --quick "
+                        f"{rel(QUICK_OUT)}/; the committed results: --out results)")
     p.add_argument("--backend", default="local", choices=BACKENDS,
                    help="local: --workers trials side by side here; ray: each trial (or chain of trials) a Ray task")
     p.add_argument("--ray-address", default=None, help="Ray cluster to join (ray start --head ...); not given: a local Ray")
     ns = p.parse_args(argv)
     if ns.quick:
         ns.trials, ns.frames = 1, 300
+    if ns.out is None:
+        ns.out = QUICK_OUT if ns.quick else DEFAULT_OUT
     names = list(EXPERIMENTS) if ns.experiment == "all" else [ns.experiment]
     try:
         pool = open_pool(ns.backend, ns.workers, ns.ray_address)
@@ -437,13 +475,12 @@ def main(argv=None) -> int:
             finally:
                 jobs.close()
             wall = time.perf_counter() - t0
-            trial_s = sum(json.loads(f.read_text())["wall_s"] for f in out.rglob("summary.json"))
             cmd = (f"python -m research.studies.experiments {name} --trials {trials} --frames {ns.frames} "
-                   f"--workers {ns.workers} --hydro {ns.hydro}" + (" --backend ray" if ns.backend == "ray" else ""))
-            (out / "report.md").write_text(f"# {name}\n\n- command: `{cmd}`\n- wall time: {wall:.0f} s "
-                                           f"({ns.workers} workers); the trials' own run time: {trial_s:.0f} s in all "
-                                           f"(trials already run with the same command are reused)\n\n{body}")
-            print(f"{name}: {out / 'report.md'} ({wall:.0f} s)", flush=True)
+                   f"--workers {ns.workers} --hydro {ns.hydro}" + (" --backend ray" if ns.backend == "ray" else "")
+                   + f" --out {rel(ns.out)}")
+            times = jobs.time_line(wall, ns.workers)
+            (out / "report.md").write_text(f"# {name}\n\n- command: `{cmd}`\n- {times}\n\n{body}")
+            print(f"{name}: {out / 'report.md'} ({times})", flush=True)
     finally:
         pool.shutdown()
     return 0

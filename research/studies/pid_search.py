@@ -2,7 +2,11 @@
 conducting a discrete search"), on training seeds that the evaluation never uses:
 
     python -m research.studies.pid_search --frames 3000 --seeds 1000 1001 1002 --hydro coupled \\
-        --out results/pid_search
+        --out results/pid_search                 # the recorded search (the table reads its best.json)
+    python -m research.studies.pid_search --quick  # CI size, into runs/pid_search-quick
+
+Output: --out (default runs/pid_search, with --quick runs/pid_search-quick: git-ignored), so the
+committed results/pid_search changes only with an explicit --out results/pid_search.
 
 Each candidate (a grid over the yaw and pitch P and D gains; I and speed gains as configured) runs the
 same cores as the bus stack in one process (research.harness.inprocess), PID only, random diver,
@@ -38,6 +42,19 @@ A first grid (yaw_kp to 1.5, both kd to 0.2) put the best yaw_kp and both kd on 
 was widened there; the chosen gains should lie inside it (the report says where they fall)."""
 
 
+QUICK_FRAMES, QUICK_SEEDS = 100, [1000]
+
+
+def quick_grid() -> dict[str, tuple]:
+    """The CI grid: per gain the configured value and its neighbour above in GRID (16 candidates)."""
+    default = PidConfig()
+    grid = {}
+    for k, values in GRID.items():
+        i = values.index(getattr(default, k))
+        grid[k] = values[i:i + 2] if i + 1 < len(values) else values[i - 1:i + 1]
+    return grid
+
+
 def evaluate(job: tuple[dict, int, int, str]) -> dict:
     gains, seed, frames, hydro = job
     world = WorldParams(sim=SimConfig(scenario="random", seed=seed), swimmer=SwimmerParams(hydro=hydro))
@@ -50,14 +67,14 @@ def evaluate(job: tuple[dict, int, int, str]) -> dict:
             "immediate_reward_pitch": summary["immediate_reward_pitch"]}
 
 
-def rank(rows: list[dict]) -> list[dict]:
+def rank(rows: list[dict], grid: dict = GRID) -> list[dict]:
     """Mean over seeds per candidate, best first: tracking length, then immediate reward yaw + pitch."""
     by_gains: dict[tuple, list[dict]] = {}
     for row in rows:
-        by_gains.setdefault(tuple(row[k] for k in GRID), []).append(row)
+        by_gains.setdefault(tuple(row[k] for k in grid), []).append(row)
     table = []
     for key, runs in by_gains.items():
-        table.append({**dict(zip(GRID, key)), "seeds": len(runs),
+        table.append({**dict(zip(grid, key)), "seeds": len(runs),
                       "tracking_length": float(np.mean([r["tracking_length"] for r in runs])),
                       "immediate_reward": float(np.mean([r["immediate_reward_yaw"] + r["immediate_reward_pitch"]
                                                          for r in runs]))})
@@ -73,10 +90,19 @@ def main(argv=None) -> int:
     p.add_argument("--workers", type=int, default=2, help="processes (or local Ray CPUs)")
     p.add_argument("--backend", default="local", choices=BACKENDS, help="local processes, or Ray tasks")
     p.add_argument("--ray-address", default=None, help="Ray cluster to join; not given: a local Ray")
-    p.add_argument("--out", type=Path, default=Path("results/pid_search"), help="output folder")
+    p.add_argument("--quick", action="store_true",
+                   help=f"CI size: 16 candidates around the configured gains, seed {QUICK_SEEDS[0]}, {QUICK_FRAMES} frames")
+    p.add_argument("--out", type=Path, default=None,
+                   help="output folder (default: runs/pid_search, with --quick runs/pid_search-quick; "
+                        "the recorded search: --out results/pid_search)")
     ns = p.parse_args(argv)
+    grid = quick_grid() if ns.quick else GRID
+    if ns.quick:
+        ns.frames, ns.seeds = QUICK_FRAMES, QUICK_SEEDS
+    if ns.out is None:
+        ns.out = Path("runs/pid_search-quick" if ns.quick else "runs/pid_search")
     ns.out.mkdir(parents=True, exist_ok=True)
-    candidates = [dict(zip(GRID, values)) for values in itertools.product(*GRID.values())]
+    candidates = [dict(zip(grid, values)) for values in itertools.product(*grid.values())]
     jobs = [(c, s, ns.frames, ns.hydro) for c in candidates for s in ns.seeds]
     t0 = time.perf_counter()
     try:
@@ -96,25 +122,25 @@ def main(argv=None) -> int:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    ranked = rank(rows)
-    best = {k: ranked[0][k] for k in GRID}
+    ranked = rank(rows, grid)
+    best = {k: ranked[0][k] for k in grid}
     (ns.out / "best.json").write_text(json.dumps(best, indent=2) + "\n")
-    default = {k: getattr(PidConfig(), k) for k in GRID}
-    default_row = next(r for r in ranked if all(r[k] == default[k] for k in GRID))
+    default = {k: getattr(PidConfig(), k) for k in grid}
+    default_row = next(r for r in ranked if all(r[k] == default[k] for k in grid))
     cmd = (f"python -m research.studies.pid_search --frames {ns.frames} --seeds {' '.join(map(str, ns.seeds))} "
-           f"--hydro {ns.hydro} --workers {ns.workers}")
+           f"--hydro {ns.hydro} --workers {ns.workers}" + (" --quick" if ns.quick else "") + f" --out {ns.out}")
     lines = ["# PID gain search", "", f"- command: `{cmd}`", f"- wall time: {wall:.0f} s, {len(jobs)} runs "
              f"({len(candidates)} candidates x {len(ns.seeds)} training seeds)",
-             "- grid: " + "; ".join(f"{k} {list(v)}" for k, v in GRID.items()),
+             "- grid: " + "; ".join(f"{k} {list(v)}" for k, v in grid.items()),
              "- objective: mean tracking length, then mean immediate reward (yaw + pitch)",
-             f"- chosen: {best}" + "".join(f"; {k} on the grid's edge" for k in GRID
-                                             if best[k] in (GRID[k][0], GRID[k][-1])),
+             f"- chosen: {best}" + "".join(f"; {k} on the grid's edge" for k in grid
+                                             if best[k] in (grid[k][0], grid[k][-1])),
              f"- the configured defaults {default} rank "
              f"{ranked.index(default_row) + 1} of {len(ranked)}", "", "## Top 10", "",
-             "| rank | " + " | ".join(GRID) + " | tracking length | immediate reward yaw + pitch |",
-             "|---" * (len(GRID) + 3) + "|"]
+             "| rank | " + " | ".join(grid) + " | tracking length | immediate reward yaw + pitch |",
+             "|---" * (len(grid) + 3) + "|"]
     for i, r in enumerate(ranked[:10]):
-        lines.append(f"| {i + 1} | " + " | ".join(str(r[k]) for k in GRID)
+        lines.append(f"| {i + 1} | " + " | ".join(str(r[k]) for k in grid)
                      + f" | {r['tracking_length']:.0f} | {r['immediate_reward']:.3f} |")
     (ns.out / "report.md").write_text("\n".join(lines) + "\n\n![search](search.png)\n")
     import matplotlib

@@ -13,7 +13,8 @@ SB3's DQN is the Nature DQN (max over the target net), not double DQN: that, and
 curriculum (PID pre-training, the shield), is what the comparison measures. Greedy evaluation: the DQN
 alone (rl_only), deterministic actions, on seeds 500+ (the table's), each trial ended at the frame limit
 or when the target is lost beyond recovery (metrics.LOST_LIMIT_FRAMES); in-process, the same for every column.
-Writes OUT/report.md, OUT/sb3.json and the SB3 models (OUT/<algo>.zip).
+Writes OUT/report.md, OUT/sb3.json and the SB3 models (OUT/<algo>.zip); OUT defaults to runs/sb3 (with
+--quick runs/sb3-quick), git-ignored: the committed results/sb3 change only with an explicit --out.
 """
 from __future__ import annotations
 
@@ -85,7 +86,8 @@ def train(algo: str, timesteps: int, history: int, seed: int):
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m research.studies.sb3_baseline", description=__doc__.split("\n\n")[0])
-    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--out", type=Path, default=None,
+                   help="output folder (default: runs/sb3, with --quick runs/sb3-quick; the recorded run: --out results/sb3)")
     p.add_argument("--algos", nargs="+", default=["dqn", "ppo"], choices=("dqn", "ppo"))
     p.add_argument("--timesteps", type=int, default=None, help="training env steps (default: the curriculum's frames)")
     p.add_argument("--history", type=int, default=ControllerConfig.history)
@@ -101,6 +103,8 @@ def main(argv=None) -> int:
         return 2
     if ns.quick:
         ns.timesteps, ns.trials, ns.frames = 600, 2, 300
+    if ns.out is None:
+        ns.out = Path("runs/sb3-quick" if ns.quick else "runs/sb3")
     timesteps = ns.timesteps or budget_frames()
     ns.out.mkdir(parents=True, exist_ok=True)
     n_levels = (ControllerConfig().n_yaw_levels, ControllerConfig().n_pitch_levels)

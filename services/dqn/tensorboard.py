@@ -1,5 +1,8 @@
 """TensorBoard event files of a learning run: loss, mean Q per head, epsilon and reward per axis as
 block means over frames, and per finished episode its tracking length, immediate rewards and DQN share.
+A block is ``block_frames`` frames (the bus registry's BLOCK_FRAMES, 250); what is left of an unfinished
+block at close (a run shorter than one block, or the frames after the last whole block) is written as
+one more point at the last frame seen, the mean over the frames it has.
 
     tensorboard --logdir runs/            # or the trainer's OUT folder
 
@@ -14,6 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from services.runtime.channels import BLOCK_FRAMES
+
+BLOCK_TAGS = ("train/loss", "q/mean_max_yaw", "q/mean_max_pitch", "train/epsilon", "reward/yaw", "reward/pitch")
 
 
 class TensorBoardMissing(RuntimeError):
@@ -31,6 +36,7 @@ class LearningLog:
         self.block_frames = block_frames
         self._sums = np.zeros(6)  # loss, mean max-Q yaw, mean max-Q pitch, epsilon, reward yaw, reward pitch
         self._counts = np.zeros(6)
+        self._last_frame: int | None = None
 
     def on_frame(self, frame: int, stats, rate) -> None:
         """One frame's learner_stats_t and the DQN's rate_cmd_t (Q values when it acted)."""
@@ -41,13 +47,16 @@ class LearningLog:
             if v is not None:
                 self._sums[i] += v
                 self._counts[i] += 1
+        self._last_frame = frame
         if frame % self.block_frames == 0:
-            for i, tag in enumerate(("train/loss", "q/mean_max_yaw", "q/mean_max_pitch", "train/epsilon",
-                                     "reward/yaw", "reward/pitch")):
-                if self._counts[i]:
-                    self.writer.add_scalar(tag, self._sums[i] / self._counts[i], frame)
-            self._sums[:] = 0
-            self._counts[:] = 0
+            self._write_block(frame)
+
+    def _write_block(self, frame: int) -> None:
+        for i, tag in enumerate(BLOCK_TAGS):
+            if self._counts[i]:
+                self.writer.add_scalar(tag, self._sums[i] / self._counts[i], frame)
+        self._sums[:] = 0
+        self._counts[:] = 0
 
     def scalar(self, tag: str, value: float, frame: int) -> None:
         self.writer.add_scalar(tag, value, frame)
@@ -60,4 +69,7 @@ class LearningLog:
         self.writer.add_scalar("episode/dqn_share", summary["mux_share"].get("dqn", 0.0), frame)
 
     def close(self) -> None:
+        """Writes the unfinished block's means (if any frame came since the last whole block), then closes."""
+        if self._last_frame is not None and self._counts.any():
+            self._write_block(self._last_frame)
         self.writer.close()

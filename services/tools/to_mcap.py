@@ -9,9 +9,13 @@ well-known schemas (protobuf, from foxglove-schemas-protobuf) so that the data i
 ``/camera/image`` (CompressedImage for JPEG frames, RawImage for rgb8) from CAMERA_IMAGE,
 ``/camera/detections`` and ``/camera/target`` (ImageAnnotations: the detector's boxes with their
 scores; the tracked target's box and id) from DETECTIONS and TRACKS, ``/robot/pose`` (PoseInFrame) and
-``/tf`` (FrameTransform world -> robot) from ROBOT_STATE. Log and publish times are the lcm-log's event
-times. A packet of no aquatrack type (LCM's own LCM_SELF_TEST, a foreign or corrupt packet) is counted
-and skipped (the summary line says how many); the count of every other channel equals the log's.
+``/tf`` (FrameTransform world -> robot) from ROBOT_STATE. The images' frame is ``camera``, an optical
+frame (x right, y down, z along the optical axis, as Foxglove's camera models expect) at the camera mount
+of the simulated robot (sim.params.CameraParams.mount_x_m ahead of the centre of mass, looking forward):
+with every image ``/tf`` also gets that robot -> camera transform, so the image's frame_id is in the same
+transform tree as the pose. Log and publish times are the lcm-log's event times. A packet of no
+aquatrack type (LCM's own LCM_SELF_TEST, a foreign or corrupt packet) is counted per channel and skipped
+(the summary line names the channels and their counts); the count of every other channel equals the log's.
 """
 from __future__ import annotations
 
@@ -27,10 +31,18 @@ from mcap.writer import CompressionType, Writer
 
 import aquatrack
 from services.runtime.channels import CHANNELS, decode_any
+from sim.params import CameraParams
 
 LCM_TO_JSON = {"int8_t": "integer", "int16_t": "integer", "int32_t": "integer", "int64_t": "integer",
                "byte": "integer", "float": "number", "double": "number", "boolean": "boolean", "string": "string"}
 WORLD_FRAME, ROBOT_FRAME, CAMERA_FRAME = "world", "robot", "camera"
+CAMERA_MOUNT_M = (CameraParams().mount_x_m, 0.0, 0.0)
+"""Camera position in the robot frame (x forward, y left, z up) [m]: the simulated robot's mount."""
+CAMERA_ROTATION_XYZW = (-0.5, 0.5, -0.5, 0.5)
+"""Robot from camera optical frame: the optical z (the viewing direction) is the robot's x (forward), the
+optical x (image right) the robot's -y, the optical y (image down) the robot's -z."""
+KNOWN_FOREIGN = {"LCM_SELF_TEST": "LCM's own multicast self-test"}
+"""Channels with packets of no aquatrack type that LCM itself sends, named in the summary line."""
 TARGET_RGBA = (0.1, 0.9, 0.2, 1.0)
 DETECTION_RGBA = (1.0, 0.6, 0.0, 1.0)
 
@@ -142,7 +154,11 @@ def foxglove_views(channel: str, msg) -> list[tuple[str, object]]:
             img = RawImage(frame_id=CAMERA_FRAME, width=msg.width, height=msg.height, encoding="rgb8",
                            step=3 * msg.width, data=bytes(msg.data))
         stamp(img.timestamp, msg.utime)
-        views.append(("/camera/image", img))
+        mount = FrameTransform(parent_frame_id=ROBOT_FRAME, child_frame_id=CAMERA_FRAME)
+        stamp(mount.timestamp, msg.utime)
+        mount.translation.x, mount.translation.y, mount.translation.z = CAMERA_MOUNT_M
+        mount.rotation.x, mount.rotation.y, mount.rotation.z, mount.rotation.w = CAMERA_ROTATION_XYZW
+        views += [("/camera/image", img), ("/tf", mount)]
     elif channel in ("DETECTIONS", "TRACKS"):
         ann = ImageAnnotations()
         if isinstance(msg, aquatrack.detection_list_t):
@@ -177,9 +193,10 @@ def foxglove_views(channel: str, msg) -> list[tuple[str, object]]:
 
 
 def convert(log_path: Path, out_path: Path) -> dict:
-    """Writes out_path; returns {channel: messages} of the LCM topics and the skipped packet count."""
+    """Writes out_path; returns {"channels": {channel: messages}} of the LCM topics, the skipped packet
+    count ("skipped") and the skipped packets per channel ("skipped_channels")."""
     counts: dict[str, int] = {}
-    skipped = 0
+    skipped: dict[str, int] = {}
     with open(out_path, "wb") as out:
         exporter = McapExporter(out)
         for event in lcm.EventLog(str(log_path), "r"):
@@ -187,7 +204,7 @@ def convert(log_path: Path, out_path: Path) -> dict:
             try:
                 msg = spec.msg_type.decode(event.data) if spec else decode_any(event.data)
             except Exception:  # lcm-gen raises ValueError or struct.error on foreign bytes
-                skipped += 1
+                skipped[event.channel] = skipped.get(event.channel, 0) + 1
                 continue
             t_ns = int(event.timestamp) * 1000
             exporter.write_lcm(event.channel, msg, t_ns)
@@ -195,7 +212,17 @@ def convert(log_path: Path, out_path: Path) -> dict:
             for topic, view in foxglove_views(event.channel, msg):
                 exporter.write_proto(topic, view, t_ns)
         exporter.finish()
-    return {"channels": counts, "skipped": skipped}
+    return {"channels": counts, "skipped": sum(skipped.values()), "skipped_channels": skipped}
+
+
+def skipped_text(skipped_channels: dict[str, int]) -> str:
+    """'6 packets of no aquatrack type skipped (LCM_SELF_TEST: 6, LCM's own multicast self-test)'."""
+    total = sum(skipped_channels.values())
+    if not total:
+        return "no packet skipped"
+    parts = [f"{name}: {n}" + (f", {KNOWN_FOREIGN[name]}" if name in KNOWN_FOREIGN else "")
+             for name, n in sorted(skipped_channels.items(), key=lambda item: (-item[1], item[0]))]
+    return f"{total} packet{'s' if total != 1 else ''} of no aquatrack type skipped ({'; '.join(parts)})"
 
 
 def main(argv=None) -> int:
@@ -216,7 +243,7 @@ def main(argv=None) -> int:
     wall = time.perf_counter() - t0
     size_mb = ns.log.stat().st_size / 1e6
     print(f"{out}: {sum(result['channels'].values())} messages on {len(result['channels'])} channels, "
-          f"{result['skipped']} packets of no aquatrack type skipped; {size_mb:.1f} MB of lcm-log in {wall:.1f} s "
+          f"{skipped_text(result['skipped_channels'])}; {size_mb:.1f} MB of lcm-log in {wall:.1f} s "
           f"({size_mb / max(wall, 1e-9):.1f} MB/s)")
     return 0
 

@@ -7,7 +7,10 @@ import sys
 
 import pytest
 
+import aquatrack
 from research.dqn.vector_train import TrainerConfig, train
+from services.dqn.tensorboard import BLOCK_TAGS, LearningLog
+from services.runtime.channels import BLOCK_FRAMES
 from tests.conftest import ROOT
 
 pytest.importorskip("tensorboard")
@@ -40,4 +43,39 @@ def test_launcher_tensorboard_flag_makes_the_dqn_service_write_events(udpm_url, 
                          cwd=ROOT, capture_output=True, text=True, timeout=180)
     assert run.returncode == 0, run.stderr[-2000:]
     events = scalars(tmp_path / "run" / "tensorboard")
-    assert len(events["reward/yaw"]) == 2 and events["train/loss"]  # frames 250 and 500; learning on
+    steps = [step for step, _ in events["reward/yaw"]]
+    assert steps[:2] == [250, 500] and events["train/loss"]  # whole blocks at frames 250 and 500; learning on
+    assert len(steps) <= 3 and all(500 < step < 750 for step in steps[2:])  # the last part block, at its end
+
+
+def fake_frame(k: int):
+    stats, rate = aquatrack.learner_stats_t(), aquatrack.rate_cmd_t()
+    stats.updates, stats.loss, stats.epsilon, stats.reward_yaw, stats.reward_pitch = 1, 0.5, 0.1, k / 1000, 0.25
+    rate.q_yaw, rate.num_q_yaw, rate.q_pitch, rate.num_q_pitch = [1.0, 2.0], 2, [3.0], 1
+    return stats, rate
+
+
+def test_a_run_shorter_than_one_block_still_writes_its_means_at_close(tmp_path):
+    log = LearningLog(tmp_path / "short")
+    for k in range(1, 101):  # 100 frames: less than one block of BLOCK_FRAMES
+        log.on_frame(k, *fake_frame(k))
+    log.close()
+    events = scalars(tmp_path / "short")
+    assert BLOCK_FRAMES > 100 and set(events) == set(BLOCK_TAGS)
+    assert events["reward/yaw"] == [(100, pytest.approx(sum(range(1, 101)) / 100 / 1000))]
+    assert events["q/mean_max_yaw"] == [(100, 2.0)] and events["q/mean_max_pitch"] == [(100, 3.0)]
+
+
+def test_whole_blocks_then_the_part_block_at_the_last_frame(tmp_path):
+    log = LearningLog(tmp_path / "long", block_frames=250)
+    for k in range(1, 601):
+        log.on_frame(k, *fake_frame(k))
+    log.close()
+    events = scalars(tmp_path / "long")
+    assert [step for step, _ in events["reward/yaw"]] == [250, 500, 600]
+    assert events["reward/yaw"][2][1] == pytest.approx(sum(range(501, 601)) / 100 / 1000)
+    empty = LearningLog(tmp_path / "boundary", block_frames=250)
+    for k in range(1, 501):
+        empty.on_frame(k, *fake_frame(k))
+    empty.close()  # ended on a block boundary: nothing left over, no extra point
+    assert [step for step, _ in scalars(tmp_path / "boundary")["reward/yaw"]] == [250, 500]

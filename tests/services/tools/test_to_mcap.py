@@ -120,3 +120,54 @@ def test_launcher_writes_run_mcap_beside_the_lcmlog(udpm_url, tmp_path):
     assert summary["mcap"]["channels"] == dict(counts) and counts["TRACKS"] >= 100
     _s, rows = read_mcap(tmp_path / "run" / "run.mcap")
     assert Counter(t for t, _s, _m in rows)["TRACKS"] == counts["TRACKS"]
+
+
+def test_skipped_packets_are_named_by_channel_with_their_counts(tmp_path):
+    log = tmp_path / "mixed.lcmlog"
+    img = aquatrack.image_t()
+    img.utime, img.width, img.height, img.encoding = 1_000_000, 1, 1, aquatrack.image_t.ENCODING_RGB8
+    img.data, img.data_size = bytes(3), 3
+    writer = lcm.EventLog(str(log), "w", overwrite=True)
+    writer.write_event(1_000_000, "CAMERA_IMAGE", img.encode())
+    for k in range(3):
+        writer.write_event(1_000_001 + k, "LCM_SELF_TEST", b"lcm self test")
+    writer.write_event(1_000_010, "SOMEONE_ELSES", b"\x00\x01 not an lcm-gen message")
+    writer.write_event(1_000_011, "TRACKS", b"corrupt")
+    writer.close()
+    result = convert(log, tmp_path / "mixed.mcap")
+    assert result["channels"] == {"CAMERA_IMAGE": 1} and result["skipped"] == 5
+    assert result["skipped_channels"] == {"LCM_SELF_TEST": 3, "SOMEONE_ELSES": 1, "TRACKS": 1}
+    run = subprocess.run([sys.executable, "-m", "services.tools.to_mcap", str(log)], cwd=ROOT, capture_output=True,
+                         text=True, timeout=60)
+    assert run.returncode == 0, run.stderr
+    line = run.stdout.strip()
+    assert line.count("\n") == 0 and "5 packets of no aquatrack type skipped" in line
+    assert "LCM_SELF_TEST: 3, LCM's own multicast self-test" in line and "SOMEONE_ELSES: 1" in line
+    assert "TRACKS: 1" in line
+
+
+def test_camera_image_frame_is_in_the_transform_tree_of_the_pose(tmp_path):
+    from scipy.spatial.transform import Rotation
+
+    from sim.params import CameraParams
+
+    out = tmp_path / "run.mcap"
+    convert(LOGS / "sim_render_jpeg.lcmlog", out)
+    _summary, rows = read_mcap(out)
+    images = [m for t, _s, m in rows if t == "/camera/image"]
+    frames = {m.frame_id for m in images}
+    assert frames == {"camera"}
+    tfs = [m for t, _s, m in rows if t == "/tf"]
+    edges = {(m.parent_frame_id, m.child_frame_id) for m in tfs}
+    assert edges == {("world", "robot"), ("robot", "camera")}  # image frame -> robot -> world: one tree
+    mounts = [m for m in tfs if m.child_frame_id == "camera"]
+    assert len(mounts) == len(images)
+    times = [[(m.timestamp.seconds, m.timestamp.nanos) for m in ms] for ms in (mounts, images)]
+    assert times[0] == times[1]  # the mount at every image's time
+    m = mounts[0]
+    assert (m.translation.x, m.translation.y, m.translation.z) == pytest.approx((CameraParams().mount_x_m, 0, 0))
+    rot = Rotation.from_quat([m.rotation.x, m.rotation.y, m.rotation.z, m.rotation.w])
+    # optical frame: z along the view (robot forward), x image right (robot -y), y image down (robot -z)
+    assert rot.apply([0, 0, 1]) == pytest.approx([1, 0, 0], abs=1e-9)
+    assert rot.apply([1, 0, 0]) == pytest.approx([0, -1, 0], abs=1e-9)
+    assert rot.apply([0, 1, 0]) == pytest.approx([0, 0, -1], abs=1e-9)
