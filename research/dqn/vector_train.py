@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from research.engine.learner import install_fused
 from research.harness.inprocess import InProcessStack, StackConfig
 from services.dqn.agent import DoubleDqnAgent, DqnConfig
 from services.dqn.config import ROBOT_DQN_DEFAULTS
@@ -54,6 +55,18 @@ STAGE1_REPLAY_SIZE = 200_000
 """Replay capacity while collecting the stage-1 data set [transitions] (research.dqn.pretrain's)."""
 TRAIN_SEED_BASE = 100_000
 """Training scenario seeds: TRAIN_SEED_BASE (seed + 1) + 100 stage + stack."""
+
+
+LEARNERS = ("fused", "torch")
+"""The trainer's gradient-step implementations (TrainerConfig.learner)."""
+
+
+def learner_for(agent: DoubleDqnAgent, learner: str):
+    """Installs the chosen gradient step on the agent; returns a callable that writes its state back into
+    the agent before a save (a no-op for torch)."""
+    if learner == "torch":
+        return lambda: None
+    return install_fused(agent).sync
 
 
 @dataclass(frozen=True)
@@ -75,6 +88,9 @@ class TrainerConfig:
     stage2_frames: int = param(60_000, "shared control, outer margin 20% -> 0, all stacks together [frames]")
     stage3_frames: int = param(120_000, "the DQN alone, learning online, all stacks together [frames]")
     scenario: str = param(DEFAULT_SCENARIO, "diver scenario of the training stacks")
+    learner: str = param("fused", "gradient step: fused (research/engine/learner.py, one compiled call, the same "
+                                  "update to float32 rounding) or torch (the agent's eager update)",
+                         choices=LEARNERS)
 
 
 def stack_config(controller: ControllerConfig, dqn: DqnConfig, mux: MuxConfig, pid: PidConfig,
@@ -195,10 +211,12 @@ def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: 
         episodes += [{"stage": 1, **e} for e in vec.episodes]
         vec.close()
         t0 = time.perf_counter()
+        sync = learner_for(agent, cfg.learner)
         with progress_bar(cfg.pretrain_steps, "pretrain", "step") as bar:
             for _ in range(cfg.pretrain_steps):
                 agent.learn_step()
                 bar.update()
+        sync()
         report["pretrain"] = {"steps": cfg.pretrain_steps, "transitions": agent.memory.size,
                               "loss": agent.last_loss, "wall_s": round(time.perf_counter() - t0, 1)}
         agent.save(pre, meta=DqnCore(controller, dqn, StackConfig().reward, agent).meta)
@@ -210,11 +228,13 @@ def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: 
             continue
         controller = ControllerConfig(history=cfg.history, training=True, stage=stage)
         agent = agent_for(controller, dqn, previous)
+        sync = learner_for(agent, cfg.learner)
         vec = VectorStacks(stage_configs(cfg, stage, controller, dqn, mux), agent,
                            log=LearningLog(out / "tensorboard" / f"stage{stage}") if tensorboard else None)
         report[f"stage{stage}"] = run_stage(f"stage{stage}", vec, frames)
         episodes += [{"stage": stage, **e} for e in vec.episodes]
         vec.close()
+        sync()
         agent.save(checkpoint, meta=vec.stacks[0].dqn.meta)
     if episodes:
         with open(out / "episodes.csv", "a", newline="") as f:

@@ -270,6 +270,12 @@ class FusedLearner:
                     view[...] = state[p][key].numpy() if p in state else 0.0
         self.updates = agent.updates
 
+    def store_weights_into(self, agent) -> None:
+        """Writes only the current net into the agent: what acting needs after each step."""
+        with torch.no_grad():
+            for view, p in zip(self._views(self.params), agent.current_params):
+                p.copy_(torch.from_numpy(view))
+
     def store_into(self, agent) -> None:
         """Writes the nets, Adam moments and step, and update count into the agent (for saving, acting)."""
         state = agent.optimizer.state
@@ -324,3 +330,27 @@ class FusedLearner:
                            self.updates % c.target_update_every == 0)
         self.last_loss = float(loss)
         return self.last_loss
+
+
+class FusedUpdate:
+    """The fused learner as an agent's gradient step (``agent.update``): each step runs on the learner and
+    copies the new current weights into the agent, so the agent acts on them at once; ``sync`` writes the
+    rest (target net, Adam state, counts) back before the agent is saved."""
+
+    def __init__(self, agent):
+        self.agent, self.learner = agent, FusedLearner.from_agent(agent)
+
+    def __call__(self, batch) -> float:
+        loss = self.learner.step(batch, self.agent.steps)
+        self.learner.store_weights_into(self.agent)
+        self.agent.updates, self.agent.last_loss = self.learner.updates, loss
+        return loss
+
+    def sync(self) -> None:
+        self.learner.store_into(self.agent)
+
+
+def install_fused(agent) -> FusedUpdate:
+    """Makes the agent learn through the fused learner from its present state; returns the update."""
+    agent.update = FusedUpdate(agent)
+    return agent.update

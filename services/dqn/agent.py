@@ -102,6 +102,9 @@ class DoubleDqnAgent:
         self.steps = 0
         self.updates = 0
         self._phases_due = 0
+        self.update = self.learn_batch
+        """The gradient step ``learn_step`` runs on a minibatch: ``learn_batch``, or an equal, faster one a
+        trainer installs (research/engine/learner.py ``FusedUpdate``)."""
         self.last_loss = float("nan")
 
     # -- acting ---------------------------------------------------------------------------------------
@@ -147,7 +150,7 @@ class DoubleDqnAgent:
 
     def learn_step(self) -> float:
         """One gradient step on a replay minibatch; returns the Huber loss summed over the heads."""
-        return self.learn_batch(self.memory.sample(self.config.batch_size))
+        return self.update(self.memory.sample(self.config.batch_size))
 
     def learn_batch(self, batch: tuple[torch.Tensor, ...]) -> float:
         """One gradient step on ``batch`` = (states, actions [n, heads], rewards, next states, dones), as
