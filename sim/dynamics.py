@@ -1,4 +1,4 @@
-"""The coupled swimmer's equations and its water, written once for arrays of N swimmers (numpy broadcasting).
+"""The coupled swimmer's equations and its water, written once for arrays of N swimmers.
 
 One source of the equations: SwimmerSim (sim/swimmer.py) steps these functions with N = 1 and only hands
 the resulting pose to PyBullet (resetBasePositionAndOrientation) for the camera to render; the batched
@@ -6,6 +6,11 @@ twin (research/engine/twin.py) steps the same functions with N environments. The
 swimmer.py's module docstring (Fossen's body-frame form with Lamb's added mass, the Munk moment, drag at
 the centre of pressure, slender-wing lift, the flippers' priority allocation with per-flipper limits and
 a total budget, the autopilot on a noisy IMU); every array's first axis is the environment.
+
+They are written as one loop over the environments with scalar arithmetic (_coupled_kernel), compiled by
+numba where it is installed (the 'engine' extra; cached) and plain Python otherwise: either way the
+same source for N = 1 and for N, and per environment the same operations in the same order, so a world
+of a batch and a lone SwimmerSim give the same numbers.
 
 Integration, per physics step of dt (our own, independent of Bullet's integrator):
 
@@ -30,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim.hydro import ellipsoid_added_mass, slender_lift
-from sim.params import N_FLIPPERS, SwimmerParams, WaterParams
+from sim.params import SwimmerParams, WaterParams
 
 N_LEVELS = 4
 """Priority levels of the flippers' allocation (sim/swimmer.py SATURATION_PRIORITY)."""
@@ -106,6 +111,12 @@ class CoupledModel:
     def n(self) -> int:
         return len(self.mass)
 
+    def __post_init__(self):
+        self.consts = pack_consts(self)
+        """(N, 45) the per-environment scalars in the kernel's column order (C_*)."""
+        self.unit = np.ascontiguousarray(self.unit)
+        self.alloc = np.ascontiguousarray(self.alloc)
+
     @classmethod
     def from_params(cls, params: list[SwimmerParams], dt_s: float) -> CoupledModel:
         rows = [_model_row(p, dt_s) for p in params]
@@ -165,7 +176,7 @@ class CoupledState:
         quat = np.zeros((n, 4))
         quat[:, 2], quat[:, 3] = np.sin(0.5 * yaw), np.cos(0.5 * yaw)
         return cls(position_m, quat, np.zeros((n, 6)), np.zeros((n, 5)), np.zeros((n, delay, 5)),
-                   np.zeros(n, dtype=int), np.zeros((n, 5)), np.zeros(n, dtype=int), np.ones((n, N_LEVELS)))
+                   np.zeros(n, dtype=np.int64), np.zeros((n, 5)), np.zeros(n, dtype=np.int64), np.ones((n, N_LEVELS)))
 
     def reset_rows(self, rows: np.ndarray, other: CoupledState) -> None:
         """Copies the state of other (len(rows) swimmers) into rows."""
@@ -188,6 +199,36 @@ def rotation_matrices(quat: np.ndarray) -> np.ndarray:
     return np.stack(rotation_rows(quat), axis=1).reshape(-1, 3, 3)
 
 
+def _jit(fn):
+    """numba's njit (cached) where numba is installed (the 'engine' extra), else the plain Python function:
+    the same source either way, so SwimmerSim and the twin run the same equations."""
+    return _NJIT(fn) if _NJIT is not None else fn
+
+
+try:
+    import numba as _numba
+    _NJIT = _numba.njit(cache=True)
+except ImportError:  # pragma: no cover - the engine extra absent: plain Python
+    _NJIT = None
+JIT = _NJIT is not None
+"""Whether the kernels below are numba-compiled."""
+
+# columns of CoupledModel.consts, the per-environment scalars the kernel reads
+(C_LAG, C_MASS, C_MU, C_MV, C_MW, C_IP, C_IQ, C_IR, C_A1, C_A2, C_A3, C_KX, C_KY, C_KZ, C_B, C_NET, C_RHOV, C_H, C_HALFL,
+ C_DPX, C_DPY, C_DPZ, C_KLZ, C_KLY, C_KLF, C_NF, C_SY, C_SX, C_SYY, C_SXY, C_SXX, C_GN, C_RN, C_KSPEED, C_KHEAVE,
+ C_FF0, C_FF1, C_FF2, C_KP0, C_KP1, C_KP2, C_KROLL, C_KFORCE, C_FLAP2, C_BUDGET) = range(45)
+# columns of WaterState.packed
+W_ON, W_VAR, W_OMC, W_AMP, W_OM, W_K, W_SURF, W_MEAN, W_PHASE = 0, 1, 2, 3, 4, 5, 6, 7, 10
+
+
+def pack_consts(m: CoupledModel) -> np.ndarray:
+    """The (N, 45) matrix of per-environment scalars in the C_* column order."""
+    cols = [m.lag_alpha, m.mass, *m.mass_diag.T, *m.added_lin.T, *m.drag_k.T, m.buoyancy_n, m.net_n, m.rho_v, m.h,
+            m.half_length, *m.damping.T, *m.lift_k.T, *m.fin_sums.T, m.gyro_noise, m.roll_noise, m.k_speed, m.k_heave,
+            *m.ff.T, *m.kp.T, m.k_roll, m.k_force, m.flap2, m.budget_n]
+    return np.ascontiguousarray(np.stack(cols, axis=1))
+
+
 def clamp_commands(model: CoupledModel, cmd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Commands (N, 5) clipped to the saturation; and which rows were clamped (N,) bool. Callers reject
     non-finite commands before (SwimmerSim.set_command)."""
@@ -195,183 +236,249 @@ def clamp_commands(model: CoupledModel, cmd: np.ndarray) -> tuple[np.ndarray, np
     return clipped, np.any(clipped != cmd, axis=1)
 
 
-def actuation_step(model: CoupledModel, s: CoupledState) -> np.ndarray:
-    """One physics step of the transport delay and the lag; returns the acting command (N, 5)."""
-    if model.delay_steps:
-        rows = np.arange(len(s.fifo_pos))
-        delayed = s.fifo[rows, s.fifo_pos].copy()
-        s.fifo[rows, s.fifo_pos] = s.command
-        s.fifo_pos = (s.fifo_pos + 1) % model.delay_steps
-    else:
-        delayed = s.command
-    s.lag = s.lag + model.lag_alpha[:, None] * (delayed - s.lag)
-    return s.lag
-
-
-def autopilot_wrench(model: CoupledModel, cmd: np.ndarray, gyro: np.ndarray, roll: np.ndarray) -> np.ndarray:
-    """[F_x, F_z, M_x, M_y, M_z] (N, 5) for commands (N, 5), measured body rates (N, 3) and roll (N,)."""
-    speed, heave = cmd[:, 0], cmd[:, 4]
-    setpoint = np.stack([cmd[:, 1] - model.k_roll * roll, cmd[:, 2], -cmd[:, 3]], axis=1)
-    m = model.ff * setpoint + model.kp * (setpoint - gyro)
-    return np.concatenate([np.stack([model.k_speed * speed * np.abs(speed), model.k_heave * heave * np.abs(heave)],
-                                    axis=1), m], axis=1)
-
-
+@_jit
 def _largest_share(ax, az, bx, bz, limit):
-    """Largest s in [0, 1] with |a + s b| <= limit for 2-vectors a, b (|a| <= limit holds), elementwise."""
+    """Largest s in [0, 1] with |a + s b| <= limit for 2-vectors a, b (|a| <= limit holds)."""
     bb = bx * bx + bz * bz
+    if bb == 0.0:
+        return 1.0
     ab = ax * bx + az * bz
     aa = ax * ax + az * az
+    # |a + s b|^2 = limit^2: s = (-ab + sqrt(ab^2 - bb (aa - limit^2))) / bb, the positive root
     disc = ab * ab - bb * (aa - limit * limit)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = (-ab + np.sqrt(np.maximum(0.0, disc))) / bb
-    return np.where(bb == 0.0, 1.0, np.minimum(1.0, np.maximum(0.0, s)))
+    s = (-ab + math.sqrt(max(0.0, disc))) / bb
+    return min(1.0, max(0.0, s))
 
 
-def _total(acc: np.ndarray, part: np.ndarray, share: np.ndarray) -> np.ndarray:
-    """sum over flippers |acc_i + share part_i| (acc, part (M, 12), share (M,))."""
-    t = acc + share[:, None] * part
-    return np.hypot(t[:, 0::2], t[:, 1::2]).sum(axis=1)
+@_jit
+def _total(acc, parts, level, share):
+    t = 0.0
+    for f in range(6):
+        t += math.hypot(acc[2 * f] + share * parts[level, 2 * f], acc[2 * f + 1] + share * parts[level, 2 * f + 1])
+    return t
+
+
+@_jit
+def _allocate_row(unit, i, w0, w1, w2, w3, w4, limit, budget, working, out, shares):
+    """FlipperAllocator for environment i: the wrench [F_x, F_z, M_x, M_y, M_z] = w0..w4 split by priority
+    levels (roll; pitch and yaw; heave; forward), each allocated least-norm (unit: pinv's columns) and scaled
+    by the largest share that keeps every flipper within limit and the total within budget (the budget by
+    bisection: the total is convex in the share); failed flippers (working 0) give nothing. Writes the
+    thrusts [T_x, T_z per flipper] into out (12,) and the levels' shares into shares[i]."""
+    parts = np.empty((4, 12))
+    for j in range(12):
+        parts[0, j] = unit[i, 2, j] * w2
+        parts[1, j] = unit[i, 3, j] * w3 + unit[i, 4, j] * w4
+        parts[2, j] = unit[i, 1, j] * w1
+        parts[3, j] = unit[i, 0, j] * w0
+        out[j] = parts[0, j] + parts[1, j] + parts[2, j] + parts[3, j]
+    largest, total = 0.0, 0.0
+    for f in range(6):
+        norm = math.hypot(out[2 * f], out[2 * f + 1])
+        largest = max(largest, norm)
+        total += norm
+    for level in range(4):
+        shares[i, level] = 1.0
+    if not (largest <= limit and total <= budget):  # the usual case, everything fits, skips this
+        for j in range(12):
+            out[j] = 0.0
+        for level in range(4):
+            share = 1.0
+            for f in range(6):
+                share = min(share, _largest_share(out[2 * f], out[2 * f + 1], parts[level, 2 * f],
+                                                  parts[level, 2 * f + 1], limit))
+            if _total(out, parts, level, share) > budget:
+                lo, hi = 0.0, share
+                for _ in range(20):  # BISECTION_STEPS
+                    mid = 0.5 * (lo + hi)
+                    if _total(out, parts, level, mid) <= budget:
+                        lo = mid
+                    else:
+                        hi = mid
+                share = lo
+            shares[i, level] = share
+            for j in range(12):
+                out[j] += share * parts[level, j]
+    for f in range(6):
+        out[2 * f] *= working[i, f]
+        out[2 * f + 1] *= working[i, f]
 
 
 def allocate(model: CoupledModel, wrench: np.ndarray, forward_flow: np.ndarray, shares: np.ndarray) -> np.ndarray:
-    """Flipper thrusts (N, 12) [T_x, T_z per flipper] for desired wrenches (N, 5) (FlipperAllocator): each
-    priority level allocated least-norm, scaled by the largest share that keeps every flipper within its
-    flow-dependent limit and the total within the budget; failed flippers give nothing. Writes shares (N, 4)."""
-    limit = model.k_force * (model.flap2 + forward_flow * forward_flow)
-    parts = np.stack([sum(model.unit[:, k] * wrench[:, k, None] for k in rows) for rows in LEVEL_ROWS], axis=1)
-    acc = parts.sum(axis=1)
-    norms = np.hypot(acc[:, 0::2], acc[:, 1::2])
-    over = (norms.max(axis=1) > limit) | (norms.sum(axis=1) > model.budget_n)
-    shares[:] = 1.0
-    if np.any(over):
-        idx = np.flatnonzero(over)
-        lim, budget, sub = limit[idx], model.budget_n[idx], parts[idx]
-        acc_o = np.zeros((len(idx), 2 * N_FLIPPERS))
-        for level in range(N_LEVELS):
-            part = sub[:, level]
-            share = _largest_share(acc_o[:, 0::2], acc_o[:, 1::2], part[:, 0::2], part[:, 1::2], lim[:, None])
-            share = np.minimum(1.0, share.min(axis=1))
-            need = _total(acc_o, part, share) > budget
-            if np.any(need):  # convex in the share: bisect the budget
-                lo, hi = np.zeros_like(share), share.copy()
-                for _ in range(BISECTION_STEPS):
-                    mid = 0.5 * (lo + hi)
-                    ok = _total(acc_o, part, mid) <= budget
-                    lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
-                share = np.where(need, lo, share)
-            shares[idx, level] = share
-            acc_o = acc_o + share[:, None] * part
-        acc[idx] = acc_o
-    return acc * np.repeat(model.working, 2, axis=1)
+    """Flipper thrusts (N, 12) [T_x, T_z per flipper] for desired wrenches (N, 5) and forward flows (N,):
+    _allocate_row per environment, the limit 1/2 rho S C (U_f^2 + u_r^2) per flipper. Writes shares (N, 4)."""
+    out = np.zeros((len(wrench), 12))
+    for i in range(len(wrench)):
+        w, u = wrench[i], float(forward_flow[i])
+        _allocate_row(model.unit, i, float(w[0]), float(w[1]), float(w[2]), float(w[3]), float(w[4]),
+                      float(model.k_force[i] * (model.flap2[i] + u * u)), float(model.budget_n[i]), model.working, out[i], shares)
+    return out
 
 
-def body_wrench(model: CoupledModel, thrusts: np.ndarray) -> np.ndarray:
-    """[F_x, F_z, M_x, M_y, M_z] (N, 5) about the CG of flipper thrusts (N, 12)."""
-    return (model.alloc * thrusts[:, None, :]).sum(axis=2)
+@_jit
+def _water_at(w, i, x, z, t):
+    """Water velocity and local acceleration (world frame) for environment i at world x, z and time t: the
+    mean current plus a slow sinusoid per axis, plus linear deep-water waves along world x whose orbital
+    velocity a omega exp(-k d) falls with the depth d below the surface (k = omega^2 / g; Airy theory)."""
+    if w[i, W_ON] == 0.0:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    var, om_c = w[i, W_VAR], w[i, W_OMC]
+    p0, p1, p2 = om_c * t + w[i, W_PHASE], om_c * t + w[i, W_PHASE + 1], om_c * t + w[i, W_PHASE + 2]
+    vx = w[i, W_MEAN] + var * math.sin(p0)
+    vy = w[i, W_MEAN + 1] + var * math.sin(p1)
+    vz = w[i, W_MEAN + 2] + var * math.sin(p2)
+    ax, ay, az = var * om_c * math.cos(p0), var * om_c * math.cos(p1), var * om_c * math.cos(p2)
+    om, k = w[i, W_OM], w[i, W_K]
+    amp = w[i, W_AMP] * math.exp(-k * max(0.0, w[i, W_SURF] - z))
+    theta = k * x - om * t
+    c, s = math.cos(theta), math.sin(theta)
+    return vx + amp * c, vy, vz + amp * s, ax + amp * om * s, ay, az - amp * om * c
 
 
-def integrate_pose(s: CoupledState, rot: tuple[np.ndarray, ...], dt_s: float) -> None:
-    """Position with the new velocity through the old attitude rot, attitude by the exponential map of the
-    new body rate (module docstring)."""
-    r0, r1, r2, r3, r4, r5, r6, r7, r8 = rot
-    u, v, w = s.nu[:, 0], s.nu[:, 1], s.nu[:, 2]
-    s.position = s.position + dt_s * np.stack([r0 * u + r1 * v + r2 * w, r3 * u + r4 * v + r5 * w,
-                                               r6 * u + r7 * v + r8 * w], axis=1)
-    omega = s.nu[:, 3:]
-    rate = np.sqrt((omega * omega).sum(axis=1))
-    half = 0.5 * dt_s * rate
-    dv = omega * (0.5 * dt_s * np.sinc(half / np.pi))[:, None]  # sin(|w| dt / 2) w / |w|
-    dw = np.cos(half)
-    q = s.quat
-    qv, qw = q[:, :3], q[:, 3]
-    new = np.empty_like(q)
-    new[:, :3] = qw[:, None] * dv + dw[:, None] * qv + np.cross(qv, dv)
-    new[:, 3] = qw * dw - (qv * dv).sum(axis=1)
-    s.quat = new / np.sqrt((new * new).sum(axis=1))[:, None]
+@_jit
+def _water_kernel(w, pos, t, out):
+    for i in range(pos.shape[0]):
+        r = _water_at(w, i, pos[i, 0], pos[i, 2], t[i])
+        for a in range(6):
+            out[i, a] = r[a]
 
 
-def coupled_step(model: CoupledModel, s: CoupledState, water_vel: np.ndarray, water_acc: np.ndarray,
-                 noise: np.ndarray, extra_force: np.ndarray | None = None) -> None:
-    """One physics step of dt for N swimmers: Fossen's equations (sim/swimmer.py docstring) solved for
-    nu_dot, then integrate_pose. water_vel, water_acc (N, 3): the water at each swimmer, world frame;
-    noise (N, 4) standard normals for the IMU; extra_force (N, 3) a constant body-frame force [N]."""
-    r0, r1, r2, r3, r4, r5, r6, r7, r8 = rot = rotation_rows(s.quat)
-    nu = s.nu
-    u, v, w, pr, qr, rr = nu[:, 0], nu[:, 1], nu[:, 2], nu[:, 3], nu[:, 4], nu[:, 5]
-    # the water in the body frame (R^T x); its body-frame rate of change adds -omega x nu_c
-    wx, wy, wz = water_vel[:, 0], water_vel[:, 1], water_vel[:, 2]
-    awx, awy, awz = water_acc[:, 0], water_acc[:, 1], water_acc[:, 2]
-    cu, cv, cw = r0 * wx + r3 * wy + r6 * wz, r1 * wx + r4 * wy + r7 * wz, r2 * wx + r5 * wy + r8 * wz
-    au, av, aw = r0 * awx + r3 * awy + r6 * awz, r1 * awx + r4 * awy + r7 * awz, r2 * awx + r5 * awy + r8 * awz
-    ur, vr, wr = u - cu, v - cv, w - cw
-    # the IMU: gyro and roll angle with white noise; roll = atan2(R_zy, R_zz)
-    gyro = nu[:, 3:] + model.gyro_noise[:, None] * noise[:, :3]
-    roll = np.arctan2(r7, r8) + model.roll_noise * noise[:, 3]
-    wrench = autopilot_wrench(model, actuation_step(model, s), gyro, roll)
-    tfx, tfz, tmx, tmy, tmz = body_wrench(model, allocate(model, wrench, ur, s.shares)).T
-    a1, a2, a3 = model.added_lin.T
-    m = model.mass
-    m_u, m_v, m_w, i_p, i_q, i_r = model.mass_diag.T
-    h = model.h
-    # drag at the centre of pressure (0, 0, h): force and moment (0, 0, h) x F = (-h F_y, h F_x, 0)
-    kx, ky, kz = model.drag_k.T
-    fdx, fdy, fdz = kx * ur * np.abs(ur), ky * vr * np.abs(vr), kz * wr * np.abs(wr)
-    # gravity at the CG, buoyancy at the centroid; world up in the body frame is R^T e_z = (r6, r7, r8)
-    b, net = model.buoyancy_n, model.net_n
-    # Coriolis-centripetal: rigid body on nu, added mass on nu_r
-    px_, py_, pz_ = m * u + a1 * ur, m * v + a2 * vr, m * w + a3 * wr
-    qx_, qy_, qz_ = a1 * ur, a2 * vr, a3 * wr
-    lx, ly, lz = i_p * pr, i_q * qr, i_r * rr
-    # flow acceleration: Froude-Krylov rho V a plus M_A nu_c_dot, nu_c_dot = a_b - omega x nu_c
-    rho_v = model.rho_v
-    dcu, dcv, dcw = au - (qr * cw - rr * cv), av - (rr * cu - pr * cw), aw - (pr * cv - qr * cu)
-    fx = tfx + fdx + net * r6 - (qr * pz_ - rr * py_) + rho_v * au + a1 * dcu
-    fy = fdy + net * r7 - (rr * px_ - pr * pz_) + rho_v * av + a2 * dcv
-    fz = tfz + fdz + net * r8 - (pr * py_ - qr * px_) + rho_v * aw + a3 * dcw
-    if extra_force is not None:
-        fx, fy, fz = fx + extra_force[:, 0], fy + extra_force[:, 1], fz + extra_force[:, 2]
-    dpx, dpy, dpz = model.damping.T
-    mx = tmx - h * fdy - h * b * r7 - dpx * pr - (qr * lz - rr * ly) - (vr * qz_ - wr * qy_)
-    my = tmy + h * fdx + h * b * r6 - dpy * qr - (rr * lx - pr * lz) - (wr * qx_ - ur * qz_)
-    mz = tmz - dpz * rr - (pr * ly - qr * lx) - (ur * qy_ - vr * qx_)
-    # lift (sim/hydro.py slender_lift), linear in the forward flow |u_r| and the local cross-flow
-    k_lz, k_ly, k_lf = model.lift_k.T
-    ua = np.abs(ur)
-    # the hull's: at the downstream edge x_T of the hull's centre plane, height h; there the cross-flow
-    # is v_r + r x_T - p h and w_r - q x_T ((omega x r) at (x_T, 0, h))
-    x_t = np.where(ur >= 0.0, -model.half_length, model.half_length)
-    flz = -k_lz * ua * (wr - qr * x_t)
-    fly = -k_ly * ua * (vr + rr * x_t - pr * h)
-    # the flippers': at each hip (x_i, y_i), heave cross-flow w_r + p y_i - q x_i; summed over the six
-    n_f, sy, sx, syy, sxy, sxx = model.fin_sums.T
-    kf = k_lf * ua
-    ffz = -kf * (n_f * wr + sy * pr - sx * qr)
-    fy = fy + fly
-    fz = fz + flz + ffz
-    mx = mx - h * fly - kf * (sy * wr + syy * pr - sxy * qr)
-    my = my - x_t * flz + kf * (sx * wr + sxy * pr - sxx * qr)
-    mz = mz + x_t * fly
-    dt = model.dt_s
-    s.nu = np.stack([u + dt * fx / m_u, v + dt * fy / m_v, w + dt * fz / m_w,
-                     pr + dt * mx / i_p, qr + dt * my / i_q, rr + dt * mz / i_r], axis=1)
-    integrate_pose(s, rot, dt)
-    s.steps = s.steps + 1
+@_jit
+def _coupled_kernel(nsub, dt, ndelay, c, unit, alloc, working, w, pos, quat, nu, command, fifo, fifo_pos, lag, steps,
+                    shares, noise, extra):
+    """nsub physics steps of dt for every environment (the equations of sim/swimmer.py's docstring; the
+    integration of this module's docstring), in place."""
+    thrust = np.empty(12)
+    for i in range(pos.shape[0]):
+        h, b, net = c[i, C_H], c[i, C_B], c[i, C_NET]
+        a1, a2, a3 = c[i, C_A1], c[i, C_A2], c[i, C_A3]
+        m = c[i, C_MASS]
+        for k in range(nsub):
+            t = steps[i] * dt
+            qx, qy, qz, qw = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
+            r0, r1, r2 = 1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy - qw * qz), 2.0 * (qx * qz + qw * qy)
+            r3, r4, r5 = 2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz - qw * qx)
+            r6, r7, r8 = 2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
+            u, v, ww, pr, qr, rr = nu[i, 0], nu[i, 1], nu[i, 2], nu[i, 3], nu[i, 4], nu[i, 5]
+            # the water in the body frame (R^T x); its body-frame rate of change adds -omega x nu_c
+            wx, wy, wz, awx, awy, awz = _water_at(w, i, pos[i, 0], pos[i, 2], t)
+            cu, cv, cw = r0 * wx + r3 * wy + r6 * wz, r1 * wx + r4 * wy + r7 * wz, r2 * wx + r5 * wy + r8 * wz
+            au, av, aw = r0 * awx + r3 * awy + r6 * awz, r1 * awx + r4 * awy + r7 * awz, r2 * awx + r5 * awy + r8 * awz
+            ur, vr, wr = u - cu, v - cv, ww - cw
+            # the actuation: transport delay (ring buffer of physics steps), then the first-order lag
+            alpha = c[i, C_LAG]
+            for j in range(5):
+                if ndelay > 0:
+                    d = fifo[i, fifo_pos[i], j]
+                    fifo[i, fifo_pos[i], j] = command[i, j]
+                else:
+                    d = command[i, j]
+                lag[i, j] = lag[i, j] + alpha * (d - lag[i, j])
+            if ndelay > 0:
+                fifo_pos[i] = (fifo_pos[i] + 1) % ndelay
+            # the IMU: gyro and roll angle with white noise; roll = atan2(R_zy, R_zz)
+            gn, rn = c[i, C_GN], c[i, C_RN]
+            g0, g1, g2 = pr + gn * noise[i, k, 0], qr + gn * noise[i, k, 1], rr + gn * noise[i, k, 2]
+            roll = math.atan2(r7, r8) + rn * noise[i, k, 3]
+            # the autopilot: rate setpoints (roll: hold zero), P loop on the gyro plus the damping feed-forward
+            speed, heave = lag[i, 0], lag[i, 4]
+            s0, s1, s2 = lag[i, 1] - c[i, C_KROLL] * roll, lag[i, 2], -lag[i, 3]
+            m0 = c[i, C_FF0] * s0 + c[i, C_KP0] * (s0 - g0)
+            m1 = c[i, C_FF1] * s1 + c[i, C_KP1] * (s1 - g1)
+            m2 = c[i, C_FF2] * s2 + c[i, C_KP2] * (s2 - g2)
+            limit = c[i, C_KFORCE] * (c[i, C_FLAP2] + ur * ur)
+            _allocate_row(unit, i, c[i, C_KSPEED] * speed * abs(speed), c[i, C_KHEAVE] * heave * abs(heave), m0, m1, m2,
+                          limit, c[i, C_BUDGET], working, thrust, shares)
+            tfx, tfz, tmx, tmy, tmz = 0.0, 0.0, 0.0, 0.0, 0.0
+            for j in range(12):
+                tfx += alloc[i, 0, j] * thrust[j]
+                tfz += alloc[i, 1, j] * thrust[j]
+                tmx += alloc[i, 2, j] * thrust[j]
+                tmy += alloc[i, 3, j] * thrust[j]
+                tmz += alloc[i, 4, j] * thrust[j]
+            # drag at the centre of pressure (0, 0, h): force and moment (0, 0, h) x F = (-h F_y, h F_x, 0)
+            fdx, fdy, fdz = c[i, C_KX] * ur * abs(ur), c[i, C_KY] * vr * abs(vr), c[i, C_KZ] * wr * abs(wr)
+            # Coriolis-centripetal: rigid body on nu, added mass on nu_r
+            px_, py_, pz_ = m * u + a1 * ur, m * v + a2 * vr, m * ww + a3 * wr
+            qx_, qy_, qz_ = a1 * ur, a2 * vr, a3 * wr
+            lx, ly, lz = c[i, C_IP] * pr, c[i, C_IQ] * qr, c[i, C_IR] * rr
+            # flow acceleration: Froude-Krylov rho V a plus M_A nu_c_dot, nu_c_dot = a_b - omega x nu_c
+            rho_v = c[i, C_RHOV]
+            dcu, dcv, dcw = au - (qr * cw - rr * cv), av - (rr * cu - pr * cw), aw - (pr * cv - qr * cu)
+            # gravity at the CG, buoyancy at the centroid; world up in the body frame is R^T e_z = (r6, r7, r8)
+            fx = tfx + fdx + net * r6 - (qr * pz_ - rr * py_) + rho_v * au + a1 * dcu + extra[i, 0]
+            fy = fdy + net * r7 - (rr * px_ - pr * pz_) + rho_v * av + a2 * dcv + extra[i, 1]
+            fz = tfz + fdz + net * r8 - (pr * py_ - qr * px_) + rho_v * aw + a3 * dcw + extra[i, 2]
+            mx = tmx - h * fdy - h * b * r7 - c[i, C_DPX] * pr - (qr * lz - rr * ly) - (vr * qz_ - wr * qy_)
+            my = tmy + h * fdx + h * b * r6 - c[i, C_DPY] * qr - (rr * lx - pr * lz) - (wr * qx_ - ur * qz_)
+            mz = tmz - c[i, C_DPZ] * rr - (pr * ly - qr * lx) - (ur * qy_ - vr * qx_)
+            # lift (sim/hydro.py slender_lift), linear in the forward flow |u_r| and the local cross-flow: the
+            # hull's at its downstream edge x_T, height h (cross-flow v_r + r x_T - p h and w_r - q x_T there);
+            # the flippers' at each hip (x_i, y_i), heave cross-flow w_r + p y_i - q x_i, summed over the six
+            ua = abs(ur)
+            x_t = -c[i, C_HALFL] if ur >= 0.0 else c[i, C_HALFL]
+            flz = -c[i, C_KLZ] * ua * (wr - qr * x_t)
+            fly = -c[i, C_KLY] * ua * (vr + rr * x_t - pr * h)
+            kf = c[i, C_KLF] * ua
+            ffz = -kf * (c[i, C_NF] * wr + c[i, C_SY] * pr - c[i, C_SX] * qr)
+            fy += fly
+            fz += flz + ffz
+            mx += -h * fly - kf * (c[i, C_SY] * wr + c[i, C_SYY] * pr - c[i, C_SXY] * qr)
+            my += -x_t * flz + kf * (c[i, C_SX] * wr + c[i, C_SXY] * pr - c[i, C_SXX] * qr)
+            mz += x_t * fly
+            # velocity first (semi-implicit Euler), M diagonal
+            u, v, ww = u + dt * fx / c[i, C_MU], v + dt * fy / c[i, C_MV], ww + dt * fz / c[i, C_MW]
+            pr, qr, rr = pr + dt * mx / c[i, C_IP], qr + dt * my / c[i, C_IQ], rr + dt * mz / c[i, C_IR]
+            nu[i, 0], nu[i, 1], nu[i, 2], nu[i, 3], nu[i, 4], nu[i, 5] = u, v, ww, pr, qr, rr
+            # position: the new velocity through the old attitude
+            pos[i, 0] += dt * (r0 * u + r1 * v + r2 * ww)
+            pos[i, 1] += dt * (r3 * u + r4 * v + r5 * ww)
+            pos[i, 2] += dt * (r6 * u + r7 * v + r8 * ww)
+            # attitude: q (x) (sin(|w| dt / 2) w / |w|, cos(|w| dt / 2)), normalised
+            rate = math.sqrt(pr * pr + qr * qr + rr * rr)
+            half = 0.5 * dt * rate
+            kq = math.sin(half) / rate if rate > 0.0 else 0.5 * dt
+            dx, dy, dz, dw = pr * kq, qr * kq, rr * kq, math.cos(half)
+            nx = qw * dx + dw * qx + (qy * dz - qz * dy)
+            ny = qw * dy + dw * qy + (qz * dx - qx * dz)
+            nz = qw * dz + dw * qz + (qx * dy - qy * dx)
+            nw = qw * dw - (qx * dx + qy * dy + qz * dz)
+            norm = math.sqrt(nx * nx + ny * ny + nz * nz + nw * nw)
+            quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3] = nx / norm, ny / norm, nz / norm, nw / norm
+            steps[i] += 1
+
+
+def coupled_steps(model: CoupledModel, s: CoupledState, ws: WaterState, noise: np.ndarray, extra: np.ndarray,
+                  nsub: int = 1) -> None:
+    """nsub physics steps of dt for N swimmers, in place: the water at each swimmer (ws), the actuation delay
+    and lag, the IMU (noise (N, nsub, 4) standard normals: gyro x, y, z, roll), the autopilot, the flippers'
+    allocation, Fossen's equations solved for nu_dot, the pose integration; extra (N, 3) a constant
+    body-frame force [N]."""
+    _coupled_kernel(nsub, model.dt_s, model.delay_steps, model.consts, model.unit, model.alloc, model.working, ws.packed,
+                    s.position, s.quat, s.nu, s.command, s.fifo, s.fifo_pos, s.lag, s.steps, s.shares, noise, extra)
 
 
 # -- water ------------------------------------------------------------------------------------------------
-@dataclass
 class WaterState:
-    """The water of N environments: on or off, the mean current and the slow variation's phases."""
-    on: np.ndarray             # (N,) bool
-    current_mean: np.ndarray   # (N, 3) world [m/s]
-    current_phase: np.ndarray  # (N, 3) [rad]
-    variation: np.ndarray      # (N,) amplitude of the slow variation [m/s]
-    omega_c: np.ndarray        # (N,) its angular frequency [rad/s]
-    wave_amp: np.ndarray       # (N,) orbital speed at the surface a omega [m/s]
-    omega: np.ndarray          # (N,) wave angular frequency [rad/s]
-    k: np.ndarray              # (N,) wave number omega^2 / g [1/m]
-    surface_z: np.ndarray      # (N,) [m]
+    """The water of N environments, packed (N, 13) in the W_* column order: on (1/0), the slow variation's
+    amplitude and angular frequency, the waves' surface orbital speed a omega, angular frequency and wave
+    number omega^2 / g, the surface's z, the mean current (3) and the variation's phases (3). on,
+    current_mean and current_phase are writable views."""
+
+    def __init__(self, packed: np.ndarray):
+        self.packed = packed
+
+    @property
+    def on(self) -> np.ndarray:
+        return self.packed[:, W_ON]
+
+    @property
+    def current_mean(self) -> np.ndarray:
+        return self.packed[:, W_MEAN:W_MEAN + 3]
+
+    @property
+    def current_phase(self) -> np.ndarray:
+        return self.packed[:, W_PHASE:W_PHASE + 3]
 
 
 def water_draws(seed: int, water: WaterParams, water_on: bool, draw_current: bool = True) -> tuple[np.ndarray, np.ndarray]:
@@ -389,37 +496,29 @@ def water_draws(seed: int, water: WaterParams, water_on: bool, draw_current: boo
 
 def water_state(waters: list[WaterParams], on, means, phases, gravity_m_s2) -> WaterState:
     """WaterState of N environments from their parameters, on flags, mean currents and phases."""
-    def col(f):
-        return np.array([f(w) for w in waters], dtype=float)
-    omega = col(lambda w: 2 * math.pi / w.wave_period_s if w.wave_period_s > 0 else 0.0)
-    g = np.broadcast_to(np.asarray(gravity_m_s2, dtype=float), omega.shape)
-    return WaterState(on=np.array(on, dtype=bool).reshape(-1), current_mean=np.array(means, dtype=float).reshape(-1, 3),
-                      current_phase=np.array(phases, dtype=float).reshape(-1, 3),
-                      variation=col(lambda w: w.current_variation_m_s),
-                      omega_c=col(lambda w: 2 * math.pi / w.current_period_s if w.current_period_s > 0 else 0.0),
-                      wave_amp=col(lambda w: w.wave_amplitude_m) * omega, omega=omega, k=omega * omega / g,
-                      surface_z=col(lambda w: w.surface_z_m))
+    n = len(waters)
+    packed = np.zeros((n, 13))
+    g = np.broadcast_to(np.asarray(gravity_m_s2, dtype=float), (n,))
+    for i, w in enumerate(waters):
+        omega = 2 * math.pi / w.wave_period_s if w.wave_period_s > 0 else 0.0
+        packed[i, :W_MEAN] = (0.0, w.current_variation_m_s,
+                              2 * math.pi / w.current_period_s if w.current_period_s > 0 else 0.0,
+                              w.wave_amplitude_m * omega, omega, omega * omega / g[i], w.surface_z_m)
+    ws = WaterState(packed)
+    ws.on[:] = np.asarray(on, dtype=bool).reshape(-1)
+    ws.current_mean[:] = np.asarray(means, dtype=float).reshape(-1, 3)
+    ws.current_phase[:] = np.asarray(phases, dtype=float).reshape(-1, 3)
+    return ws
 
 
-def water_flow(ws: WaterState, position: np.ndarray, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def water_flow(ws: WaterState, position: np.ndarray, t_s) -> tuple[np.ndarray, np.ndarray]:
     """Water velocity (N, 3) [m/s] and its local acceleration (N, 3) [m/s^2] at world points (N, 3), world
-    frame: the mean current plus a slow sinusoid per axis, plus linear deep-water waves travelling along
-    world x, whose orbital velocity a omega exp(-k d) falls with the depth d below the surface
-    (k = omega^2 / g, the deep-water dispersion relation; Airy theory). Zero where the water is off."""
-    t = np.asarray(t_s, dtype=float).reshape(-1)
-    phase = ws.omega_c[:, None] * t[:, None] + ws.current_phase
-    vel = ws.current_mean + ws.variation[:, None] * np.sin(phase)
-    acc = (ws.variation * ws.omega_c)[:, None] * np.cos(phase)
-    depth = np.maximum(0.0, ws.surface_z - position[:, 2])
-    amp = ws.wave_amp * np.exp(-ws.k * depth)
-    theta = ws.k * position[:, 0] - ws.omega * t
-    cos_t, sin_t = np.cos(theta), np.sin(theta)
-    vel[:, 0] += amp * cos_t
-    vel[:, 2] += amp * sin_t
-    acc[:, 0] += amp * ws.omega * sin_t
-    acc[:, 2] -= amp * ws.omega * cos_t
-    on = ws.on[:, None]
-    return np.where(on, vel, 0.0), np.where(on, acc, 0.0)
+    frame, at times t_s (N,) (_water_at; zero where the water is off)."""
+    position = np.ascontiguousarray(position, dtype=float).reshape(-1, 3)
+    t = np.ascontiguousarray(np.broadcast_to(np.asarray(t_s, dtype=float), (len(position),)))
+    out = np.empty((len(position), 6))
+    _water_kernel(ws.packed, position, t, out)
+    return out[:, :3], out[:, 3:]
 
 
 def world_velocity(s: CoupledState) -> np.ndarray:

@@ -77,7 +77,7 @@ from sim.dynamics import (
     allocate,
     allocation_matrix,
     clamp_commands,
-    coupled_step,
+    coupled_steps,
     flipper_mounts,
     rotation_matrices,
     water_draws,
@@ -415,9 +415,8 @@ class SwimmerSim:
         """Fossen's equations in the body frame (module docstring), sim/dynamics.py's coupled_step with N = 1
         (our own integrator); PyBullet only holds the resulting pose for the camera."""
         cs = self.cs
-        vel, acc = water_flow(self.ws, cs.position, np.array([self.t_s]))
-        extra = np.array([self.extra_force_body_n], dtype=float) if any(self.extra_force_body_n) else None
-        coupled_step(self.model, cs, vel, acc, self.imu_rng.standard_normal(4)[None], extra)
+        coupled_steps(self.model, cs, self.ws, self.imu_rng.standard_normal(4).reshape(1, 1, 4),
+                      np.array([self.extra_force_body_n], dtype=float))
         self.allocator.shares = cs.shares[0].tolist()
         pybullet.resetBasePositionAndOrientation(self.body, cs.position[0].tolist(), cs.quat[0].tolist(),
                                                  physicsClientId=self.client)

@@ -29,7 +29,7 @@ from sim.dynamics import (
     CoupledModel,
     CoupledState,
     clamp_commands,
-    coupled_step,
+    coupled_steps,
     delay_steps,
     rotation_matrices,
     water_draws,
@@ -75,6 +75,7 @@ class BatchedWorld:
         self.substeps = int(round(w0.sim.physics_rate_hz / self.control_rate_hz))
         self.dt_s = 1.0 / w0.sim.physics_rate_hz
         self.model = CoupledModel.from_params([w.swimmer for w in worlds], self.dt_s)
+        self._extra = np.zeros((n, 3))
         self._attenuation = attenuation_map(w0.camera).astype(np.float32)  # as Camera holds it
         self.reset(seeds)
 
@@ -146,10 +147,8 @@ class BatchedWorld:
             self.command_timed_out |= timeout
         diver_water, _ = water_flow(self.ws, self.diver.position, t)
         self.diver.step(1.0 / self.control_rate_hz, diver_water)
-        noise = np.stack([rng.standard_normal((self.substeps, 4)) for rng in self.imu_rngs], axis=1)
-        for k in range(self.substeps):
-            vel, acc = water_flow(self.ws, self.cs.position, self.cs.steps * self.dt_s)
-            coupled_step(self.model, self.cs, vel, acc, noise[k])
+        noise = np.stack([rng.standard_normal((self.substeps, 4)) for rng in self.imu_rngs])
+        coupled_steps(self.model, self.cs, self.ws, noise, self._extra, self.substeps)
 
     def step(self, commands: np.ndarray | None = None) -> None:
         """apply_commands (when given) then advance."""
