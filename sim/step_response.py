@@ -14,7 +14,6 @@ scenario's draw within ``--current-max-m-s`` is not made here). Example, a 0.4 r
 """
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import json
@@ -22,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from services.runtime.config import HelpFormatter, add_config_args, config_from_args, replace
+from services.runtime.cli import OneLineParser, run_tool
+from services.runtime.config import HelpFormatter, add_config_args, at_least, config_from_args, replace
 from sim.params import PHYSICS_RATE_HZ, SwimmerParams, WaterParams
 from sim.swimmer import SwimmerSim
 
@@ -111,14 +111,14 @@ def plot(rows: list[tuple], onset_s: float, step_at_s: float, path: Path, title:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m sim.step_response", description=__doc__,
-                                     formatter_class=HelpFormatter)
+    parser = OneLineParser(prog="python -m sim.step_response", description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--speed-m-s", type=float, default=0.0, help="forward speed command [m/s]")
     parser.add_argument("--pitch-rate-rad-s", type=float, default=0.0, help="pitch rate command [rad/s]")
     parser.add_argument("--yaw-rate-rad-s", type=float, default=0.3, help="yaw rate command [rad/s]")
-    parser.add_argument("--step-at-s", type=float, default=1.0, help="time of the step; 0 for a constant command [s]")
-    parser.add_argument("--duration-s", type=float, default=6.0, help="simulated time [s]")
-    parser.add_argument("--physics-rate-hz", type=float, default=PHYSICS_RATE_HZ, help="physics rate [Hz]")
+    parser.add_argument("--step-at-s", type=at_least(float, 0.0), default=1.0,
+                        help="time of the step; 0 for a constant command [s]")
+    parser.add_argument("--duration-s", type=at_least(float, 0.04), default=6.0, help="simulated time [s]")
+    parser.add_argument("--physics-rate-hz", type=at_least(float, 1.0), default=PHYSICS_RATE_HZ, help="physics rate [Hz]")
     parser.add_argument("--out", type=Path, default=Path("runs/step_response"), help="output folder")
     add_config_args(parser, SwimmerParams)
     add_config_args(parser, WaterParams)
@@ -144,4 +144,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_tool(main, "step_response"))

@@ -27,6 +27,7 @@ from research.detector.dataset import render_samples
 from research.detector.evaluate import match_frame
 from services.detector.cnn import DEFAULT_WEIGHTS, CnnDetector
 from services.runtime import channels as ch
+from services.runtime.cli import run_tool
 from services.runtime.messages import decode_image
 from sim.core import SimConfig, SimCore, WorldParams
 from sim.diver import STRAIGHT_SPEED_M_S
@@ -144,4 +145,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_tool(main, "calibrate"))

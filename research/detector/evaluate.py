@@ -20,6 +20,7 @@ from research.detector.dataset import render_samples
 from services.detector.backends import ColorDetector
 from services.detector.cnn import DEFAULT_WEIGHTS, CnnDetector
 from services.detector.sort import iou_matrix
+from services.runtime.cli import run_tool
 
 IOU_MATCH = 0.5
 
@@ -75,4 +76,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_tool(main, "evaluate"))

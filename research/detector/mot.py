@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from services.detector.sort import Sort, SortConfig, box_of
+from services.runtime.cli import run_tool
 
 CLASSIC_DEFAULTS = {"max_age": 1, "min_hits": 3, "iou_threshold": 0.3}
 
@@ -55,4 +56,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_tool(main, "mot"))

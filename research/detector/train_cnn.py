@@ -25,6 +25,7 @@ import torch.nn.functional as F
 from research.detector.dataset import render_samples
 from research.detector.evaluate import evaluate
 from services.detector.cnn import DEFAULT_WEIGHTS, CnnDetector, DiverNet, save_weights
+from services.runtime.cli import run_tool
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -112,4 +113,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_tool(main, "train_cnn"))

@@ -23,6 +23,7 @@ from pathlib import Path
 
 from services.dqn.config import SHIPPED_POLICIES, shipped_policy
 from services.dqn.core import ControllerConfig
+from services.runtime.cli import run_tool
 from sim.diver import DEFAULT_SCENARIO, SCENARIOS
 
 
@@ -84,4 +85,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_tool(main, "curriculum"))

@@ -23,6 +23,7 @@ import torch
 from gymnasium import spaces
 
 from services.dqn.agent import DoubleDqnAgent, DqnConfig
+from services.runtime.cli import run_tool
 from services.runtime.config import add_config_args, config_from_args
 
 CARTPOLE_DEFAULTS = dict(learning_rate=2.3e-3, tau=1.0, target_update_every=128, batch_size=64,
@@ -132,4 +133,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_tool(main, "gymcheck"))

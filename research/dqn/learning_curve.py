@@ -23,6 +23,7 @@ import torch
 from research.harness.inprocess import InProcessStack, StackConfig
 from services.dqn.core import add_controller_args, controller_configs
 from services.mux.core import MuxConfig
+from services.runtime.cli import run_tool
 from services.runtime.config import config_to_json
 
 ROLLING_EPISODES = 20
@@ -117,4 +118,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_tool(main, "learning_curve"))

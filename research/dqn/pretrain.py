@@ -20,6 +20,7 @@ import torch
 import aquatrack
 from services.dqn.core import DqnCore, add_controller_args, controller_configs
 from services.runtime import channels as ch
+from services.runtime.cli import run_tool
 from services.runtime.config import replace
 
 
@@ -69,4 +70,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_tool(main, "pretrain"))

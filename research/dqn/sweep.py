@@ -24,6 +24,7 @@ import numpy as np
 from research.jobs import BackendError, init_ray
 from services.dqn.config import PAPER_HISTORIES
 from services.runtime.channels import TRIAL_FRAMES
+from services.runtime.cli import run_tool
 
 SPACE = {
     "learning_rate": ("loguniform", 1e-5, 1e-3),
@@ -148,4 +149,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_tool(main, "sweep"))

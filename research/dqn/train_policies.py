@@ -30,6 +30,7 @@ from research.jobs import BACKENDS, BackendError, open_pool
 from research.studies.statistics import column
 from services.dqn.config import PAPER_HISTORIES, SHIPPED_POLICIES, shipped_policy
 from services.launcher.metrics import LOST_LIMIT_FRAMES
+from services.runtime.cli import run_tool
 from services.runtime.config import HelpFormatter, add_config_args, config_from_args
 from services.runtime.modelfile import write_checksum
 from services.runtime.progress import progress_bar
@@ -181,4 +182,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_tool(main, "train_policies"))

@@ -46,6 +46,7 @@ from services.launcher.lost_target import lost_beyond_recovery_now, reset_seed
 from services.launcher.metrics import TrialMetrics
 from services.mux.core import MuxConfig
 from services.pid.core import PidConfig
+from services.runtime.cli import run_tool
 from services.runtime.config import HelpFormatter, add_config_args, config_from_args, config_to_json, param, replace
 from services.runtime.progress import progress_bar
 from sim.core import SimConfig, WorldParams
@@ -297,4 +298,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_tool(main, "vector_train"))

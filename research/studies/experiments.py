@@ -52,6 +52,7 @@ from research.studies.statistics import column
 from services.dqn.config import PAPER_HISTORIES, shipped_policy
 from services.launcher.metrics import HIST_BINS, LOST_LIMIT_FRAMES, SENSITIVITY_LOST_LIMITS
 from services.mux.core import MuxConfig
+from services.runtime.cli import run_tool
 from services.runtime.modelfile import sha256_of
 from services.runtime.progress import progress_bar
 from sim.params import FOG_REGIONS, HYDRO_MODELS, SwimmerParams
@@ -487,4 +488,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_tool(main, "experiments"))

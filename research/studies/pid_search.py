@@ -31,6 +31,7 @@ from research.harness.inprocess import InProcessStack, StackConfig
 from research.jobs import BACKENDS, BackendError, open_pool
 from services.mux.core import MuxConfig
 from services.pid.core import PidConfig
+from services.runtime.cli import run_tool
 from services.runtime.progress import progress_bar
 from sim.core import SimConfig, WorldParams
 from sim.params import HYDRO_MODELS, SwimmerParams
@@ -164,4 +165,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_tool(main, "pid_search"))

@@ -31,6 +31,7 @@ from research.studies.experiments import EVAL_SEED0
 from research.studies.statistics import column
 from services.dqn.config import ROBOT_DQN_DEFAULTS, DqnConfig, shipped_policy
 from services.dqn.core import ControllerConfig
+from services.runtime.cli import run_tool
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -146,4 +147,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_tool(main, "sb3_baseline"))

@@ -19,6 +19,7 @@ import torch
 
 from services.dqn.agent import DoubleDqnAgent, QNetwork
 from services.dqn.onnx_policy import FORMAT, INPUT, OUTPUTS
+from services.runtime.cli import run_tool
 from services.runtime.modelfile import ModelFileError, write_checksum
 
 OPSET = 17
@@ -65,4 +66,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_tool(main, "export"))

@@ -28,6 +28,7 @@ from services.launcher.run import StackRun
 from services.mux.core import MODES as MUX_MODES
 from services.mux.core import MuxConfig
 from services.runtime import channels as ch
+from services.runtime.cli import OneLineParser
 from services.runtime.service import setup_logging
 from services.sim import CLOCKS
 from sim.diver import DEFAULT_SCENARIO, SCENARIOS
@@ -36,15 +37,8 @@ from sim.params import FLIPPERS
 log = logging.getLogger("aquatrack.launcher")
 
 
-class OneLineErrors(argparse.ArgumentParser):
-    """A bad flag or value: one line naming it (with the valid values for a choice), not the whole usage."""
-
-    def error(self, message: str):
-        self.exit(2, f"launcher: {message} (see --help)\n")
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = OneLineErrors(prog="python -m services.launcher", description=__doc__.split("\n\n")[0],
+    p = OneLineParser(prog="python -m services.launcher", description=__doc__.split("\n\n")[0],
                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--target", choices=("sim", "robot"), default="sim", help="which processes to start")
     p.add_argument("--lcm-url", default=None, help="bus URL ($LCM_DEFAULT_URL when not given)")

@@ -80,7 +80,8 @@ class StartupFailure(RuntimeError):
         self.service, self.code = child.proc.name, code
         if code == USAGE_EXIT:  # its own one-line reason says it all
             self.log_tail: list[str] = []
-            super().__init__(f"{self.service}: {reason_line(log_path)} (exit 2: configuration; stopping the stack)")
+            reason = reason_line(log_path).removeprefix(f"{self.service}: ")
+            super().__init__(f"{self.service}: {reason} (exit 2: configuration; stopping the stack)")
         else:
             self.log_tail = lines[-12:]
             super().__init__(f"{self.service} exited with {code} within {QUICK_CRASH_S:.0f} s of starting, "

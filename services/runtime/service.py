@@ -17,6 +17,7 @@ from typing import Callable
 import aquatrack
 from services.runtime import channels
 from services.runtime.bus import Bus, BusKeyError, read_key
+from services.runtime.cli import OneLineParser
 from services.runtime.config import add_config_args, config_from_args, config_to_json
 
 POLL_S = 0.05
@@ -25,8 +26,8 @@ POLL_S = 0.05
 
 def service_parser(name: str, description: str, config_cls=None) -> argparse.ArgumentParser:
     """The flags every service has, then those of its config class (or tuple of classes)."""
-    parser = argparse.ArgumentParser(prog=f"python -m services.{name}", description=description,
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser = OneLineParser(prog=f"python -m services.{name}", description=description,
+                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--lcm-url", default=None,
                         help="LCM provider URL ($LCM_DEFAULT_URL when not given, else udpm with ttl=0); memq:// in tests")
     parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"),

@@ -21,6 +21,7 @@ import aquatrack
 from services.detector.core import pixel_state
 from services.detector.sort import box_from
 from services.runtime import channels as ch
+from services.runtime.cli import run_tool
 from services.runtime.config import HelpFormatter
 from services.runtime.errors import InputError
 from services.runtime.messages import decode_image
@@ -123,4 +124,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_tool(main, "record_video"))

@@ -31,6 +31,7 @@ from mcap.writer import CompressionType, Writer
 
 import aquatrack
 from services.runtime.channels import CHANNELS, decode_any
+from services.runtime.cli import run_tool
 from sim.params import CameraParams
 
 LCM_TO_JSON = {"int8_t": "integer", "int16_t": "integer", "int32_t": "integer", "int64_t": "integer",
@@ -249,4 +250,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_tool(main, "to_mcap"))
