@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from services.runtime.config import param
 
 
@@ -24,7 +26,14 @@ class RewardConfig:
 def reward_terms(xc: float, yc: float, confidence: float, lost: bool, cfg: RewardConfig) -> tuple[float, float]:
     """(yaw term, pitch term). The shared reward is their sum; each axis is reported on its own.
     The confidence term, when enabled, is split evenly between the two."""
-    if lost:
-        return cfg.lost_penalty / 2, cfg.lost_penalty / 2
-    bonus = 0.5 * cfg.confidence_weight * confidence
-    return cfg.mu / (abs(xc) + cfg.mu) + bonus, cfg.lam / (abs(yc) + cfg.lam) + bonus
+    yaw, pitch = reward_term_arrays(xc, yc, confidence, lost, cfg)
+    return float(yaw), float(pitch)
+
+
+def reward_term_arrays(xc, yc, confidence, lost, cfg: RewardConfig):
+    """``reward_terms`` on floats or arrays of any shape (one source for the services and the batched
+    research stack): (yaw terms, pitch terms)."""
+    bonus = 0.5 * cfg.confidence_weight * np.asarray(confidence, float)
+    lost = np.asarray(lost, bool)
+    return (np.where(lost, cfg.lost_penalty / 2, cfg.mu / (np.abs(xc) + cfg.mu) + bonus),
+            np.where(lost, cfg.lost_penalty / 2, cfg.lam / (np.abs(yc) + cfg.lam) + bonus))

@@ -14,12 +14,23 @@ import numpy as np
 FEATURES = ("x_c", "y_c", "area", "speed_cmd", "prev_yaw_rate", "prev_pitch_rate")
 
 
+def state_scales(area_scale: float, speed_scale_m_s: float, rate_scale_rad_s: float) -> np.ndarray:
+    """The divisor of each feature of FEATURES (float32)."""
+    return np.array([1.0, 1.0, area_scale, speed_scale_m_s, rate_scale_rad_s, rate_scale_rad_s], np.float32)
+
+
+def step_features(values, scales: np.ndarray) -> np.ndarray:
+    """One step's features [..., 6] (in FEATURES order, any leading shape) as float32, divided by the
+    scales: one source for HistoryState and the batched research stack."""
+    return np.asarray(values).astype(np.float32) / scales
+
+
 class HistoryState:
     def __init__(self, history: int, area_scale: float, speed_scale_m_s: float, rate_scale_rad_s: float):
         if history < 1:
             raise ValueError(f"history must be >= 1, got {history}")
         self.history = history
-        self.scales = np.array([1.0, 1.0, area_scale, speed_scale_m_s, rate_scale_rad_s, rate_scale_rad_s], np.float32)
+        self.scales = state_scales(area_scale, speed_scale_m_s, rate_scale_rad_s)
         self._steps: deque = deque(maxlen=history)
 
     @property
@@ -33,7 +44,7 @@ class HistoryState:
              prev_pitch_rad_s: float) -> np.ndarray:
         """Adds the newest step and returns the stacked state (oldest first). After a reset the
         history is filled with copies of the first step, so the state never mixes in stale frames."""
-        step = np.array([x_c, y_c, area, speed_cmd_m_s, prev_yaw_rad_s, prev_pitch_rad_s], np.float32) / self.scales
+        step = step_features(np.array([x_c, y_c, area, speed_cmd_m_s, prev_yaw_rad_s, prev_pitch_rad_s]), self.scales)
         if not self._steps:
             self._steps.extend([step] * self.history)
         else:

@@ -56,6 +56,46 @@ class MuxConfig:
     seed: int = param(0, "seed of the exploration draws [-]")
 
 
+def py_max(a, b):
+    """Python's ``max(a, b)`` elementwise (b where b > a, else a), on floats or arrays."""
+    return np.where(b > a, b, a)
+
+
+def py_min(a, b):
+    """Python's ``min(a, b)`` elementwise (b where b < a, else a)."""
+    return np.where(b < a, b, a)
+
+
+def outer_margin(c: MuxConfig, frames_decided):
+    """Outer-region margin after ``frames_decided`` decisions (int or array): start, shrinking linearly to
+    the end over the decay frames (0: the start for ever). Shared by MuxCore and the batched research stack."""
+    if c.outer_margin_decay_frames <= 0:
+        return np.full(np.shape(frames_decided), c.outer_margin_start)
+    frac = py_min(1.0, np.divide(frames_decided, c.outer_margin_decay_frames))
+    return c.outer_margin_start + frac * (c.outer_margin_end - c.outer_margin_start)
+
+
+def in_outer_region(xc, yc, margin):
+    """Whether the target centre lies within ``margin`` of the image border (floats or arrays)."""
+    return py_max(np.abs(xc), np.abs(yc)) > 1.0 - 2.0 * margin
+
+
+def rate_limited(target, previous, max_abs: float, step: float):
+    """``target`` saturated to [-max_abs, max_abs], then moved at most ``step`` from ``previous``."""
+    target = py_min(max_abs, py_max(-max_abs, target))
+    return py_min(previous + step, py_max(previous - step, target))
+
+
+def limit_command(c: MuxConfig, speed, yaw, pitch, last_speed, last_yaw, last_pitch):
+    """(speed, yaw, pitch) saturated and rate-limited against the last command, one decision per frame
+    (the step is accel x FRAME_PERIOD_S), speed never negative; floats or arrays."""
+    dt = FRAME_PERIOD_S
+    yaw = rate_limited(yaw, last_yaw, c.yaw_rate_max_rad_s, c.rate_accel_max_rad_s2 * dt)
+    pitch = rate_limited(pitch, last_pitch, c.pitch_rate_max_rad_s, c.rate_accel_max_rad_s2 * dt)
+    speed = py_max(0.0, rate_limited(speed, last_speed, c.speed_max_m_s, c.speed_accel_max_m_s2 * dt))
+    return speed, yaw, pitch
+
+
 @dataclass
 class Decision:
     source: int
@@ -110,11 +150,7 @@ class MuxCore:
 
     # -- decision -------------------------------------------------------------------------------------
     def outer_margin(self) -> float:
-        c = self.config
-        if c.outer_margin_decay_frames <= 0:
-            return c.outer_margin_start
-        frac = min(1.0, self.frames_decided / c.outer_margin_decay_frames)
-        return c.outer_margin_start + frac * (c.outer_margin_end - c.outer_margin_start)
+        return float(outer_margin(self.config, self.frames_decided))
 
     def _rates_from(self, channel: str, source: int, reason: str) -> Decision:
         msg = self.latest[channel]
@@ -142,7 +178,7 @@ class MuxCore:
             d = self._controller(tracks, [dqn, pid], "rl_only")
         else:
             xc, yc = tracks.target_state[0], tracks.target_state[1]
-            outer = max(abs(xc), abs(yc)) > 1.0 - 2.0 * margin
+            outer = bool(in_outer_region(xc, yc, margin))
             if outer and self.rng.random() < c.random_action_prob:
                 d = Decision(S.SOURCE_RANDOM, "outer region: random exploration",
                              yaw=float(self.rng.choice(self.random_levels["yaw"])),
@@ -171,20 +207,9 @@ class MuxCore:
         """Rate limits per decision: one decision per frame, so the step is the frame period of the
         registry's ROBOT_CMD rate, never a difference of message utimes (a forged jump in time must not
         let the rates swing their whole range at once)."""
-        c = self.config
-        dt = FRAME_PERIOD_S
-        last = self.last_cmd
-
-        def limited(target, previous, max_abs, accel):
-            target = min(max_abs, max(-max_abs, target))
-            step = accel * dt
-            return min(previous + step, max(previous - step, target))
-
-        yaw = limited(d.yaw, last.yaw_rate_rad_s, c.yaw_rate_max_rad_s, c.rate_accel_max_rad_s2)
-        pitch = limited(d.pitch, last.pitch_rate_rad_s, c.pitch_rate_max_rad_s, c.rate_accel_max_rad_s2)
-        speed = limited(d.speed, last.speed_m_s, c.speed_max_m_s, c.speed_accel_max_m_s2)
-        speed = max(0.0, speed)
-        return speed, yaw, pitch, d.heave
+        speed, yaw, pitch = limit_command(self.config, d.speed, d.yaw, d.pitch, self.last_cmd.speed_m_s,
+                                          self.last_cmd.yaw_rate_rad_s, self.last_cmd.pitch_rate_rad_s)
+        return float(speed), float(yaw), float(pitch), d.heave
 
     def decide(self, tracks: aquatrack.track_list_t):
         """Returns (robot_cmd_t, mux_status_t) for the frame of ``tracks``."""

@@ -47,26 +47,48 @@ class Pid:
         self.last_t_s: float | None = None
 
     def update(self, error: float, t_s: float) -> float:
-        g = self.gains
-        if self.last_t_s is None or t_s <= self.last_t_s:
-            dt = 0.0
-        else:
-            dt = t_s - self.last_t_s
-        derivative = 0.0
-        if self.filtered_error is None:
-            self.filtered_error = error
-        elif dt > 0:
-            alpha = dt / (g.derivative_tau_s + dt)
-            new_filtered = self.filtered_error + alpha * (error - self.filtered_error)
-            derivative = (new_filtered - self.filtered_error) / dt
-            self.filtered_error = new_filtered
-        self.last_t_s = t_s
-        unsaturated = g.kp * error + g.ki * (self.integral + error * dt) + g.kd * derivative
-        output = min(g.out_max, max(g.out_min, unsaturated))
-        pushing_further = (unsaturated > g.out_max and error > 0) or (unsaturated < g.out_min and error < 0)
-        if not pushing_further:
-            self.integral += error * dt
-        return output
+        """One step of ``pid_update`` (the equations the batched stack shares) for this one PID."""
+        has_filtered = self.filtered_error is not None
+        out, integral, filtered = pid_update(self.gains, self.integral, self.filtered_error if has_filtered else 0.0,
+                                             has_filtered, self.last_t_s if self.last_t_s is not None else 0.0,
+                                             self.last_t_s is not None, error, t_s)
+        self.integral, self.filtered_error, self.last_t_s = float(integral), float(filtered), t_s
+        return float(out)
+
+
+def py_max(a, b):
+    """Python's ``max(a, b)`` elementwise (b where b > a, else a: a NaN b gives a), on floats or arrays."""
+    return np.where(b > a, b, a)
+
+
+def py_min(a, b):
+    """Python's ``min(a, b)`` elementwise (b where b < a, else a)."""
+    return np.where(b < a, b, a)
+
+
+def pid_update(g: PidGains, integral, filtered, has_filtered, last_t, has_t, error, t_s):
+    """The PID step of ``Pid.update`` for any number of PIDs with the same gains, on floats or arrays
+    (one source of the equations for the service's PidCore and the batched research stack).
+
+    State in: the integral, the filtered error (``has_filtered`` False: none yet, the value is ignored)
+    and the last time (``has_t`` False: none yet). Returns (output, integral, filtered error); the new
+    last time is ``t_s``. u = kp e + ki (I + e dt) + kd de_f/dt, clamped; the integral grows unless the
+    output saturates in the direction the error pushes; dt = 0 on the first call or when time does not
+    advance; the derivative acts on the error low-passed with time constant tau."""
+    has_filtered, has_t = np.asarray(has_filtered, bool), np.asarray(has_t, bool)
+    dt = np.where(np.logical_or(~has_t, t_s <= last_t), 0.0, t_s - last_t)
+    smooth = np.logical_and(has_filtered, dt > 0)
+    dts = np.where(smooth, dt, 1.0)
+    alpha = dts / (g.derivative_tau_s + dts)
+    new_filtered = filtered + alpha * (error - filtered)
+    derivative = np.where(smooth, (new_filtered - filtered) / dts, 0.0)
+    filtered = np.where(has_filtered, np.where(smooth, new_filtered, filtered), error)
+    unsaturated = g.kp * error + g.ki * (integral + error * dt) + g.kd * derivative
+    output = py_min(g.out_max, py_max(g.out_min, unsaturated))
+    pushing_further = np.logical_or(np.logical_and(unsaturated > g.out_max, error > 0),
+                                    np.logical_and(unsaturated < g.out_min, error < 0))
+    integral = np.where(pushing_further, integral, integral + error * dt)
+    return output, integral, filtered
 
 
 @dataclass(frozen=True)
@@ -98,6 +120,11 @@ class PidConfig:
         # the PID acts on (setpoint - area); its output is added to the base speed
         return PidGains(self.speed_kp, self.speed_ki, self.speed_kd, -self.speed_base_m_s,
                         self.speed_max_m_s - self.speed_base_m_s, self.derivative_tau_s)
+
+
+def speed_command(config: PidConfig, speed_pid_output):
+    """Forward speed [m/s] from the speed PID's output (on floats or arrays): base + output in [0, max]."""
+    return py_min(config.speed_max_m_s, py_max(0.0, config.speed_base_m_s + speed_pid_output))
 
 
 class PidCore:
@@ -140,7 +167,6 @@ class PidCore:
         xc, yc, area = tracks.target_state[0], tracks.target_state[1], tracks.target_state[2]
         rate_cmd.yaw_rate_rad_s = self.yaw.update(xc - self.setpoint[0], t_s)
         rate_cmd.pitch_rate_rad_s = self.pitch.update(yc - self.setpoint[1], t_s)
-        speed = self.config.speed_base_m_s + self.speed.update(self.config.area_setpoint - area, t_s)
-        speed_cmd.speed_m_s = float(min(self.config.speed_max_m_s, max(0.0, speed)))
+        speed_cmd.speed_m_s = float(speed_command(self.config, self.speed.update(self.config.area_setpoint - area, t_s)))
         speed_cmd.valid = rate_cmd.valid = math.isfinite(speed_cmd.speed_m_s)
         return speed_cmd, rate_cmd

@@ -8,8 +8,11 @@ Re-acquiring the target resets the search. Time comes from message utime.
 """
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
+
+import numpy as np
 
 import aquatrack
 from services.runtime.config import param
@@ -33,18 +36,42 @@ class Segment:
     duration_s: float
 
 
+def longest_k(cfg: SpiralConfig) -> int:
+    """Past this k every duration is the longest one: growth ** k never grows without bound (no overflow)."""
+    return max(0, math.ceil(math.log(cfg.max_duration_s / cfg.first_duration_s) / math.log(cfg.growth))) \
+        if cfg.growth > 1 and cfg.max_duration_s > cfg.first_duration_s else 0
+
+
+def segment_at(n, first_yaw_dir, first_pitch_dir, cfg: SpiralConfig, k_longest: int | None = None):
+    """Segment n (0, 1, 2, ...) of a search, on ints or integer arrays (one source for SpiralCore and the
+    batched research stack): (is a yaw segment, direction +1/-1, duration [s]). Segments 2k and 2k + 1 are
+    the k-th yaw and pitch segments: duration T0 growth^k up to the longest, direction the first one's
+    for even k, the other for odd k."""
+    k_longest = longest_k(cfg) if k_longest is None else k_longest
+    k = n // 2
+    is_yaw = n % 2 == 0
+    duration = np.minimum(cfg.max_duration_s, cfg.first_duration_s * cfg.growth ** np.minimum(k, k_longest))
+    sign = np.where(k % 2 == 0, 1, -1)
+    return is_yaw, np.where(is_yaw, first_yaw_dir, first_pitch_dir) * sign, duration
+
+
 def segments(first_yaw_dir: int, first_pitch_dir: int, cfg: SpiralConfig):
     """The endless segment sequence of one search."""
-    # past this k every duration is the longest one: growth ** k never grows without bound (no overflow)
-    k_longest = max(0, math.ceil(math.log(cfg.max_duration_s / cfg.first_duration_s) / math.log(cfg.growth))) \
-        if cfg.growth > 1 and cfg.max_duration_s > cfg.first_duration_s else 0
-    k = 0
-    while True:
-        duration = min(cfg.max_duration_s, cfg.first_duration_s * cfg.growth ** min(k, k_longest))
-        sign = 1 if k % 2 == 0 else -1
-        yield Segment("yaw", first_yaw_dir * sign, duration)
-        yield Segment("pitch", first_pitch_dir * sign, duration)
-        k += 1
+    k_longest = longest_k(cfg)
+    for n in itertools.count():
+        is_yaw, direction, duration = segment_at(n, first_yaw_dir, first_pitch_dir, cfg, k_longest)
+        yield Segment("yaw" if is_yaw else "pitch", int(direction), float(duration))
+
+
+def remembered_sign(previous, value):
+    """The last-seen side: the sign of ``value`` (+1/-1), or ``previous`` where it is 0 (floats or arrays)."""
+    return np.where(value != 0, np.copysign(1, value), previous).astype(int)
+
+
+def search_rates(is_yaw, direction, cfg: SpiralConfig):
+    """(yaw, pitch) rate [rad/s] of a segment (floats or arrays): the segment's axis at its rate, the other 0."""
+    return (np.where(is_yaw, direction * cfg.yaw_rate_rad_s, 0.0),
+            np.where(is_yaw, 0.0, direction * cfg.pitch_rate_rad_s))
 
 
 class SpiralCore:
@@ -63,10 +90,8 @@ class SpiralCore:
         cmd.yaw_action = cmd.pitch_action = -1
         if not tracks.target_lost:
             xc, yc = tracks.target_state[0], tracks.target_state[1]
-            if xc != 0:
-                self.last_x_sign = int(math.copysign(1, xc))
-            if yc != 0:
-                self.last_y_sign = int(math.copysign(1, yc))
+            self.last_x_sign = int(remembered_sign(self.last_x_sign, xc))
+            self.last_y_sign = int(remembered_sign(self.last_y_sign, yc))
             self._search = None  # re-acquired: the next loss starts a fresh search
             cmd.valid = False
             return cmd
@@ -86,8 +111,6 @@ class SpiralCore:
             self._segment_end_us += round(self._segment.duration_s * 1e6)
         seg = self._segment
         cmd.valid = True
-        if seg.axis == "yaw":
-            cmd.yaw_rate_rad_s = seg.direction * self.config.yaw_rate_rad_s
-        else:
-            cmd.pitch_rate_rad_s = seg.direction * self.config.pitch_rate_rad_s
+        yaw, pitch = search_rates(seg.axis == "yaw", seg.direction, self.config)
+        cmd.yaw_rate_rad_s, cmd.pitch_rate_rad_s = float(yaw), float(pitch)
         return cmd
