@@ -4,14 +4,7 @@ chosen on them (never on the evaluation seeds) and shipped.
 
     .venv/bin/python -m research.dqn.train_policies --out results/policies --histories 5 10 20 30 --seeds 0 1 2 --ship
 
-(the recorded campaign; --ship installs the chosen policies in services/dqn/policies/). OUT defaults to
-runs/policies (git-ignored): the committed results/policies change only with an explicit --out.
-
-Per (H, seed): ``research.dqn.vector_train`` under OUT/h<H>/seed<S> (resumable: finished stages are
-skipped), then ``--validation-trials`` greedy in-process trials of ``--validation-frames`` on seeds
-800+. Chosen per H: the highest mean validation tracking length, ties broken by the immediate reward.
-Writes OUT/report.md (every policy's validation figures, the spread across training seeds, the
-choice), OUT/policies.json and OUT/curves.png (episode tracking length over training frames).
+What it runs and writes, in detail: research/README.md (train_policies).
 """
 from __future__ import annotations
 

@@ -3,24 +3,7 @@ batch, one learner.
 
     .venv/bin/python -m research.dqn.vector_train --out runs/vec-h20-s0 --history 20 --seed 0
 
-Each of the N stacks is the in-process stack (research.harness.inprocess: simulator, detector + SORT,
-PID, spiral search, mux and a DqnCore, unchanged), with its own scenario, PID and mux seeds; the N
-DqnCores share one DoubleDqnAgent. Per vector step every stack perceives its frame, the N DQN states
-go through the network in one forward pass (exploration drawn state by state), every stack's mux
-decides and its simulator executes, then the learner runs the learning phase the schedule makes due
-(``DqnConfig.train_every`` / ``gradient_steps``, counted in stored transitions, i.e. env frames).
-A target lost beyond recovery restarts that stack's scenario as the launcher's ``--on-lost reset``
-does (services.launcher.lost_target).
-
-The stages are the bus curriculum's (research.dqn.curriculum), with the same configs and the same
-checkpoint hand-over: 1. PID with random setpoints (pid_only), every transition kept (the data set);
-2. offline pre-training on it -> pretrained.pt; 3. shared control with the outer margin shrinking
-from 20% to 0 -> stage2.pt; 4. the DQN alone -> stage3.pt, the policy (it loads in the DQN service).
-Each stage is skipped when its checkpoint exists (rerun to resume). With ``--envs 1 --batch-size 50``
-the trainer is the single in-process stack, transition for transition (tests/research/dqn/test_vector_train.py).
-
-Training scenario seeds are 100,000 (seed + 1) + 100 stage + stack (restarts add 1,000 each): far
-from the evaluation (500+), study (200+, 300+, 600+), validation (800+) and gain-search (1000+) seeds.
+What it runs and writes, in detail: research/README.md (vector_train).
 """
 from __future__ import annotations
 

@@ -7,30 +7,7 @@
     ... experiments all --quick        # every experiment, small: what CI runs
     ... experiments table --trials 10 --frames 45000 --workers 2 --out results   # the recorded table
 
-Output: OUT/<experiment>/ (report.md, the plots, a folder per trial); OUT is runs/experiments (with
---quick: runs/experiments-quick), so the committed results/ change only with an explicit --out results
-(results/README.md gives each recorded command).
-
-Every trial is a whole stack (services.launcher: every service its own process) on a bus of its own
-(a private network namespace per trial), so --workers trials run side by side without crosstalk.
-A trial ends at --frames or when the target is lost beyond recovery (the tracking length), except in
-study 2, whose trials all run their whole length. A trial whose summary.json records the same launcher
-command is not run again (rerun the command to resume after an interruption); remove --out's folders
-to rerun after a change of code or policies. The report's time line says how many trials ran now (and
-their own run time) and how many were reused from earlier runs. Metrics, as in the paper: cumulative reward per axis,
-tracking length, immediate reward average per axis; per column mean, std, a 95% bootstrap CI of the
-mean, and the trials censored at the frame limit (research/studies/statistics.py).
-- table: the shipped DQN policies with history 5, 10, 20, 30, evaluated greedily (fixed weights, no
-  learning, epsilon 0), vs the PIDs with the gains of the recorded search (results/pid_search) and
-  with the paper's released gains; random diver, evaluation seeds 500+; tracking length also under
-  aqua_mrl's 20-frame loss criterion;
-- study2: increased angular damping with negative buoyancy, and a failed right-rear flipper: the DQN
-  learning online across sequential trials (each starts from the previous one's weights) vs PID; reward
-  per trial plotted;
-- study3: the detector weakened over the left half of the image; a policy trained online with the
-  detection confidence in its reward and one without, then both evaluated greedily: mean x_c with CIs
-  and the x histograms;
-- models: the configured PID and the greedy H = 20 policy on both hydrodynamic models.
+What it runs and writes, in detail: research/README.md (experiments).
 """
 from __future__ import annotations
 

@@ -5,14 +5,7 @@ conducting a discrete search"), on training seeds that the evaluation never uses
         --out results/pid_search                 # the recorded search (the table reads its best.json)
     python -m research.studies.pid_search --quick  # CI size, into runs/pid_search-quick
 
-Output: --out (default runs/pid_search, with --quick runs/pid_search-quick: git-ignored), so the
-committed results/pid_search changes only with an explicit --out results/pid_search.
-
-Each candidate (a grid over the yaw and pitch P and D gains; I and speed gains as configured) runs the
-same cores as the bus stack in one process (research.harness.inprocess), PID only, random diver,
-oracle detections from the measured perception model, on every training seed. Candidates are ranked by
-mean tracking length, then by mean immediate reward (yaw + pitch). Writes search.csv (every candidate,
-every seed), best.json (the chosen gains, as PidConfig fields), report.md and search.png.
+What it runs and writes, in detail: research/README.md (pid_search).
 """
 from __future__ import annotations
 

@@ -6,15 +6,7 @@ size on the same evaluation seeds.
 
     .venv/bin/python -m research.studies.sb3_baseline --out results/sb3 [--timesteps 200000] [--quick]
 
-Settings: the project's where SB3 has them (network 128 x 128, gamma 0.95, step size 1e-4, DQN batch
-50, replay 2,000, soft target update tau 0.001 every step, one gradient step per env step), SB3's own
-defaults elsewhere (DQN exploration 1.0 -> 0.05 over the first 10%; PPO's rollout, clipping and epochs).
-SB3's DQN is the Nature DQN (max over the target net), not double DQN: that, and the absence of the
-curriculum (PID pre-training, the shield), is what the comparison measures. Greedy evaluation: the DQN
-alone (rl_only), deterministic actions, on seeds 500+ (the table's), each trial ended at the frame limit
-or when the target is lost beyond recovery (metrics.LOST_LIMIT_FRAMES); in-process, the same for every column.
-Writes OUT/report.md, OUT/sb3.json and the SB3 models (OUT/<algo>.zip); OUT defaults to runs/sb3 (with
---quick runs/sb3-quick), git-ignored: the committed results/sb3 change only with an explicit --out.
+What it runs and writes, in detail: research/README.md (sb3_baseline).
 """
 from __future__ import annotations
 
