@@ -18,6 +18,25 @@ def resolve_policy(ns: argparse.Namespace) -> Path | None:
     return None if str(ns.policy) == "none" else ns.policy
 
 
+def policy_steps(policy: Path | None) -> int:
+    """The training steps a .pt policy has taken (its epsilon schedule continues from them); 0 otherwise."""
+    if policy is None or policy.suffix != ".pt" or not policy.is_file():
+        return 0
+    import torch
+
+    return int(torch.load(policy, map_location="cpu", weights_only=True).get("steps", 0))
+
+
+def exploration_label(dqn: dict, steps: int) -> str:
+    """The DQN's epsilon over the run as its schedule gives it, from the loaded policy's step count."""
+    start, end, decay = dqn["epsilon_start"], dqn["epsilon_end"], dqn["epsilon_decay_steps"]
+    if steps >= decay:
+        return f"epsilon {end} throughout (the policy's {steps} steps are past the {decay}-step decay from {start})"
+    now = start + steps / max(1, decay) * (end - start)
+    return f"epsilon {now:.3g} -> {end} over the next {decay - steps} steps" + (
+        f" (the policy has taken {steps} of the {decay}-step decay from {start})" if steps else "")
+
+
 def resolved_config(ns: argparse.Namespace, policy: Path | None, services: dict[str, dict]) -> dict:
     """The settings that decide what a run means, for the top of its report; a service's setting as
     its own parser resolved it (``services``: each process's flags, from the launcher's checks)."""
@@ -28,8 +47,7 @@ def resolved_config(ns: argparse.Namespace, policy: Path | None, services: dict[
               "policy": (str(policy) if policy else "fresh weights") if dqn_runs else "none (PID only)",
               "policy_sha256": sha256_of(policy) if dqn_runs and policy and policy.is_file() else None,
               "history": ns.history if dqn_runs else None, "dqn_learning": learning,
-              "dqn_exploration": (f"epsilon {dqn['epsilon_start']} -> {dqn['epsilon_end']} over "
-                                  f"{dqn['epsilon_decay_steps']} steps" if learning else "none (greedy)")
+              "dqn_exploration": (exploration_label(dqn, policy_steps(policy)) if learning else "none (greedy)")
               if dqn_runs else "none",
               "shield_exploration": f"random actions with p = {mux['random_action_prob']} in the outer region"
               if ns.mode == "shared" and mux["random_action_prob"] > 0 else "none",
