@@ -15,6 +15,7 @@ import numpy as np
 import pybullet
 
 from sim.diver import DIVER_BOXES, DIVER_CORNERS, DiverPose
+from sim.dynamics import _jit
 from sim.params import FOG_REGIONS, CameraParams
 from sim.swimmer import SwimmerState
 
@@ -63,33 +64,65 @@ def target_views(p: CameraParams, attenuation_cols: np.ndarray, position_m: np.n
     (N, 3, 3), divers' positions (N, 3) and headings (N,); attenuation_cols per image column (attenuation_map,
     as the camera holds it). The box is the projected hull of the diver's box corners, clipped to the image;
     none when all corners are behind the near plane, when it is under a pixel, or when the water's
-    transmission exp(-c d) at its centre column is below min_visibility. Camera.target_view is this with N = 1."""
-    eye = position_m + rotation[:, :, 0] * p.mount_x_m
-    c, s = np.cos(diver_yaw_rad), np.sin(diver_yaw_rad)
-    x, y, z = DIVER_CORNERS[:, 0], DIVER_CORNERS[:, 1], DIVER_CORNERS[:, 2]
-    corners = np.stack([c[:, None] * x - s[:, None] * y, s[:, None] * x + c[:, None] * y,
-                        np.broadcast_to(z, (len(c), len(z)))], axis=2) + diver_position_m[:, None, :]
-    d = corners - eye[:, None, :]
-    # camera coordinates: (points - eye) @ rot, written out per axis
-    cam = [d[:, :, 0] * rotation[:, None, 0, i] + d[:, :, 1] * rotation[:, None, 1, i] + d[:, :, 2] * rotation[:, None, 2, i]
-           for i in range(3)]
-    e = diver_position_m - eye
-    centre = [e[:, 0] * rotation[:, 0, i] + e[:, 1] * rotation[:, 1, i] + e[:, 2] * rotation[:, 2, i] for i in range(3)]
-    distance = np.sqrt(centre[0] ** 2 + centre[1] ** 2 + centre[2] ** 2)
-    ahead = np.any(cam[0] >= p.near_m, axis=1)
-    depth = np.maximum(cam[0], p.near_m)
-    u = p.width_px / 2 - p.fx_px * cam[1] / depth
-    v = p.height_px / 2 - p.fy_px * cam[2] / depth
-    x1, x2 = np.maximum(0.0, u.min(axis=1)), np.minimum(float(p.width_px), u.max(axis=1))
-    y1, y2 = np.maximum(0.0, v.min(axis=1)), np.minimum(float(p.height_px), v.max(axis=1))
-    seen = ahead & (x2 - x1 >= 1.0) & (y2 - y1 >= 1.0)
-    cu = 0.5 * (x1 + x2)
-    col = np.minimum(p.width_px - 1, np.maximum(0.0, cu)).astype(int)
-    att = attenuation_cols[col].astype(float)
-    visibility = np.where(seen, np.exp(-att * distance), 0.0)
-    in_fog = seen & (att == p.fog_attenuation_per_m) & (p.fog_region != "none")
-    return TargetViews(np.stack([x1, y1, x2, y2], axis=1), seen & (visibility >= p.min_visibility), distance,
-                       visibility, in_fog)
+    transmission exp(-c d) at its centre column is below min_visibility. Camera.target_view is this with N = 1
+    (one loop kernel, numba-compiled where installed: sim/dynamics.py)."""
+    n = len(position_m)
+    box, flags, dist_vis = np.empty((n, 4)), np.empty((n, 3), dtype=np.bool_), np.empty((n, 2))
+    _target_view_kernel(DIVER_CORNERS, np.ascontiguousarray(attenuation_cols), p.mount_x_m, p.near_m, float(p.width_px),
+                        float(p.height_px), p.fx_px, p.fy_px, p.fog_attenuation_per_m, p.fog_region != "none",
+                        p.min_visibility, np.ascontiguousarray(position_m, dtype=float),
+                        np.ascontiguousarray(rotation, dtype=float), np.ascontiguousarray(diver_position_m, dtype=float),
+                        np.ascontiguousarray(diver_yaw_rad, dtype=float), box, flags, dist_vis)
+    return TargetViews(box, flags[:, 0], dist_vis[:, 0], dist_vis[:, 1], flags[:, 2])
+
+
+@_jit
+def _target_view_kernel(corners, att_cols, mount_x, near, width, height, fx, fy, fog_att, fog_on, min_vis, pos, rot,
+                        dpos, dyaw, box, flags, dist_vis):
+    for i in range(pos.shape[0]):
+        # the camera at mount_x along body x; camera coordinates (point - eye) @ rot
+        ex, ey, ez = pos[i, 0] + rot[i, 0, 0] * mount_x, pos[i, 1] + rot[i, 1, 0] * mount_x, pos[i, 2] + rot[i, 2, 0] * mount_x
+        c, s = math.cos(dyaw[i]), math.sin(dyaw[i])
+        ahead = False
+        umin, umax, vmin, vmax = math.inf, -math.inf, math.inf, -math.inf
+        for j in range(corners.shape[0]):
+            x, y, z = corners[j, 0], corners[j, 1], corners[j, 2]
+            dx = c * x - s * y + dpos[i, 0] - ex
+            dy = s * x + c * y + dpos[i, 1] - ey
+            dz = z + dpos[i, 2] - ez
+            cx = dx * rot[i, 0, 0] + dy * rot[i, 1, 0] + dz * rot[i, 2, 0]
+            cy = dx * rot[i, 0, 1] + dy * rot[i, 1, 1] + dz * rot[i, 2, 1]
+            cz = dx * rot[i, 0, 2] + dy * rot[i, 1, 2] + dz * rot[i, 2, 2]
+            if cx >= near:
+                ahead = True
+            depth = max(cx, near)
+            u, v = width / 2 - fx * cy / depth, height / 2 - fy * cz / depth
+            umin, umax, vmin, vmax = min(umin, u), max(umax, u), min(vmin, v), max(vmax, v)
+        dx, dy, dz = dpos[i, 0] - ex, dpos[i, 1] - ey, dpos[i, 2] - ez
+        cx = dx * rot[i, 0, 0] + dy * rot[i, 1, 0] + dz * rot[i, 2, 0]
+        cy = dx * rot[i, 0, 1] + dy * rot[i, 1, 1] + dz * rot[i, 2, 1]
+        cz = dx * rot[i, 0, 2] + dy * rot[i, 1, 2] + dz * rot[i, 2, 2]
+        distance = math.sqrt(cx * cx + cy * cy + cz * cz)
+        x1, x2, y1, y2 = max(0.0, umin), min(width, umax), max(0.0, vmin), min(height, vmax)
+        seen = ahead and x2 - x1 >= 1.0 and y2 - y1 >= 1.0
+        att = float(att_cols[int(min(width - 1, max(0.0, 0.5 * (x1 + x2))))])
+        visibility = math.exp(-att * distance) if seen else 0.0
+        box[i, 0], box[i, 1], box[i, 2], box[i, 3] = x1, y1, x2, y2
+        flags[i, 0] = seen and visibility >= min_vis
+        flags[i, 1] = seen
+        flags[i, 2] = seen and att == fog_att and fog_on
+        dist_vis[i, 0], dist_vis[i, 1] = distance, visibility
+
+
+_VIEWS_WARM = []
+
+
+def _warm_up_views(p: CameraParams) -> None:
+    """target_views' kernel compiled (or loaded from numba's cache) when a camera is made, not in a frame."""
+    if not _VIEWS_WARM:
+        target_views(p, attenuation_map(p).astype(np.float32), np.zeros((1, 3)), np.eye(3)[None], np.array([[3.0, 0.0, 0.0]]),
+                     np.zeros(1))
+        _VIEWS_WARM.append(True)
 
 
 class Camera:
@@ -108,6 +141,7 @@ class Camera:
         self._water_gradient = np.broadcast_to(np.asarray(p.water_rgb, dtype=np.float32) * rows,
                                                (p.height_px, p.width_px, 3)).copy()
         self._diver_body = None
+        _warm_up_views(p)
 
     # -- geometry -------------------------------------------------------------------------------------
     def pose(self, state: SwimmerState) -> tuple[np.ndarray, np.ndarray]:

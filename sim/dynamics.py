@@ -184,19 +184,12 @@ class CoupledState:
             getattr(self, name)[rows] = getattr(other, name)
 
 
-def rotation_rows(quat: np.ndarray) -> tuple[np.ndarray, ...]:
-    """The rotation matrix world-from-body of unit quaternions (N, 4) xyzw, row-major r0..r8, each (N,)."""
-    x, y, z, w = quat[:, 0], quat[:, 1], quat[:, 2], quat[:, 3]
-    xx, yy, zz = x * x, y * y, z * z
-    xy, xz, yz, wx, wy, wz = x * y, x * z, y * z, w * x, w * y, w * z
-    return (1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz), 2.0 * (xz + wy),
-            2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx),
-            2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy))
-
-
 def rotation_matrices(quat: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) world-from-body rotations of (N, 4) xyzw quaternions."""
-    return np.stack(rotation_rows(quat), axis=1).reshape(-1, 3, 3)
+    """(N, 3, 3) world-from-body rotations of (N, 4) xyzw quaternions (the kernel's formula)."""
+    quat = np.ascontiguousarray(quat, dtype=float)
+    out = np.empty((len(quat), 3, 3))
+    _rotation_kernel(quat, out)
+    return out
 
 
 def _jit(fn):
@@ -523,6 +516,51 @@ def water_flow(ws: WaterState, position: np.ndarray, t_s) -> tuple[np.ndarray, n
 
 def world_velocity(s: CoupledState) -> np.ndarray:
     """Linear velocity in the world frame (N, 3), R(q) v_body [m/s]."""
-    r0, r1, r2, r3, r4, r5, r6, r7, r8 = rotation_rows(s.quat)
-    u, v, w = s.nu[:, 0], s.nu[:, 1], s.nu[:, 2]
-    return np.stack([r0 * u + r1 * v + r2 * w, r3 * u + r4 * v + r5 * w, r6 * u + r7 * v + r8 * w], axis=1)
+    rot = rotation_matrices(s.quat)
+    out = np.empty((len(rot), 3))
+    _rotate_kernel(rot, np.ascontiguousarray(s.nu[:, :3]), out)
+    return out
+
+
+@_jit
+def _rotation_kernel(quat, out):
+    for i in range(quat.shape[0]):
+        qx, qy, qz, qw = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
+        out[i, 0, 0] = 1.0 - 2.0 * (qy * qy + qz * qz)
+        out[i, 0, 1] = 2.0 * (qx * qy - qw * qz)
+        out[i, 0, 2] = 2.0 * (qx * qz + qw * qy)
+        out[i, 1, 0] = 2.0 * (qx * qy + qw * qz)
+        out[i, 1, 1] = 1.0 - 2.0 * (qx * qx + qz * qz)
+        out[i, 1, 2] = 2.0 * (qy * qz - qw * qx)
+        out[i, 2, 0] = 2.0 * (qx * qz - qw * qy)
+        out[i, 2, 1] = 2.0 * (qy * qz + qw * qx)
+        out[i, 2, 2] = 1.0 - 2.0 * (qx * qx + qy * qy)
+
+
+@_jit
+def _rotate_kernel(rot, v, out):
+    for i in range(rot.shape[0]):
+        for a in range(3):
+            out[i, a] = rot[i, a, 0] * v[i, 0] + rot[i, a, 1] * v[i, 1] + rot[i, a, 2] * v[i, 2]
+
+
+_WARM = False
+
+
+def warm_up() -> None:
+    """Compiles (or loads from numba's cache) the kernels by running each once on one swimmer, so a
+    simulator pays it when it is made, not in its first frame (where a lockstep clock would count it:
+    about 4 s to compile, 0.3 s to load). Once per process; nothing without numba."""
+    global _WARM
+    if _WARM or not JIT:
+        _WARM = True
+        return
+    from sim.params import WaterParams as _W
+    model = CoupledModel.from_params([SwimmerParams()], 0.01)
+    s = CoupledState.at_rest(np.zeros((1, 3)), np.zeros(1), model.delay_steps)
+    ws = water_state([_W()], [True], np.zeros((1, 3)), np.zeros((1, 3)), 9.81)
+    coupled_steps(model, s, ws, np.zeros((1, 1, 4)), np.zeros((1, 3)))
+    water_flow(ws, s.position, np.zeros(1))
+    world_velocity(s)
+    allocate(model, np.zeros((1, 5)), np.zeros(1), np.ones((1, N_LEVELS)))
+    _WARM = True

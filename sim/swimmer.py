@@ -80,6 +80,7 @@ from sim.dynamics import (
     coupled_steps,
     flipper_mounts,
     rotation_matrices,
+    warm_up,
     water_draws,
     water_flow,
     water_state,
@@ -233,6 +234,7 @@ class SwimmerSim:
         self.dt_s = 1.0 / physics_rate_hz
         self.physics_rate_hz = physics_rate_hz
         self.control_rate_hz = control_rate_hz
+        warm_up()  # the kernels compiled or loaded now, not in the first frame
         self.client = pybullet.connect(pybullet.DIRECT)
         self.extra_force_body_n = (0.0, 0.0, 0.0)
         """Constant external force in the body frame [N]: disturbances and analytic tests."""

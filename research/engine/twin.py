@@ -32,6 +32,7 @@ from sim.dynamics import (
     coupled_steps,
     delay_steps,
     rotation_matrices,
+    warm_up,
     water_draws,
     water_flow,
     water_state,
@@ -67,6 +68,7 @@ class BatchedWorld:
             raise ValueError(f"{n} worlds need {n} WorldParams, got {len(worlds)}")
         if any(w.swimmer.hydro != "coupled" for w in worlds):
             raise ValueError("BatchedWorld runs the coupled model only")
+        warm_up()
         self.n = n
         self.worlds = worlds
         w0 = worlds[0]
