@@ -91,7 +91,7 @@ class BatchTracker:
         self.q_pos, self.q_vel = np.array(m.q_pos), np.array(m.q_vel)
         self.p0_pos, self.p0_vel, self.r = np.array(m.p0_pos), np.array(m.p0_vel), np.array(m.r)
         self.born_hits = m.born_hits
-        k = slots or sort.max_age + 3
+        k = slots or 8  # grows on demand; at most max_age + 2 per detection a frame
         self.alive = np.zeros((n, k), bool)
         self.id = np.zeros((n, k), np.int64)
         self.x, self.v, self.p00, self.p01, self.p11 = (np.zeros((n, k, self.dim)) for _ in range(5))
@@ -256,8 +256,7 @@ class BatchTracker:
         """DetectorCore.track_list's choice: the current target while it is reported, else the reported
         track of the highest confidence x area (the oldest on a tie)."""
         rows = np.arange(self.n)
-        state = (self.x - self.offset) * self.scale
-        conf, area = state[:, :, 4], state[:, :, 2]
+        conf, area = self.x[:, :, 4], self.x[:, :, 2] * self.scale[2]  # the normalised state's entries, exactly
         score = np.where(0.0 > conf, 0.0, conf) * np.where(0.0 > area, 0.0, area)
         masked = np.where(shown, score, -np.inf)
         best_score = masked.max(axis=1, initial=-np.inf)
@@ -269,7 +268,7 @@ class BatchTracker:
         found = shown.any(axis=1)
         self.target_id = np.where(found, self.id[rows, chosen], -1)
         self.frames_lost = np.where(found, 0, self.frames_lost + 1)
-        target_state = np.where(found[:, None], state[rows, chosen], 0.0)
+        target_state = np.where(found[:, None], (self.x[rows, chosen] - self.offset) * self.scale, 0.0)
         return target_state, ~found, self.target_id.copy()
 
 
@@ -453,9 +452,11 @@ class BatchMux:
         for i in candidates:
             rng = self.rngs[i]
             if rng.random() < c.random_action_prob:
+                # rng.choice(levels) draws levels[rng.integers(0, len(levels))] (numpy's Generator.choice
+                # without p), at a fifth of the cost; test_control checks the sources and rates it gives
                 hit.append(i)
-                yaw.append(float(rng.choice(self.yaw_levels)))
-                pitch.append(float(rng.choice(self.pitch_levels)))
+                yaw.append(self.yaw_levels[rng.integers(0, len(self.yaw_levels))])
+                pitch.append(self.pitch_levels[rng.integers(0, len(self.pitch_levels))])
         return np.array(hit, np.int64), np.array(yaw), np.array(pitch)
 
     def _policy(self, lost, target_state, margin, pid, spiral, dqn):

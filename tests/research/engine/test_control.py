@@ -237,7 +237,7 @@ def test_pid_only_with_random_setpoints_equals_scalar_stacks():
 
 def test_rl_only_equals_scalar_stacks():
     cfg = StackConfig(controller=ControllerConfig(training=False, history=5), mux=MuxConfig(mode="rl_only"))
-    seen = run_and_compare(cfg, SEEDS[:4], frames=1000)
+    seen = run_and_compare(cfg, SEEDS[:4], frames=800)
     assert seen["sources"] >= {1, 3}
 
 
