@@ -86,12 +86,63 @@ class MissTable:
                 row[k] = row[known[np.argmin(np.abs(known - k))]] if len(known) else 0.0
 
     def lookup(self, in_fog: bool, turbidity: float, distance_m: float) -> tuple[float, float]:
-        grid = (self.miss[int(in_fog)], self.conf[int(in_fog)])
+        miss, conf = self.lookup_many(np.array([bool(in_fog)]), turbidity, np.array([float(distance_m)]))
+        return float(miss[0]), float(conf[0])
+
+    def lookup_many(self, in_fog: np.ndarray, turbidity: float, distance_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Miss rate and mean confidence (N,) for N views (fog flags and distances), one turbidity:
+        linear in the distance between the cells' centres, then in the turbidity, clamped at the ends."""
+        fog = np.asarray(in_fog, dtype=bool)
         out = []
-        for values in grid:
-            per_turbidity = [np.interp(distance_m, self.centres, row) for row in values]
-            out.append(float(np.interp(turbidity, self.turbidities, per_turbidity)))
+        for grid in (self.miss, self.conf):
+            rows = np.array([np.where(fog, np.interp(distance_m, self.centres, grid[1, t]),
+                                      np.interp(distance_m, self.centres, grid[0, t])) for t in range(len(self.turbidities))])
+            out.append(_interp_rows(float(turbidity), self.turbidities, rows))
         return out[0], out[1]
+
+
+def _interp_rows(x: float, xp, rows: np.ndarray) -> np.ndarray:
+    """rows (len(xp), N) interpolated linearly at x along xp (increasing), clamped at the ends: (N,)."""
+    if x <= xp[0]:
+        return rows[0]
+    if x >= xp[-1]:
+        return rows[-1]
+    j = int(np.searchsorted(xp, x, side="right")) - 1
+    f = (x - xp[j]) / (xp[j + 1] - xp[j])
+    return rows[j] + f * (rows[j + 1] - rows[j])
+
+
+def detect_one(p: OracleParams, rng: np.random.Generator, missing: bool, box, p_miss: float, confidence: float,
+               width_px: int, height_px: int) -> tuple[list[tuple[float, float, float, float, float]], bool]:
+    """One frame's detections of one detector before the latency, and its new miss state: the two-state
+    miss chain (stationary miss share p_miss, mean miss run mean_miss_run_frames), the box's corner jitter,
+    the confidence's noise, the false positives; box None when the diver is out of view (then p_miss is
+    ignored). The draws from rng in this order: the chain, the jitter (4), the confidence, the false
+    positives' count, then per false positive its size (2), position (2) and score. OracleDetector and
+    OracleBatch call this."""
+    out = []
+    if box is not None:
+        run = max(1.0, p.mean_miss_run_frames)
+        # two-state chain with stationary miss share p_miss and mean miss run `run`
+        stay_missed = 1.0 - 1.0 / run
+        start_missing = 1.0 if p_miss >= 1.0 else min(1.0, p_miss / ((1.0 - p_miss) * run))
+        missing = bool(rng.random() < (stay_missed if missing else start_missing))
+        if not missing:
+            x1, y1, x2, y2 = box
+            sigma = p.jitter_px + p.jitter_frac * max(x2 - x1, y2 - y1)
+            jx1, jy1, jx2, jy2 = np.array(box) + rng.normal(0.0, sigma, 4)
+            jx1, jx2 = sorted((min(width_px, max(0.0, jx1)), min(width_px, max(0.0, jx2))))
+            jy1, jy2 = sorted((min(height_px, max(0.0, jy1)), min(height_px, max(0.0, jy2))))
+            conf = min(1.0, max(0.05, confidence + rng.normal(0.0, p.confidence_noise)))
+            if jx2 - jx1 >= 1 and jy2 - jy1 >= 1:
+                out.append((float(jx1), float(jy1), float(jx2), float(jy2), conf))
+    else:
+        missing = False
+    for _ in range(rng.poisson(p.false_positive_rate)):
+        w, h = rng.uniform(8, 40, 2)
+        x, y = rng.uniform(0, width_px - w), rng.uniform(0, height_px - h)
+        out.append((float(x), float(y), float(x + w), float(y + h), float(rng.uniform(0.25, 0.45))))
+    return out, missing
 
 
 class OracleDetector:
@@ -120,29 +171,42 @@ class OracleDetector:
         return self.pending.popleft()
 
     def _detect_now(self, view: TargetView) -> list[tuple[float, float, float, float, float]]:
-        p, rng = self.params, self.rng
+        p_miss, conf = self.table.lookup(view.in_fog, self.turbidity, view.distance_m)
+        out, self.missing = detect_one(self.params, self.rng, self.missing, view.box,
+                                       min(1.0, p_miss * self.params.miss_rate_scale), conf, self.width_px, self.height_px)
+        return out
+
+
+class OracleBatch:
+    """N oracle detectors (OracleDetector's error model), one numpy Generator each: the table looked up for
+    all N views at once (MissTable.lookup_many), then detect_one per detector, the draws as a lone
+    OracleDetector of the same seed makes them."""
+
+    def __init__(self, params: OracleParams, width_px: int, height_px: int, seeds, turbidity: float = 0.0,
+                 table: MissTable | None = None):
+        self.params = params
+        self.width_px, self.height_px = width_px, height_px
+        self.turbidity = turbidity
+        self.table = MissTable(CALIBRATION) if table is None else table
+        self.rngs = [np.random.default_rng(int(s)) for s in np.atleast_1d(seeds)]
+        self.missing = np.zeros(len(self.rngs), dtype=bool)
+        self.pending: list[deque] = [deque() for _ in self.rngs]
+
+    def reset_rows(self, rows, seeds) -> None:
+        for i, s in zip(np.atleast_1d(rows), np.atleast_1d(seeds)):
+            self.rngs[i] = np.random.default_rng(int(s))
+            self.missing[i] = False
+            self.pending[i] = deque()
+
+    def detect(self, views) -> list[list[tuple[float, float, float, float, float]]]:
+        """Per detector, the detections published for this frame, from sim.camera.TargetViews of N views."""
+        p = self.params
+        miss, conf = self.table.lookup_many(views.in_fog, self.turbidity, views.distance_m)
         out = []
-        if view.box is not None:
-            p_miss = self.miss_probability(view)
-            run = max(1.0, p.mean_miss_run_frames)
-            # two-state chain with stationary miss share p_miss and mean miss run `run`
-            stay_missed = 1.0 - 1.0 / run
-            start_missing = 1.0 if p_miss >= 1.0 else min(1.0, p_miss / ((1.0 - p_miss) * run))
-            self.missing = rng.random() < (stay_missed if self.missing else start_missing)
-            if not self.missing:
-                x1, y1, x2, y2 = view.box
-                sigma = p.jitter_px + p.jitter_frac * max(x2 - x1, y2 - y1)
-                jx1, jy1, jx2, jy2 = np.array(view.box) + rng.normal(0.0, sigma, 4)
-                jx1, jx2 = sorted((min(self.width_px, max(0.0, jx1)), min(self.width_px, max(0.0, jx2))))
-                jy1, jy2 = sorted((min(self.height_px, max(0.0, jy1)), min(self.height_px, max(0.0, jy2))))
-                _, conf = self.table.lookup(view.in_fog, self.turbidity, view.distance_m)
-                conf = min(1.0, max(0.05, conf + rng.normal(0.0, p.confidence_noise)))
-                if jx2 - jx1 >= 1 and jy2 - jy1 >= 1:
-                    out.append((float(jx1), float(jy1), float(jx2), float(jy2), conf))
-        else:
-            self.missing = False
-        for _ in range(rng.poisson(p.false_positive_rate)):
-            w, h = rng.uniform(8, 40, 2)
-            x, y = rng.uniform(0, self.width_px - w), rng.uniform(0, self.height_px - h)
-            out.append((float(x), float(y), float(x + w), float(y + h), float(rng.uniform(0.25, 0.45))))
+        for i, rng in enumerate(self.rngs):
+            box = tuple(float(c) for c in views.box[i]) if views.has_box[i] else None
+            dets, self.missing[i] = detect_one(p, rng, bool(self.missing[i]), box, min(1.0, float(miss[i]) * p.miss_rate_scale),
+                                               float(conf[i]), self.width_px, self.height_px)
+            self.pending[i].append(dets)
+            out.append([] if len(self.pending[i]) <= p.latency_frames else self.pending[i].popleft())
         return out

@@ -1,14 +1,15 @@
 """BatchedWorld: N simulated worlds stepped as arrays, the twin of N SimCore runs (coupled model).
 
 Nothing here has equations of its own: the swimmer (its dynamics, actuation delay, autopilot, flipper
-allocation, pose integration), the water, the diver and the oracle's noise-free geometry are sim/'s
-functions (sim/dynamics.py, sim/diver.py DiverBatch, sim/camera.py target_views), the very ones
-SwimmerSim, Diver and Camera call with N = 1. What this module adds is SimCore's bookkeeping for N
-environments: the reset of each environment from its seed (the same numpy Generators and draws: water
-default_rng(seed), IMU default_rng(seed + 7), diver default_rng(seed)), command acceptance (a non-finite
-command is rejected, an out-of-range one clamped), the command timeout (zero command when none came for
-command_timeout_s) and the frame order (the diver moves in the water at its position, then the swimmer
-runs its physics substeps).
+allocation, pose integration), the water, the diver and the oracle (its noise-free geometry and its
+error model) are sim/'s functions (sim/dynamics.py, sim/diver.py DiverBatch, sim/camera.py
+target_views, sim/oracle.py OracleBatch), the very ones SwimmerSim, Diver, Camera and OracleDetector
+call with N = 1. What this module adds is SimCore's bookkeeping for N environments: the reset of each
+environment from its seed (the same numpy Generators and draws: water default_rng(seed), IMU
+default_rng(seed + 7), diver default_rng(seed), oracle default_rng(seed + 1)), command acceptance (a
+non-finite command is rejected, an out-of-range one clamped), the command timeout (zero command when
+none came for command_timeout_s) and the frame order (the diver moves in the water at its position,
+then the swimmer runs its physics substeps).
 
 Per frame k, as in SimCore: ``observe()`` gives the state of frame k, ``step(commands)`` applies the
 commands (N, 5: speed, roll, pitch, yaw rate, heave; rows with NaN count as no command) and advances one
@@ -38,6 +39,7 @@ from sim.dynamics import (
     water_state,
     world_velocity,
 )
+from sim.oracle import OracleBatch
 
 
 @dataclass
@@ -99,6 +101,8 @@ class BatchedWorld:
                                   [d[0] for d in draws], np.array([w.swimmer.gravity_m_s2 for w in self.worlds]))
             self.imu_rngs = [np.random.default_rng(s + 7) for s in seeds]
             self.diver = DiverBatch(self.scenario, seeds, w0.diver, [(w0.diver.start_distance_m, 0.0, -depth)])
+            cam = w0.camera
+            self.oracle = OracleBatch(w0.oracle, cam.width_px, cam.height_px, [s + 1 for s in seeds], cam.turbidity)
             self.last_command_t_s = np.zeros(self.n)
             self.command_timed_out = np.zeros(self.n, dtype=bool)
             self.rejected_commands = np.zeros(self.n, dtype=int)
@@ -115,6 +119,7 @@ class BatchedWorld:
             self.diver.rngs[i] = fresh.diver.rngs[k]
         for name in ("position", "yaw", "t_s", "velocity_body", "drift_m_s", "turn_rate", "segment_end_s"):
             getattr(self.diver, name)[rows] = getattr(fresh.diver, name)
+        self.oracle.reset_rows(rows, [s + 1 for s in seeds])
         self.last_command_t_s[rows] = 0.0
         self.command_timed_out[rows] = False
         self.clamped_commands[rows] = 0
@@ -166,6 +171,13 @@ class BatchedWorld:
         view = target_views(self.worlds[0].camera, self._attenuation, cs.position, rot, position, yaw)
         return WorldState(self.t_s, cs.position.copy(), cs.quat.copy(), rot, world_velocity(cs), cs.nu[:, 3:].copy(),
                           cs.command.copy(), cs.lag.copy(), position, yaw, velocity, view)
+
+
+    def detect(self, view: TargetViews) -> list[list[tuple[float, float, float, float, float]]]:
+        """The oracle's detections (x1, y1, x2, y2, confidence) per world for this frame's view (observe().view),
+        through its measured error model (sim/oracle.py OracleBatch): call once per frame, as SimCore's
+        outputs() calls its oracle, since each call draws from the worlds' Generators (seed + 1)."""
+        return self.oracle.detect(view)
 
 
 def with_faults(world: WorldParams, faulty) -> WorldParams:

@@ -1,8 +1,9 @@
 """BatchedWorld against N separate SimCore runs (the PyBullet stack's simulator): per frame, the swimmer's
-state, its commands (the one the gait follows and the one acting after the delay and lag), the diver and
-the oracle's noise-free geometry agree to 1e-6 (absolute, SI units and pixels) over 2,000 frames, coupled
-model, random scenario with water, one world with a failed flipper; commands from a seeded random walk
-with rejected (NaN) and out-of-range ones and a gap that trips the command timeout."""
+state, its commands (the one the gait follows and the one acting after the delay and lag), the diver,
+the oracle's noise-free geometry and its detections through the error model agree to 1e-6 (absolute, SI
+units and pixels) over 2,000 frames, coupled model, random scenario with water, one world with a failed
+flipper; commands from a seeded random walk with rejected (NaN) and out-of-range ones and a gap that trips
+the command timeout."""
 import numpy as np
 import pytest
 
@@ -57,9 +58,19 @@ def run_both(seeds, worlds, twin_worlds, frames: int):
     twin = BatchedWorld(len(seeds), seeds, twin_worlds)
     cmds = commands(frames, len(seeds), 99)
     worst = np.zeros(flat(cores[0]).shape[0])
-    timed_out = saturated = 0
+    timed_out = saturated = detected = 0
+    worst_det = 0.0
     for k in range(frames):
-        got = flat_twin(twin.observe())
+        obs = twin.observe()
+        dets = twin.detect(obs.view)
+        for i, core in enumerate(cores):  # as SimCore.outputs() calls its oracle
+            want_dets = core.oracle.detect(core.camera.target_view(core.swimmer.state(), core.diver.pose))
+            if len(want_dets) != len(dets[i]):
+                worst_det = np.inf
+            elif want_dets:
+                worst_det = max(worst_det, float(np.abs(np.array(want_dets) - np.array(dets[i])).max()))
+            detected += len(want_dets)
+        got = flat_twin(obs)
         got = np.concatenate([got, twin.command_timed_out[:, None]], axis=1)
         want = np.array([flat(c) for c in cores])
         worst = np.maximum(worst, np.abs(got - want).max(axis=0))
@@ -71,7 +82,8 @@ def run_both(seeds, worlds, twin_worlds, frames: int):
         twin.step(cmds[k])
     stats = dict(rejected=[c.swimmer.rejected_commands for c in cores], twin_rejected=twin.rejected_commands.tolist(),
                  clamped=[c.swimmer.clamped_commands for c in cores], twin_clamped=twin.clamped_commands.tolist(),
-                 timed_out_frames=timed_out, saturated_frames=saturated)
+                 timed_out_frames=timed_out, saturated_frames=saturated, worst_detection=worst_det,
+                 detections=detected)
     for c in cores:
         c.close()
     return worst, stats, twin
@@ -85,8 +97,10 @@ def test_twin_equals_separate_simcore_runs_over_2000_frames_with_water_and_a_fai
     seeds = [0, 1, 2]
     worlds = worlds_for(seeds, FAULTS)
     worst, stats, twin = run_both(seeds, worlds, worlds, 2000)
-    print("max abs difference per field:", np.array2string(worst, precision=2))
+    print("max abs difference per field:", np.array2string(worst, precision=2), "detections:", stats["worst_detection"],
+          "of", stats["detections"])
     assert worst.max() <= TOL
+    assert stats["worst_detection"] <= TOL and stats["detections"] > 500  # the oracle's error model, same draws
     assert stats["rejected"] == stats["twin_rejected"] and stats["clamped"] == stats["twin_clamped"]
     assert min(stats["clamped"]) > 0 and min(stats["rejected"]) > 0
     assert twin.water_on.all() and np.abs(twin.ws.current_mean).max() > 0.01  # the water did act
@@ -98,8 +112,8 @@ def test_twin_comparison_fails_when_the_twin_differs():
     seeds = [0, 1, 2]
     worlds = worlds_for(seeds, FAULTS)
     wrong = worlds_for(seeds, (FAULTS[2], FAULTS[0], FAULTS[0]))
-    worst, _stats, _twin = run_both(seeds, worlds, wrong, 150)
-    assert worst.max() > 1e-3
+    worst, stats, _twin = run_both(seeds, worlds, wrong, 150)
+    assert worst.max() > 1e-3 and stats["worst_detection"] > 1e-3
 
 
 def test_twin_reset_of_some_rows_equals_a_fresh_world():
