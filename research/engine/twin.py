@@ -105,10 +105,13 @@ class BatchedWorld:
             self.oracle = OracleBatch(w0.oracle, cam.width_px, cam.height_px, [s + 1 for s in seeds], cam.turbidity)
             self.last_command_t_s = np.zeros(self.n)
             self.command_timed_out = np.zeros(self.n, dtype=bool)
+            self.utime_base = np.zeros(self.n, dtype=np.int64)
             self.rejected_commands = np.zeros(self.n, dtype=int)
             self.clamped_commands = np.zeros(self.n, dtype=int)
             return
         rows = np.atleast_1d(rows)
+        # as SimCore: time keeps growing across a reset, the next frame one control period after the last
+        self.utime_base[rows] = self.utime[rows] + int(round(1e6 / self.control_rate_hz))
         fresh = BatchedWorld(len(rows), seeds, [self.worlds[i] for i in rows], self.scenario)
         self.cs.reset_rows(rows, fresh.cs)
         for name in ("on", "current_mean", "current_phase"):
@@ -131,6 +134,11 @@ class BatchedWorld:
     @property
     def t_s(self) -> np.ndarray:
         return self.cs.steps * self.dt_s
+
+    @property
+    def utime(self) -> np.ndarray:
+        """Each world's frame time [us], growing across resets (SimCore.utime)."""
+        return self.utime_base + np.round(self.t_s * 1e6).astype(np.int64)
 
     def apply_commands(self, commands: np.ndarray) -> np.ndarray:
         """Sets the commands (N, 5) the gait follows; rows with NaN or inf are rejected (the previous command

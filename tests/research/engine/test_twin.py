@@ -4,6 +4,8 @@ the oracle's noise-free geometry and its detections through the error model agre
 units and pixels) over 2,000 frames, coupled model, random scenario with water, one world with a failed
 flipper; commands from a seeded random walk with rejected (NaN) and out-of-range ones and a gap that trips
 the command timeout."""
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -132,3 +134,82 @@ def test_twin_reset_of_some_rows_equals_a_fresh_world():
     np.testing.assert_allclose(a, b, atol=0, rtol=0)
     with pytest.raises(ValueError, match="coupled"):
         BatchedWorld(1, [0], [WorldParams(swimmer=SwimmerParams(hydro="simple"))])
+
+
+def padded(dets) -> np.ndarray:
+    """Per-env detection lists as (N, D, 5), NaN rows past each env's detections."""
+    out = np.full((len(dets), max(1, max(len(d) for d in dets)), 5), np.nan)
+    for i, d in enumerate(dets):
+        if d:
+            out[i, :len(d)] = d
+    return out
+
+
+def test_closed_loop_twin_and_batched_control_equal_the_in_process_pybullet_stacks():
+    """The whole loop, shared mode with a greedy DQN: BatchedWorld + research.engine.control.BatchControl
+    against N InProcessStacks (SimCore on PyBullet and the scalar cores): per frame the swimmer's state and
+    the commands agree to 1e-6 over 2,000 frames, with water and a failed flipper; an env lost beyond
+    recovery restarts its scenario with the lost-target rule's seed on both sides."""
+    import torch
+
+    from research.engine.control import BatchControl, ControlConfig
+    from research.harness.inprocess import InProcessStack, StackConfig
+    from services.dqn.agent import DoubleDqnAgent
+    from services.dqn.core import ControllerConfig, DqnCore
+    from services.launcher.lost_target import lost_beyond_recovery_now, reset_seed
+    from services.launcher.metrics import TrialMetrics
+    from services.mux.core import MuxConfig
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        seeds, frames = [0, 1, 2], 2000
+        worlds = worlds_for(seeds, FAULTS)
+        # a short lost limit, so that envs are lost beyond recovery and restart within the 2,000 frames
+        cfg = StackConfig(controller=ControllerConfig(training=False), mux=MuxConfig(mode="shared"), lost_limit_frames=20)
+        torch.manual_seed(0)
+        agent = DoubleDqnAgent(cfg.controller.history * 6, (cfg.controller.n_yaw_levels, cfg.controller.n_pitch_levels),
+                               cfg.dqn)
+        stacks = []
+        for s, w in zip(seeds, worlds):
+            pid, mux = dataclasses.replace(cfg.pid, seed=s), dataclasses.replace(cfg.mux, seed=s)
+            c = dataclasses.replace(cfg, world=w, pid=pid, mux=mux)
+            stacks.append(InProcessStack(c, dqn_core=DqnCore(c.controller, c.dqn, c.reward, agent)))
+        twin = BatchedWorld(len(seeds), seeds, worlds)
+        control = BatchControl(ControlConfig.from_stack(cfg), seeds, agent)
+        resets = [0] * len(seeds)
+        worst, restarts, sources = 0.0, 0, set()
+        for _k in range(frames):
+            obs = twin.observe()
+            out = control.step(padded(twin.detect(obs.view)), twin.utime, -obs.position_m[:, 2])
+            mine = np.column_stack([flat_twin(obs)[:, :13], out.speed, out.yaw, out.pitch, out.heave, out.source,
+                                    out.lost_now])
+            rows = []
+            for i, stack in enumerate(stacks):
+                state = stack.sim.swimmer.state()
+                tracks = stack.perceive()
+                rate, _stats = stack.dqn.step(tracks)
+                cmd, status = stack.actuate(tracks, rate)
+                now = lost_beyond_recovery_now(stack.metrics)
+                if now:  # as research.dqn.vector_train ends an episode: metrics restart, the scenario too
+                    stack.metrics = TrialMetrics(lost_limit_frames=stack.metrics.lost_limit_frames)
+                    stack.sim.reset(reset_seed(seeds[i], resets[i]))
+                    resets[i] += 1
+                rows.append([*state.position_m, *state.orientation_xyzw, *state.linear_velocity_m_s,
+                             *state.angular_velocity_body_rad_s, cmd.speed_m_s, cmd.yaw_rate_rad_s, cmd.pitch_rate_rad_s,
+                             cmd.heave_m_s, status.source, now])
+                sources.add(status.source)
+            worst = max(worst, float(np.abs(mine - np.array(rows, float)).max()))
+            commands = np.column_stack([out.speed, np.zeros(len(seeds)), out.pitch, out.yaw, out.heave])
+            twin.step(commands)
+            if out.lost_now.any():
+                lost = np.flatnonzero(out.lost_now)
+                twin.reset(out.reset_seeds[lost], rows=lost)
+                restarts += len(lost)
+        print(f"closed loop: max abs difference {worst:.3g}, restarts {restarts}, mux sources {sorted(sources)}")
+        assert worst <= TOL
+        assert len(sources) >= 3 and restarts > 0  # several controllers drove; the lost-target rule restarted envs
+    finally:
+        torch.set_num_threads(threads)
+        for stack in stacks:
+            stack.close()
