@@ -5,7 +5,9 @@
 Prints env frames/s of BatchedWorld at each N (observe() and step(commands) per frame: the swimmer,
 water, diver and the oracle's noise-free geometry) beside SimCore's frames/s measured in the same run,
 two ways: the same work (state, target view, command, advance) and the full oracle-mode frame
-(outputs() with the oracle's noisy detections and the messages, as the stack runs it), and the ratios.
+(outputs() with the oracle's noisy detections and the messages, as the stack runs it), and the ratios;
+then the whole loop of a greedy evaluation at N >= 64 (BatchedWorld with the oracle's error model and
+research.engine.control.BatchControl with a greedy DQN).
 Pinned to one CPU, one thread for numpy, BLAS and numba. The issue's target: >= 20,000 env frames/s at
 N >= 256 (greedy evaluation; the policy's cost is not in this figure).
 """
@@ -63,6 +65,44 @@ def twin_fps(n: int, frames: int) -> float:
     return n * frames / (time.perf_counter() - t0)
 
 
+def greedy_fps(n: int, frames: int) -> float:
+    """The whole loop, greedy evaluation: BatchedWorld with the oracle's error model, then
+    research.engine.control.BatchControl (SORT paper mode, PID, spiral, greedy DQN on an untrained
+    agent, mux, reward, metrics and the lost-target rule, restarting lost envs' scenarios)."""
+    import torch
+
+    from research.engine.control import BatchControl, ControlConfig
+    from research.harness.inprocess import StackConfig
+    from services.dqn.agent import DoubleDqnAgent
+    from services.dqn.core import ControllerConfig
+
+    torch.set_num_threads(1)
+    cfg = StackConfig(controller=ControllerConfig(training=False))
+    agent = DoubleDqnAgent(cfg.controller.history * 6, (cfg.controller.n_yaw_levels, cfg.controller.n_pitch_levels), cfg.dqn)
+    seeds = list(range(n))
+    world = BatchedWorld(n, seeds, WorldParams(sim=SimConfig(scenario="random")))
+    control = BatchControl(ControlConfig.from_stack(cfg), seeds, agent)
+
+    def frame():
+        obs = world.observe()
+        dets = world.detect(obs.view)
+        padded = np.full((n, max(1, max(len(d) for d in dets)), 5), np.nan)
+        for i, d in enumerate(dets):
+            if d:
+                padded[i, :len(d)] = d
+        out = control.step(padded, world.utime, -obs.position_m[:, 2])
+        world.step(np.column_stack([out.speed, np.zeros(n), out.pitch, out.yaw, out.heave]))
+        if out.lost_now.any():
+            lost = np.flatnonzero(out.lost_now)
+            world.reset(out.reset_seeds[lost], rows=lost)
+
+    frame()
+    t0 = time.perf_counter()
+    for _ in range(frames):
+        frame()
+    return n * frames / (time.perf_counter() - t0)
+
+
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(prog="python -m tests.benchmarks.bench_twin", description=__doc__)
     parser.add_argument("--frames", type=int, default=2000, help="frames of SimCore; the twin runs about "
@@ -84,6 +124,12 @@ def main(argv=None) -> dict:
         out["twin_env_fps"][n] = fps
         print(f"BatchedWorld N = {n:5d}: {fps:10.0f} env frames/s  = {fps / out['simcore_same_work_fps']:6.1f} x SimCore "
               f"(same work), {fps / out['simcore_oracle_outputs_fps']:6.1f} x SimCore (full frame)")
+    out["greedy_env_fps"] = {}
+    for n in [k for k in ns.sizes if k >= 64]:
+        fps = greedy_fps(n, max(20, ns.frames * 16 // n))
+        out["greedy_env_fps"][n] = fps
+        print(f"greedy evaluation (world + oracle + SORT, PID, spiral, greedy DQN, mux, reward, lost rule) N = {n:5d}: "
+              f"{fps:9.0f} env frames/s")
     print(json.dumps(out))
     return out
 
