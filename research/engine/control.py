@@ -355,8 +355,10 @@ class BatchSpiral:
     def step(self, lost, target_state, utime):
         """(yaw, pitch, valid): the search's rates where the target is lost, 0 and invalid elsewhere."""
         visible = ~lost
-        self.last_x_sign = np.where(visible, remembered_sign(self.last_x_sign, target_state[:, 0]), self.last_x_sign)
-        self.last_y_sign = np.where(visible, remembered_sign(self.last_y_sign, target_state[:, 1]), self.last_y_sign)
+        self.last_x_sign = np.where(visible, remembered_sign(self.last_x_sign, target_state[:, 0]),
+                                    self.last_x_sign).astype(np.int64)
+        self.last_y_sign = np.where(visible, remembered_sign(self.last_y_sign, target_state[:, 1]),
+                                    self.last_y_sign).astype(np.int64)
         self.searching &= lost
         t = np.asarray(utime, np.int64)
         jumped = self.searching & ((t < self.seg_end_us - self.seg_us) | (t > self.seg_end_us + self.leap_us))

@@ -33,7 +33,14 @@ def reward_terms(xc: float, yc: float, confidence: float, lost: bool, cfg: Rewar
 def reward_term_arrays(xc, yc, confidence, lost, cfg: RewardConfig):
     """``reward_terms`` on floats or arrays of any shape (one source for the services and the batched
     research stack): (yaw terms, pitch terms)."""
-    bonus = 0.5 * cfg.confidence_weight * np.asarray(confidence, float)
-    lost = np.asarray(lost, bool)
-    return (np.where(lost, cfg.lost_penalty / 2, cfg.mu / (np.abs(xc) + cfg.mu) + bonus),
-            np.where(lost, cfg.lost_penalty / 2, cfg.lam / (np.abs(yc) + cfg.lam) + bonus))
+    if type(lost) is bool or type(lost) is np.bool_:  # one frame: the plain conditional, no array overhead
+        where = _scalar_where
+    else:
+        where = np.where
+    bonus = 0.5 * cfg.confidence_weight * confidence
+    return (where(lost, cfg.lost_penalty / 2, cfg.mu / (abs(xc) + cfg.mu) + bonus),
+            where(lost, cfg.lost_penalty / 2, cfg.lam / (abs(yc) + cfg.lam) + bonus))
+
+
+def _scalar_where(cond, a, b):
+    return a if cond else b

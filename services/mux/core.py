@@ -56,28 +56,35 @@ class MuxConfig:
     seed: int = param(0, "seed of the exploration draws [-]")
 
 
+def where(cond, a, b):
+    """``np.where``; for a scalar condition the plain conditional (no array overhead in MuxCore)."""
+    if type(cond) is bool or type(cond) is np.bool_:
+        return a if cond else b
+    return np.where(cond, a, b)
+
+
 def py_max(a, b):
     """Python's ``max(a, b)`` elementwise (b where b > a, else a), on floats or arrays."""
-    return np.where(b > a, b, a)
+    return where(b > a, b, a)
 
 
 def py_min(a, b):
     """Python's ``min(a, b)`` elementwise (b where b < a, else a)."""
-    return np.where(b < a, b, a)
+    return where(b < a, b, a)
 
 
 def outer_margin(c: MuxConfig, frames_decided):
     """Outer-region margin after ``frames_decided`` decisions (int or array): start, shrinking linearly to
     the end over the decay frames (0: the start for ever). Shared by MuxCore and the batched research stack."""
     if c.outer_margin_decay_frames <= 0:
-        return np.full(np.shape(frames_decided), c.outer_margin_start)
-    frac = py_min(1.0, np.divide(frames_decided, c.outer_margin_decay_frames))
+        return c.outer_margin_start + 0.0 * frames_decided
+    frac = py_min(1.0, frames_decided / c.outer_margin_decay_frames)
     return c.outer_margin_start + frac * (c.outer_margin_end - c.outer_margin_start)
 
 
 def in_outer_region(xc, yc, margin):
     """Whether the target centre lies within ``margin`` of the image border (floats or arrays)."""
-    return py_max(np.abs(xc), np.abs(yc)) > 1.0 - 2.0 * margin
+    return py_max(abs(xc), abs(yc)) > 1.0 - 2.0 * margin
 
 
 def rate_limited(target, previous, max_abs: float, step: float):

@@ -56,38 +56,48 @@ class Pid:
         return float(out)
 
 
+def where(cond, a, b):
+    """``np.where(cond, a, b)``; for a scalar condition the plain conditional, so that the scalar cores
+    pay no array overhead for the equations they share with the batched research stack."""
+    if type(cond) is bool or type(cond) is np.bool_:
+        return a if cond else b
+    return np.where(cond, a, b)
+
+
+def logical_not(x):
+    return (not x) if type(x) is bool else np.logical_not(x)
+
+
 def py_max(a, b):
     """Python's ``max(a, b)`` elementwise (b where b > a, else a: a NaN b gives a), on floats or arrays."""
-    return np.where(b > a, b, a)
+    return where(b > a, b, a)
 
 
 def py_min(a, b):
     """Python's ``min(a, b)`` elementwise (b where b < a, else a)."""
-    return np.where(b < a, b, a)
+    return where(b < a, b, a)
 
 
 def pid_update(g: PidGains, integral, filtered, has_filtered, last_t, has_t, error, t_s):
-    """The PID step of ``Pid.update`` for any number of PIDs with the same gains, on floats or arrays
-    (one source of the equations for the service's PidCore and the batched research stack).
+    """The PID step of ``Pid.update`` for any number of PIDs with the same gains, on floats (with bool
+    flags) or arrays (one source of the equations for the service's PidCore and the batched research stack).
 
     State in: the integral, the filtered error (``has_filtered`` False: none yet, the value is ignored)
     and the last time (``has_t`` False: none yet). Returns (output, integral, filtered error); the new
     last time is ``t_s``. u = kp e + ki (I + e dt) + kd de_f/dt, clamped; the integral grows unless the
     output saturates in the direction the error pushes; dt = 0 on the first call or when time does not
     advance; the derivative acts on the error low-passed with time constant tau."""
-    has_filtered, has_t = np.asarray(has_filtered, bool), np.asarray(has_t, bool)
-    dt = np.where(np.logical_or(~has_t, t_s <= last_t), 0.0, t_s - last_t)
-    smooth = np.logical_and(has_filtered, dt > 0)
-    dts = np.where(smooth, dt, 1.0)
+    dt = where(logical_not(has_t) | (t_s <= last_t), 0.0, t_s - last_t)
+    smooth = has_filtered & (dt > 0)
+    dts = where(smooth, dt, 1.0)
     alpha = dts / (g.derivative_tau_s + dts)
     new_filtered = filtered + alpha * (error - filtered)
-    derivative = np.where(smooth, (new_filtered - filtered) / dts, 0.0)
-    filtered = np.where(has_filtered, np.where(smooth, new_filtered, filtered), error)
+    derivative = where(smooth, (new_filtered - filtered) / dts, 0.0)
+    filtered = where(has_filtered, where(smooth, new_filtered, filtered), error)
     unsaturated = g.kp * error + g.ki * (integral + error * dt) + g.kd * derivative
     output = py_min(g.out_max, py_max(g.out_min, unsaturated))
-    pushing_further = np.logical_or(np.logical_and(unsaturated > g.out_max, error > 0),
-                                    np.logical_and(unsaturated < g.out_min, error < 0))
-    integral = np.where(pushing_further, integral, integral + error * dt)
+    pushing_further = ((unsaturated > g.out_max) & (error > 0)) | ((unsaturated < g.out_min) & (error < 0))
+    integral = where(pushing_further, integral, integral + error * dt)
     return output, integral, filtered
 
 

@@ -63,15 +63,22 @@ def segments(first_yaw_dir: int, first_pitch_dir: int, cfg: SpiralConfig):
         yield Segment("yaw" if is_yaw else "pitch", int(direction), float(duration))
 
 
+def where(cond, a, b):
+    """``np.where``; for a scalar condition the plain conditional (no array overhead in SpiralCore)."""
+    if type(cond) is bool or type(cond) is np.bool_:
+        return a if cond else b
+    return np.where(cond, a, b)
+
+
 def remembered_sign(previous, value):
-    """The last-seen side: the sign of ``value`` (+1/-1), or ``previous`` where it is 0 (floats or arrays)."""
-    return np.where(value != 0, np.copysign(1, value), previous).astype(int)
+    """The last-seen side: the sign of ``value`` (+1/-1), or ``previous`` where it is 0 (floats or arrays;
+    a float result where the sign is taken)."""
+    return where(value != 0, np.copysign(1, value), previous)
 
 
 def search_rates(is_yaw, direction, cfg: SpiralConfig):
     """(yaw, pitch) rate [rad/s] of a segment (floats or arrays): the segment's axis at its rate, the other 0."""
-    return (np.where(is_yaw, direction * cfg.yaw_rate_rad_s, 0.0),
-            np.where(is_yaw, 0.0, direction * cfg.pitch_rate_rad_s))
+    return where(is_yaw, direction * cfg.yaw_rate_rad_s, 0.0), where(is_yaw, 0.0, direction * cfg.pitch_rate_rad_s)
 
 
 class SpiralCore:

@@ -202,7 +202,8 @@ def run_and_compare(cfg: StackConfig, seeds, frames: int = FRAMES):
     flags = np.bitwise_or.reduce(scalar_out[:, :, col["safety_flags"]].astype(int).ravel())
     return {"sources": set(np.unique(scalar_out[:, :, col["source"]]).astype(int).tolist()), "flags": int(flags),
             "lost_now": int(scalar_out[:, :, col["lost_now"]].sum()), "fallback": batch.tracker.fallback_envs,
-            "lost": int(scalar_out[:, :, col["lost"]].sum())}
+            "lost": int(scalar_out[:, :, col["lost"]].sum()), "max_abs_diff": float(np.abs(batch_out - scalar_out).max()),
+            "env_frames": int(scalar_out.shape[0] * scalar_out.shape[1])}
 
 
 SEEDS = [3, 11, 12, 25, 40, 41, 77, 1000]
