@@ -23,7 +23,12 @@ What the scalar cores have that this has not: SORT classic mode; the mux's wait-
 (``misses``/``ready``, which decide when the bus mux decides, never what) and its reason strings;
 ``decide_without_tracks`` (wall-clock stops); DQN learning and epsilon exploration (greedy only);
 TrialMetrics' block means, x_c histogram and mux share dict (the source counts are kept per env).
-Equality with N scalar cores: tests/research/engine/test_control.py; speed: tests/benchmarks/bench_control_batched.py.
+The DQN here is greedy whatever ``controller.training`` says.
+
+Equality with N scalar cores: tests/research/engine/test_control.py (to 1e-6; in practice bit-identical but
+for the Kalman covariance's (1 - k)^2, which Python's ``**`` takes from libm's pow and numpy squares: 1 ulp
+apart on ~0.1% of values, seen as <= 7e-18 in the area and 6e-17 in the speed). Speed:
+tests/benchmarks/bench_control_batched.py.
 """
 from __future__ import annotations
 
