@@ -29,6 +29,7 @@ period's worth at once per environment, which gives the same numbers as SwimmerS
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -63,9 +64,15 @@ def allocation_matrix(mounts: np.ndarray) -> np.ndarray:
     return alloc
 
 
+@functools.lru_cache(maxsize=64)
+def added_mass(p: SwimmerParams):
+    """sim/hydro.py's ellipsoid_added_mass of the hull (its integrals computed once per parameter set)."""
+    return ellipsoid_added_mass(*p.hull_semi_axes_m, p.rho_kg_m3)
+
+
 def mass_diagonal(p: SwimmerParams) -> tuple[float, ...]:
     """Diagonal of M = M_RB + M_A: m + X_u', m + Y_v', m + Z_w', I_x + K_p', I_y + M_q', I_z + N_r'."""
-    am = ellipsoid_added_mass(*p.hull_semi_axes_m, p.rho_kg_m3)
+    am = added_mass(p)
     return tuple(p.mass_kg + a for a in am.linear) + tuple(i + a for i, a in zip(p.inertia_kg_m2, am.angular))
 
 
@@ -127,7 +134,7 @@ class CoupledModel:
 
 
 def _model_row(p: SwimmerParams, dt_s: float) -> dict:
-    am = ellipsoid_added_mass(*p.hull_semi_axes_m, p.rho_kg_m3)
+    am = added_mass(p)
     diag = mass_diagonal(p)
     lift = slender_lift(p.length_m, p.width_m, p.height_m, p.flipper_area_m2 / p.flipper_span_m, p.flipper_span_m,
                         p.rho_kg_m3)

@@ -130,7 +130,8 @@ def detect_one(p: OracleParams, rng: np.random.Generator, missing: bool, box, p_
         if not missing:
             x1, y1, x2, y2 = box
             sigma = p.jitter_px + p.jitter_frac * max(x2 - x1, y2 - y1)
-            jx1, jy1, jx2, jy2 = np.array(box) + rng.normal(0.0, sigma, 4)
+            n1, n2, n3, n4 = rng.normal(0.0, sigma, 4).tolist()
+            jx1, jy1, jx2, jy2 = x1 + n1, y1 + n2, x2 + n3, y2 + n4
             jx1, jx2 = sorted((min(width_px, max(0.0, jx1)), min(width_px, max(0.0, jx2))))
             jy1, jy2 = sorted((min(height_px, max(0.0, jy1)), min(height_px, max(0.0, jy2))))
             conf = min(1.0, max(0.05, confidence + rng.normal(0.0, p.confidence_noise)))
@@ -145,6 +146,16 @@ def detect_one(p: OracleParams, rng: np.random.Generator, missing: bool, box, p_
     return out, missing
 
 
+_DEFAULT_TABLE: list = []
+
+
+def default_table() -> MissTable:
+    """The measured table (CALIBRATION) as a MissTable, built once per process."""
+    if not _DEFAULT_TABLE:
+        _DEFAULT_TABLE.append(MissTable(CALIBRATION))
+    return _DEFAULT_TABLE[0]
+
+
 class OracleDetector:
     def __init__(self, params: OracleParams, width_px: int, height_px: int, seed: int, turbidity: float = 0.0,
                  table: MissTable | None = None):
@@ -152,7 +163,7 @@ class OracleDetector:
         self.width_px, self.height_px = width_px, height_px
         self.turbidity = turbidity
         self.rng = np.random.default_rng(seed)
-        self.table = MissTable(CALIBRATION) if table is None else table
+        self.table = default_table() if table is None else table
         self.missing = False
         self.pending: deque = deque()
 
@@ -187,7 +198,7 @@ class OracleBatch:
         self.params = params
         self.width_px, self.height_px = width_px, height_px
         self.turbidity = turbidity
-        self.table = MissTable(CALIBRATION) if table is None else table
+        self.table = default_table() if table is None else table
         self.rngs = [np.random.default_rng(int(s)) for s in np.atleast_1d(seeds)]
         self.missing = np.zeros(len(self.rngs), dtype=bool)
         self.pending: list[deque] = [deque() for _ in self.rngs]
@@ -202,11 +213,12 @@ class OracleBatch:
         """Per detector, the detections published for this frame, from sim.camera.TargetViews of N views."""
         p = self.params
         miss, conf = self.table.lookup_many(views.in_fog, self.turbidity, views.distance_m)
+        p_miss = np.minimum(1.0, miss * p.miss_rate_scale).tolist()
+        boxes, has_box, conf, missing = views.box.tolist(), views.has_box.tolist(), conf.tolist(), self.missing.tolist()
         out = []
         for i, rng in enumerate(self.rngs):
-            box = tuple(float(c) for c in views.box[i]) if views.has_box[i] else None
-            dets, self.missing[i] = detect_one(p, rng, bool(self.missing[i]), box, min(1.0, float(miss[i]) * p.miss_rate_scale),
-                                               float(conf[i]), self.width_px, self.height_px)
+            dets, self.missing[i] = detect_one(p, rng, missing[i], tuple(boxes[i]) if has_box[i] else None, p_miss[i], conf[i],
+                                               self.width_px, self.height_px)
             self.pending[i].append(dets)
             out.append([] if len(self.pending[i]) <= p.latency_frames else self.pending[i].popleft())
         return out

@@ -74,6 +74,7 @@ from sim.dynamics import (
     N_LEVELS,
     CoupledModel,
     CoupledState,
+    added_mass,
     allocate,
     allocation_matrix,
     clamp_commands,
@@ -86,7 +87,7 @@ from sim.dynamics import (
     water_state,
     world_velocity,
 )
-from sim.hydro import ellipsoid_added_mass, slender_lift
+from sim.hydro import slender_lift
 from sim.params import HYDRO_MODELS, N_FLIPPERS, PHYSICS_RATE_HZ, WATER_MODES, CameraParams, SwimmerParams, WaterParams
 
 
@@ -259,7 +260,7 @@ class SwimmerSim:
         self.coupled = params.hydro == "coupled"
         self.gait = GaitModel(params)
         self.allocator = FlipperAllocator(params)
-        self.added_mass = ellipsoid_added_mass(*params.hull_semi_axes_m, params.rho_kg_m3)
+        self.added_mass = added_mass(params)
         # the coupled model's constants (sim/dynamics.py, N = 1); the delay line keeps its length until a reset
         self.model = CoupledModel.from_params([params], self.dt_s)
         cs = getattr(self, "cs", None)
