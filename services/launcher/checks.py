@@ -15,7 +15,7 @@ from pathlib import Path
 
 from services.launcher.dryrun import DryRunError, LogScan, pick_backend, scan_log
 from services.launcher.processes import PROCESSES, Process, service_args
-from services.launcher.stack import resolve_policy
+from services.launcher.stack import policy_steps, resolve_policy
 from services.runtime.bus import BusKeyError, read_key
 from services.runtime.modelfile import ModelFileError, verify_file
 
@@ -39,6 +39,8 @@ class Checked:
     log_scan: LogScan | None
     """The dry run's log, read through (where it is damaged)."""
     policy: Path | None
+    policy_steps: int
+    """The policy's training steps (0: none loaded)."""
 
 
 def check_numbers(ns: argparse.Namespace) -> None:
@@ -60,9 +62,11 @@ def check_report_dir(path: Path) -> None:
         raise UsageError(f"--report-dir {path}: {existing} is not writable")
 
 
-def check_policy(ns: argparse.Namespace, policy: Path | None) -> None:
-    if ns.policy is None or policy is None:
-        return
+def check_policy(ns: argparse.Namespace, policy: Path | None) -> int:
+    """The policy file is usable (a checkpoint, or an ONNX export with --training false); returns its
+    training steps."""
+    if policy is None:
+        return 0
     if policy.is_dir():
         raise UsageError(f"--policy {policy}: is a folder, not a policy file (.pt or .onnx)")
     if policy.suffix not in (".pt", ".onnx"):
@@ -71,8 +75,11 @@ def check_policy(ns: argparse.Namespace, policy: Path | None) -> None:
         raise UsageError(f"--policy {policy}: an ONNX policy is fixed: give --training false")
     try:
         verify_file(policy, "DQN policy")
+        return policy_steps(policy)
     except ModelFileError as exc:
         raise UsageError(f"--policy: {exc}") from None
+    except ValueError as exc:
+        raise UsageError(f"--policy {exc}") from None
 
 
 def check_backend(backend: str, detector: dict) -> None:
@@ -161,7 +168,7 @@ def check_before_start(ns: argparse.Namespace) -> Checked:
         except BusKeyError as exc:
             raise UsageError(str(exc)) from None
     policy = resolve_policy(ns)
-    check_policy(ns, policy)
+    steps = check_policy(ns, policy)
     try:
         args = service_args(ns)
     except KeyError as exc:
@@ -171,4 +178,4 @@ def check_before_start(ns: argparse.Namespace) -> Checked:
         wanted = [p for p in wanted if p.name != "camera"]
     resolved = {p.name: parse_service_args(p, args[p.name]) for p in wanted}
     check_backend(ns.backend, resolved["detector"])
-    return Checked(wanted, args, resolved, frame_channel, log_scan, policy)
+    return Checked(wanted, args, resolved, frame_channel, log_scan, policy, steps)

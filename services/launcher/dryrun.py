@@ -24,6 +24,7 @@ import numpy as np
 
 from services.detector import IMAGE_BACKENDS
 from services.runtime import channels as ch
+from services.runtime.cli import missing_file
 
 FRAME_CHANNELS = {ch.CAMERA_IMAGE: "cnn", ch.ORACLE_DETECTIONS: "oracle"}
 """Channel of the recorded frames -> the backend that reads them."""
@@ -36,8 +37,8 @@ class DryRunError(ValueError):
 
 
 def log_channels(path: Path, max_events: int = SCAN_EVENTS) -> Counter:
-    if not Path(path).is_file():
-        raise DryRunError(f"dry run: {path}: no such file")
+    if missing_file(path):
+        raise DryRunError(f"dry run: {missing_file(path)}")
     counts: Counter = Counter()
     try:
         log = lcm.EventLog(str(path), "r")

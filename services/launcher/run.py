@@ -49,7 +49,7 @@ class StackRun:
         self.key_dir = (Path(tempfile.mkdtemp(prefix="aquatrack-bus-key-"))  # mode 0700
                         if ns.bus_auth and ns.bus_key_file is None else None)
         self.key_file = ns.bus_key_file or (write_key(self.key_dir / "bus.key") if self.key_dir else None)
-        self.config = resolved_config(ns, checked.policy, checked.resolved)
+        self.config = resolved_config(ns, checked.policy, checked.resolved, checked.policy_steps)
         self.signals: list[str] = []
         self.player: subprocess.Popen | None = None
         self.logger: subprocess.Popen | None = None

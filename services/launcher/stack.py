@@ -19,12 +19,19 @@ def resolve_policy(ns: argparse.Namespace) -> Path | None:
 
 
 def policy_steps(policy: Path | None) -> int:
-    """The training steps a .pt policy has taken (its epsilon schedule continues from them); 0 otherwise."""
+    """The training steps a .pt policy has taken (its epsilon schedule continues from them); 0 otherwise.
+    Raises ValueError, naming the file, when it is not a readable checkpoint."""
     if policy is None or policy.suffix != ".pt" or not policy.is_file():
         return 0
     import torch
 
-    return int(torch.load(policy, map_location="cpu", weights_only=True).get("steps", 0))
+    try:
+        payload = torch.load(policy, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many kinds on foreign or truncated bytes
+        raise ValueError(f"{policy}: not a readable checkpoint ({type(exc).__name__})") from None
+    if not isinstance(payload, dict):
+        raise ValueError(f"{policy}: not a checkpoint of this project")
+    return int(payload.get("steps", 0))
 
 
 def exploration_label(dqn: dict, steps: int) -> str:
@@ -37,9 +44,10 @@ def exploration_label(dqn: dict, steps: int) -> str:
         f" (the policy has taken {steps} of the {decay}-step decay from {start})" if steps else "")
 
 
-def resolved_config(ns: argparse.Namespace, policy: Path | None, services: dict[str, dict]) -> dict:
+def resolved_config(ns: argparse.Namespace, policy: Path | None, services: dict[str, dict], steps: int = 0) -> dict:
     """The settings that decide what a run means, for the top of its report; a service's setting as
-    its own parser resolved it (``services``: each process's flags, from the launcher's checks)."""
+    its own parser resolved it (``services``: each process's flags, from the launcher's checks); ``steps``:
+    the loaded policy's training steps."""
     dqn, mux = services["dqn"], services["mux"]
     dqn_runs = ns.mode != "pid_only"
     learning = dqn_runs and ns.training == "true"
@@ -47,7 +55,7 @@ def resolved_config(ns: argparse.Namespace, policy: Path | None, services: dict[
               "policy": (str(policy) if policy else "fresh weights") if dqn_runs else "none (PID only)",
               "policy_sha256": sha256_of(policy) if dqn_runs and policy and policy.is_file() else None,
               "history": ns.history if dqn_runs else None, "dqn_learning": learning,
-              "dqn_exploration": (exploration_label(dqn, policy_steps(policy)) if learning else "none (greedy)")
+              "dqn_exploration": (exploration_label(dqn, steps) if learning else "none (greedy)")
               if dqn_runs else "none",
               "shield_exploration": f"random actions with p = {mux['random_action_prob']} in the outer region"
               if ns.mode == "shared" and mux["random_action_prob"] > 0 else "none",

@@ -36,3 +36,13 @@ def run_tool(main: Callable[[], int], prog: str) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+
+
+def missing_file(path, what: str = "lcm-log") -> str | None:
+    """Why ``path`` is not a file to read (one phrase: no such file, or a folder), or None when it is one."""
+    from pathlib import Path
+
+    path = Path(path)
+    if path.is_dir():
+        return f"{path}: is a folder, not an {what}"
+    return None if path.is_file() else f"{path}: no such file"

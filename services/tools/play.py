@@ -25,6 +25,7 @@ from pathlib import Path
 import lcm
 
 from services.runtime import channels as ch
+from services.runtime.cli import missing_file
 
 
 def message_utime(data: bytes) -> int | None:
@@ -76,8 +77,10 @@ def play(log_path: Path, url: str | None, channels: str, speed: float, pace: str
     played = frames = answered = 0
     first_t = last_t = None
     wall0 = time.monotonic()
+    reached = 0  # the end of the last whole event: past it the log is damaged (or cut off)
     try:
         for event in log:
+            reached = log.tell()
             if not pattern.fullmatch(event.channel) and not pattern.match(event.channel):
                 continue
             t = event.timestamp if pace == "log" else message_utime(event.data)
@@ -97,7 +100,7 @@ def play(log_path: Path, url: str | None, channels: str, speed: float, pace: str
                 answered += answers.wait(seq, answer_timeout_s)
     except (OSError, ValueError):
         pass  # a damaged event: the rest cannot be read; reported as the offset reached
-    reached, size = log.tell(), log.size()
+    size = log.size()
     log.close()
     return {"events": played, "frames": frames, "answered": answered,
             "message_time_s": ((last_t or 0) - (first_t or 0)) * 1e-6, "wall_s": time.monotonic() - wall0,
@@ -118,8 +121,8 @@ def main(argv=None) -> int:
     parser.add_argument("--answer-timeout-s", type=float, default=1.0, help="longest wait for an answer [s]")
     parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
     ns = parser.parse_args(argv)
-    if not ns.log.is_file():
-        print(f"play: {ns.log}: {'is a folder, not an lcm-log' if ns.log.is_dir() else 'no such file'}", file=sys.stderr)
+    if missing_file(ns.log):
+        print(f"play: {missing_file(ns.log)}", file=sys.stderr)
         return 2
     if ns.answer is not None and ns.answer not in ch.CHANNELS:
         print(f"play: --answer {ns.answer}: not a channel of the registry", file=sys.stderr)
@@ -134,6 +137,9 @@ def main(argv=None) -> int:
     if ns.json:
         print(json.dumps(out), flush=True)
         return 0
+    if out["readable_to_byte"] == 0 and out["log_bytes"] > 0:
+        print(f"play: {ns.log}: not an lcm-log (no readable event in {out['log_bytes']} bytes)", file=sys.stderr)
+        return 2
     damaged = (f"; unreadable from byte {out['readable_to_byte']} of {out['log_bytes']}"
                if out["readable_to_byte"] < out["log_bytes"] else "")
     answered = f", {out['answered']} of {out['frames']} frames answered on {ns.answer}" if ns.answer else ""

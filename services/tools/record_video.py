@@ -21,7 +21,7 @@ import aquatrack
 from services.detector.core import pixel_state
 from services.detector.sort import box_from
 from services.runtime import channels as ch
-from services.runtime.cli import run_tool
+from services.runtime.cli import missing_file, run_tool
 from services.runtime.config import HelpFormatter
 from services.runtime.errors import InputError
 from services.runtime.messages import decode_image
@@ -85,8 +85,8 @@ def main(argv=None) -> int:
     ns = parser.parse_args(argv)
     if ns.out.suffix.lower() not in (".mp4", ".gif"):
         parser.error("--out must end in .mp4 or .gif")
-    if not ns.log.is_file():
-        print(f"record_video: {ns.log}: no such file", file=sys.stderr)
+    if missing_file(ns.log):
+        print(f"record_video: {missing_file(ns.log)}", file=sys.stderr)
         return 2
     images, by_frame, seen = read_log(ns.log, ns.max_frames)
     tracks, dets, statuses = (by_frame[c] for c in (ch.TRACKS, ch.DETECTIONS, ch.MUX_STATUS))

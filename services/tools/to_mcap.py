@@ -31,7 +31,7 @@ from mcap.writer import CompressionType, Writer
 
 import aquatrack
 from services.runtime.channels import CHANNELS, decode_any
-from services.runtime.cli import run_tool
+from services.runtime.cli import missing_file, run_tool
 from sim.params import CameraParams
 
 LCM_TO_JSON = {"int8_t": "integer", "int16_t": "integer", "int32_t": "integer", "int64_t": "integer",
@@ -195,12 +195,16 @@ def foxglove_views(channel: str, msg) -> list[tuple[str, object]]:
 
 def convert(log_path: Path, out_path: Path) -> dict:
     """Writes out_path; returns {"channels": {channel: messages}} of the LCM topics, the skipped packet
-    count ("skipped") and the skipped packets per channel ("skipped_channels")."""
+    count ("skipped"), the skipped packets per channel ("skipped_channels"), and where the log stopped
+    being readable ("readable_to_byte" of "log_bytes": equal for an intact log)."""
     counts: dict[str, int] = {}
     skipped: dict[str, int] = {}
+    log = lcm.EventLog(str(log_path), "r")
+    reached = 0  # the end of the last whole event
     with open(out_path, "wb") as out:
         exporter = McapExporter(out)
-        for event in lcm.EventLog(str(log_path), "r"):
+        for event in log:
+            reached = log.tell()
             spec = CHANNELS.get(event.channel)
             try:
                 msg = spec.msg_type.decode(event.data) if spec else decode_any(event.data)
@@ -213,7 +217,10 @@ def convert(log_path: Path, out_path: Path) -> dict:
             for topic, view in foxglove_views(event.channel, msg):
                 exporter.write_proto(topic, view, t_ns)
         exporter.finish()
-    return {"channels": counts, "skipped": sum(skipped.values()), "skipped_channels": skipped}
+    size = log.size()
+    log.close()
+    return {"channels": counts, "skipped": sum(skipped.values()), "skipped_channels": skipped,
+            "readable_to_byte": reached, "log_bytes": size}
 
 
 def skipped_text(skipped_channels: dict[str, int]) -> str:
@@ -232,7 +239,7 @@ def main(argv=None) -> int:
     p.add_argument("-o", "--out", type=Path, default=None, help="MCAP file to write (default: LOG with .mcap)")
     ns = p.parse_args(argv)
     if not ns.log.is_file():
-        print(f"to_mcap: {ns.log}: no such file", file=sys.stderr)
+        print(f"to_mcap: {missing_file(ns.log)}", file=sys.stderr)
         return 2
     out = ns.out or ns.log.with_suffix(".mcap")
     t0 = time.perf_counter()
@@ -242,10 +249,18 @@ def main(argv=None) -> int:
         print(f"to_mcap: {ns.log}: cannot read as an lcm-log ({exc})", file=sys.stderr)
         return 2
     wall = time.perf_counter() - t0
+    if result["readable_to_byte"] == 0 and result["log_bytes"] > 0:
+        out.unlink(missing_ok=True)
+        print(f"to_mcap: {ns.log}: not an lcm-log (no readable event in {result['log_bytes']} bytes)", file=sys.stderr)
+        return 2
     size_mb = ns.log.stat().st_size / 1e6
     print(f"{out}: {sum(result['channels'].values())} messages on {len(result['channels'])} channels, "
           f"{skipped_text(result['skipped_channels'])}; {size_mb:.1f} MB of lcm-log in {wall:.1f} s "
           f"({size_mb / max(wall, 1e-9):.1f} MB/s)")
+    if result["readable_to_byte"] < result["log_bytes"]:
+        print(f"to_mcap: {ns.log}: unreadable from byte {result['readable_to_byte']} of {result['log_bytes']}: "
+              f"converted what comes before", file=sys.stderr)
+        return 1
     return 0
 
 

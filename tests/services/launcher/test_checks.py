@@ -59,20 +59,17 @@ def test_a_report_folder_that_cannot_be_made_is_one_line(tmp_path):
         assert res.returncode == 2 and says in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
 
 
-def test_a_truncated_policy_stops_the_start_up_at_once_with_the_dqns_reason(tmp_path):
-    """No checksum beside it, so only the DQN's own load finds the damage: it exits 2, and the stack
-    stops at that first exit, restarting nothing, with the DQN's one line."""
+def test_a_truncated_policy_is_refused_before_anything_starts(tmp_path):
+    """No checksum beside it: the launcher reads the checkpoint itself, so nothing starts and nothing is
+    left behind (the DQN's own load would refuse it too, with exit 2: the next test's path)."""
     policy = tmp_path / "truncated.pt"
     data = shipped_policy(20).read_bytes()
     policy.write_bytes(data[: len(data) // 2])
     res, took_s = launch("--policy", str(policy), "--frames", "50", "--report-dir", str(tmp_path / "run"))
     assert res.returncode == 2, res.stdout + res.stderr
-    lines = res.stderr.strip().splitlines()
-    assert lines[-1].startswith("launcher: dqn: ") and str(policy) in lines[-1] and "exit 2: configuration" in lines[-1]
-    assert "Traceback" not in res.stderr and "restart" not in res.stderr
-    assert took_s < 60.0
-    log = (tmp_path / "run" / "dqn.log").read_text()
-    assert log.count("acting from") + log.count("loaded ") == 0  # it never ran
+    errors = [line for line in res.stderr.strip().splitlines() if "loading without a checksum" not in line]
+    assert errors == [f"launcher: --policy {policy}: not a readable checkpoint ({errors[0].rsplit('(', 1)[1]}"]
+    assert not (tmp_path / "run").exists() and took_s < 30.0
 
 
 def test_a_configuration_error_is_never_restarted(tmp_path):

@@ -62,6 +62,7 @@ def test_logger_logplayer_round_trip(udpm_url, tmp_path):
     logged = [(ev.channel, ev.data) for ev in lcm.EventLog(str(log_path), "r") if ev.channel != "TEST_MARKER"]
     assert logged == [(name, msg.encode()) for name, msg in sent]
 
+    time.sleep(0.6)  # every recorded message older than the receiver's start less the allowed clock skew (0.5 s)
     sub = Bus(udpm_url)
     received = []
     for name in (ch.TRACKS, ch.DQN_RATE, ch.CAMERA_IMAGE):
@@ -69,11 +70,15 @@ def test_logger_logplayer_round_trip(udpm_url, tmp_path):
     player = subprocess.Popen([str(BIN / "lcm-logplayer"), "-s", "4", "-l", udpm_url, str(log_path)])
     # our subscriber gets every packet at once: only the logger shows the quirk above
     deadline = time.monotonic() + 20
-    while len(received) < len(sent) and time.monotonic() < deadline:
+    # a signed channel (DQN_RATE) played back is a replay: the receiver obeys none of it (counted as
+    # foreign), the unsigned channels arrive intact and in order
+    unsigned = [(name, msg.encode()) for name, msg in sent if not ch.CHANNELS[name].signed]
+    while len(received) < len(unsigned) and time.monotonic() < deadline:
         sub.handle(0.05)
     player.wait(timeout=10)
-    assert received == [(name, msg.encode()) for name, msg in sent]
-    assert sub.counters.decode_errors == 0
+    sub.handle(0.2)
+    assert received == unsigned
+    assert sub.counters.decode_errors == 0 and sub.counters.foreign == sum(ch.CHANNELS[n].signed for n, _ in sent) > 0
 
 
 def test_echo_and_hz_tools(udpm_url):
