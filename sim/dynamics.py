@@ -1,31 +1,10 @@
 """The coupled swimmer's equations and its water, written once for arrays of N swimmers.
 
-One source of the equations: SwimmerSim (sim/swimmer.py) steps these functions with N = 1 and only hands
-the resulting pose to PyBullet (resetBasePositionAndOrientation) for the camera to render; the batched
-twin (research/engine/twin.py) steps the same functions with N environments. The equations are those of
-swimmer.py's module docstring (Fossen's body-frame form with Lamb's added mass, the Munk moment, drag at
-the centre of pressure, slender-wing lift, the flippers' priority allocation with per-flipper limits and
-a total budget, the autopilot on a noisy IMU); every array's first axis is the environment.
-
-They are written as one loop over the environments with scalar arithmetic (_coupled_kernel), compiled by
-numba where it is installed (the 'engine' extra; cached) and plain Python otherwise: either way the
-same source for N = 1 and for N, and per environment the same operations in the same order, so a world
-of a batch and a lone SwimmerSim give the same numbers.
-
-Integration, per physics step of dt (our own, independent of Bullet's integrator):
-
-- velocity first (semi-implicit Euler): nu_{k+1} = nu_k + dt M^{-1} f(nu_k, eta_k), M diagonal;
-- position with the new velocity in the world frame through the old attitude: p_{k+1} = p_k + dt R(q_k) v_{k+1};
-- attitude with the exact exponential map of the new body rate over the step (constant over dt):
-  q_{k+1} = normalise(q_k (x) dq), dq = (sin(|w| dt / 2) w / |w|, cos(|w| dt / 2)) (xyzw, Hamilton product,
-  body-frame rate: right multiplication). sin(|w| dt / 2) / |w| is written 0.5 dt sinc(|w| dt / (2 pi)),
-  so a zero rate needs no branch. This is what Bullet did with the velocity we set (its integrateTransform
-  applies the same map from the left with the world-frame rate R w, which is the same rotation).
-
-The actuation delay is a ring buffer of whole physics steps followed by a first-order lag (ActuationDelay
-of the first releases, same arithmetic). The IMU noise comes from one numpy Generator per environment
-(seed + 7), 4 standard normals per physics step in the order gyro x, y, z, roll: the twin draws a control
-period's worth at once per environment, which gives the same numbers as SwimmerSim's 4 per step.
+One source of the equations: SwimmerSim steps these functions with N = 1 and hands the pose to PyBullet
+for the camera; the batched twin (research/engine/twin.py) steps them with N environments, the same
+operations in the same order, so a world of a batch and a lone SwimmerSim give the same numbers. One
+loop over the environments with scalar arithmetic, compiled by numba (plain Python without it). The
+integration scheme and the noise draws: sim/README.md.
 """
 from __future__ import annotations
 

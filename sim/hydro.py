@@ -1,21 +1,6 @@
-"""Added mass and added inertia of the swimmer's hull, an ellipsoid in an ideal fluid.
-
-The hull is taken as a triaxial ellipsoid with semi-axes a, b, c (half the body's length, width and
-height) along body x, y, z. Lamb ("Hydrodynamics", 6th ed. 1932, section 373) gives its potential-flow
-added mass and added moments of inertia from three integrals
-
-    alpha0 = a b c int_0^inf dl / ((a^2 + l) D(l)),  D(l) = sqrt((a^2 + l)(b^2 + l)(c^2 + l)),
-
-and beta0, gamma0 likewise with b^2 + l and c^2 + l in place of a^2 + l (alpha0 + beta0 + gamma0 = 2).
-With the displaced fluid mass m_f = rho (4/3) pi a b c:
-
-    X_u' = alpha0 / (2 - alpha0) m_f        (surge; Y_v', Z_w' with beta0, gamma0)
-    K_p' = (1/5) m_f (b^2 - c^2)^2 (gamma0 - beta0) / (2 (b^2 - c^2) + (b^2 + c^2)(beta0 - gamma0))
-
-(roll; M_q', N_r' by cyclic exchange a -> b -> c). These are the diagonal of Fossen's M_A ("Handbook
-of Marine Craft Hydrodynamics and Motion Control", 2011, section 6.4) for a body symmetric about its
-three planes; off-diagonal terms vanish by that symmetry. Checks: a sphere gives m_f / 2 and no added
-inertia; a prolate spheroid gives Lamb's closed form (tests).
+"""Added mass and added inertia of the swimmer's hull as a triaxial ellipsoid in an ideal fluid (Lamb,
+"Hydrodynamics", 1932, section 373; the diagonal of Fossen's M_A), and the slender-wing lift of hull and
+flippers. The formulas and their checks: sim/README.md.
 """
 from __future__ import annotations
 

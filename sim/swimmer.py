@@ -1,63 +1,11 @@
-"""The Aqua-class swimmer in PyBullet: two hydrodynamic models behind one class.
+"""The Aqua-class swimmer: two hydrodynamic models behind one class, SwimmerSim, which owns the
+PyBullet client (DIRECT) as gym-pybullet-drones' BaseAviary does.
 
-One class, SwimmerSim, owns the PyBullet client (DIRECT), passes physicsClientId on every call and
-steps physics at a fixed rate that the control rate must divide (gym-pybullet-drones' BaseAviary).
-
-Frames: world z up; body x forward, y left, z up, origin at the centre of mass (CG). The robot
-command's conventions (robot_cmd_t) map to body angular velocity as omega_body = (roll, pitch, -yaw):
-positive yaw turns right, positive pitch pitches the nose down. Every command passes a transport
-delay and a first-order lag (ActuationDelay) before it acts.
-
-coupled (default): Fossen's body-frame equations of motion ("Handbook of Marine Craft Hydrodynamics
-and Motion Control", 2011, eq. 7.190) with nu = (u, v, w, p, q, r), nu_r = nu - nu_c the velocity
-relative to the water (nu_c the current in the body frame) and M = M_RB + M_A diagonal:
-
-    M nu_dot = tau_thrust - C_RB(nu) nu - C_A(nu_r) nu_r - D(nu_r) nu_r - g(eta) + tau_water
-
-- M_RB = diag(m, m, m, I_x, I_y, I_z) (solid box inertia), M_A = diag(X_u', Y_v', Z_w', K_p', M_q', N_r')
-  from Lamb's ellipsoid formulas (sim/hydro.py). The heave added mass is about 2.8 times the 17 kg body.
-- C_RB(nu) nu = (omega x m v, omega x I omega); C_A(nu_r) nu_r = (omega x A_l v_r, v_r x A_l v_r +
-  omega x A_a omega) (Fossen eq. 6.43). The term v_r x A_l v_r is the Munk moment: at a nose-up angle
-  of attack it pitches the nose further up (Z_w' > X_u'), destabilising.
-- D: quadratic drag -1/2 rho C_d,i A_i v_r,i |v_r,i| per body axis, acting at the centre of pressure
-  (the hull centroid, buoyancy_offset_m above the CG), so it also gives moments r_cp x F: sway drag in
-  a turn rolls the robot; plus linear angular damping -D_i s omega_i.
-- D also holds the lift of the hull and the flippers (sim/hydro.py slender_lift; issue 22), linear in the
-  forward flow |u_r| and the local cross-flow, each a slender wing (Jones' C_L_alpha = pi AR / 2, the
-  slender-body lift rho pi (span / 2)^2 U^2 alpha of Newman's "Marine Hydrodynamics" ch. 7):
-  the hull in heave, K_z = rho pi (width / 2)^2, and in sway, K_y = rho pi (height / 2)^2, both acting at
-  its downstream edge x_T = -sign(u_r) L / 2 at the centroid's height h (slender-body theory: the Kutta
-  condition's force at the trailing edge, beside the ideal flow's Munk moment), F_z = -K_z |u_r| (w_r - q x_T),
-  F_y = -K_y |u_r| (v_r + r x_T - p h); each flipper, a horizontal plate at its hip (x_i, y_i),
-  F_z,i = -K_f |u_r| (w_r + p y_i - q x_i), K_f = rho pi (flipper span / 2)^2 (no side force: a lateral flow
-  runs along a horizontal plate's span). Linearised about u > 0 these are Z_w = -(K_z + 6 K_f) u,
-  M_w = (Z_w' - X_u') u - K_z u L / 2 (Munk moment minus the lift's lever: statically stable, barely),
-  M_q = -(K_z L^2 / 4 + K_f sum x_i^2) u, Y_v = -K_y u, N_v = (K_y L / 2 - (Y_v' - X_u')) u,
-  N_r = -K_y u L^2 / 4, K_p = -K_f u sum y_i^2 (values: sim/README.md). lift_scale = 0 removes them.
-- g(eta): gravity m g at the CG, buoyancy m g B_coef at the hull centroid (the righting lever).
-- tau_water: the Froude-Krylov and added-mass force of an accelerating flow (waves),
-  (rho V + A_l) a_water, rho V = m B_coef the displaced mass.
-- tau_thrust: the flippers (FlipperAllocator), forces in each flipper's body x-z plane at its hip
-  (x_i, +-flipper_y_m, buoyancy_offset_m + flipper_z_m), with moments r_i x T_i.
-
-Numerically: the added-mass terms depend on the acceleration, and feeding them back from the last step
-(as forces on a Bullet body of mass m) diverges once an added mass exceeds the body's mass, which the
-heave added mass does. So the equations are solved for nu_dot with the whole M (diagonal: one division
-per axis), nu is integrated semi-implicitly (velocity first) and the pose by our own quaternion
-integration (sim/dynamics.py, which holds these equations once for N swimmers: SwimmerSim steps them
-with N = 1, the batched twin research/engine/twin.py with N environments). PyBullet does not integrate
-the coupled model at all: it only receives the pose (resetBasePositionAndOrientation) for the camera.
-
-The robot's low-level autopilot (Autopilot) closes the loop on the IMU, as Aqua's does: the delayed
-command sets body-rate setpoints (roll: hold zero roll angle), a proportional rate loop on the noisy
-gyro plus the nominal damping feed-forward gives the desired moments; speed and heave are open loop
-(drag feed-forward), as the gait sets them. No integral term: a persistent disturbance (a dead
-flipper, more damping) leaves a steady rate error of 1 / (1 + autopilot_rate_gain) of it.
-
-simple: per-axis drag at the CG, no added mass, the gait inverts the nominal robot's steady state
-exactly (GaitModel), flippers saturate only at flipper_thrust_max_n: the model of the first releases.
-It stays on its own path: forces on the Bullet body, Bullet integrates it (not batched; the twin is the
-coupled model's).
+coupled (default): Fossen's 6-DOF body-frame equations with Lamb's added mass, the Munk moment, drag at
+the centre of pressure, slender-wing lift of hull and flippers, flipper force limits and the robot's
+rate-loop autopilot, stepped by sim/dynamics.py (N = 1; PyBullet only holds the pose the camera
+renders). simple: the first releases' per-axis model, integrated by Bullet. The equations, frames,
+signs and every coefficient's source: sim/README.md.
 """
 from __future__ import annotations
 
