@@ -179,7 +179,7 @@ def rotation_matrices(quat: np.ndarray) -> np.ndarray:
 
 
 def _jit(fn):
-    """numba's njit (cached) where numba is installed (the 'engine' extra), else the plain Python function:
+    """numba's njit (cached) where numba imports (a dependency), else the plain Python function:
     the same source either way, so SwimmerSim and the twin run the same equations."""
     return _NJIT(fn) if _NJIT is not None else fn
 
@@ -187,7 +187,7 @@ def _jit(fn):
 try:
     import numba as _numba
     _NJIT = _numba.njit(cache=True)
-except ImportError:  # pragma: no cover - the engine extra absent: plain Python
+except ImportError:  # pragma: no cover - numba absent: plain Python
     _NJIT = None
 JIT = _NJIT is not None
 """Whether the kernels below are numba-compiled."""
