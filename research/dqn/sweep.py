@@ -42,7 +42,8 @@ def trainable(config: dict) -> None:
     """One trial: the curriculum with ``config``'s settings, reported after stages 2 and 3."""
     from ray import tune
 
-    from research.dqn.vector_train import TrainerConfig, train, validate
+    from research.dqn.vector_train import VALIDATION_SEED0, TrainerConfig, train
+    from research.engine.evaluate import trials
 
     cfg = TrainerConfig(history=config["history"], learning_rate=config["learning_rate"], gamma=config["gamma"],
                         hidden_sizes=(config["trunk_width"],) * 2, train_every=config["train_every"],
@@ -52,8 +53,9 @@ def trainable(config: dict) -> None:
     out = Path(config["out"]) / "trials" / tune.get_context().get_trial_id()
     for stage in (2, 3):
         train(cfg, out, last_stage=stage)
-        summaries = validate(out / f"stage{stage}.pt", cfg.history, config["validation_trials"],
-                             config["validation_frames"])
+        seeds = range(VALIDATION_SEED0, VALIDATION_SEED0 + config["validation_trials"])
+        summaries = trials(config.get("engine", "batched"), out / f"stage{stage}.pt", cfg.history, seeds,
+                           config["validation_frames"])
         tune.report({METRIC: float(np.mean([s["tracking_length"] for s in summaries])), "stage": stage,
                      "immediate_reward_yaw": float(np.mean([s["immediate_reward_yaw"] for s in summaries]))})
 
@@ -98,8 +100,14 @@ def write_report(out: Path, rows: list[dict], argv: list[str], wall_s: float) ->
     plt.close(fig)
 
 
-def main(argv=None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+MINIMAL_ARGS = ["--out", "runs/sweep"]
+"""The fewest arguments the parser takes (tests)."""
+ENGINES = ("batched", "inprocess", "bus")
+"""research.engine.evaluate.ENGINES (not imported here: this module starts without torch)."""
+VALIDATION_ENGINES = ("batched", "inprocess")
+
+
+def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m research.dqn.sweep", description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--samples", type=int, default=24, help="trials")
@@ -113,7 +121,19 @@ def main(argv=None) -> int:
     p.add_argument("--stage3-frames", type=int, default=60000)
     p.add_argument("--validation-trials", type=int, default=3)
     p.add_argument("--validation-frames", type=int, default=TRIAL_FRAMES)
-    ns = p.parse_args(argv)
+    p.add_argument("--engine", default="batched", choices=ENGINES,
+                   help="where the validation trials run: batched (research.engine.evaluate, the same summaries as "
+                        "inprocess, faster) or inprocess; bus is refused (the validation is in-process)")
+    return p
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ns = parser().parse_args(argv)
+    if ns.engine not in VALIDATION_ENGINES:
+        print(f"sweep: --engine {ns.engine}: the validation runs batched or inprocess, not on the bus "
+              "(bus trials of a policy: research.studies.experiments)", file=sys.stderr)
+        return 2
     try:
         ray = init_ray(ns.ray_address, ns.workers)
         from ray import tune
@@ -126,7 +146,7 @@ def main(argv=None) -> int:
     ns.out = ns.out.resolve()
     ns.out.mkdir(parents=True, exist_ok=True)
     fixed = {k: getattr(ns, k) for k in ("seed", "envs", "stage1_frames", "pretrain_steps", "stage2_frames",
-                                         "stage3_frames", "validation_trials", "validation_frames")}
+                                         "stage3_frames", "validation_trials", "validation_frames", "engine")}
     space = {k: (tune.loguniform(v[1], v[2]) if v[0] == "loguniform" else tune.choice(v[1])) for k, v in SPACE.items()}
     t0 = time.perf_counter()
     tuner = tune.Tuner(

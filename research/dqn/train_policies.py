@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from research.dqn.vector_train import VALIDATION_SEED0, TrainerConfig, validate
+from research.dqn.vector_train import VALIDATION_SEED0, TrainerConfig
+from research.engine.evaluate import ENGINES, trials
 from research.jobs import BACKENDS, BackendError, open_pool
 from research.studies.statistics import column
 from services.dqn.config import PAPER_HISTORIES, SHIPPED_POLICIES, shipped_policy
@@ -48,14 +49,23 @@ def train_one(out: Path, cfg: TrainerConfig, history: int, seed: int) -> Path:
     return folder
 
 
-def validate_one(folder: Path, history: int, trials: int, frames: int) -> dict:
+VALIDATION_ENGINES = ("batched", "inprocess")
+"""Engines the validation runs on (research.engine.evaluate; the two give the same summaries)."""
+
+
+def validate_one(folder: Path, history: int, n_trials: int, frames: int, engine: str = "batched") -> dict:
+    """Greedy validation trials of folder/stage3.pt (the DQN alone, fixed weights, epsilon 0) on the
+    validation seeds, cached in folder/validation.json (the engine is not part of the key: the batched
+    and in-process engines give the same summaries, tests/research/engine/test_evaluate.py)."""
     cached = folder / "validation.json"
-    key = {"trials": trials, "frames": frames, "seed0": VALIDATION_SEED0}
+    key = {"trials": n_trials, "frames": frames, "seed0": VALIDATION_SEED0}
     if cached.is_file() and json.loads(cached.read_text()).get("key") == key:
         return json.loads(cached.read_text())
-    summaries = validate(folder / "stage3.pt", history, trials, frames)
+    seeds = range(VALIDATION_SEED0, VALIDATION_SEED0 + n_trials)
+    summaries = trials(engine, folder / "stage3.pt", history, seeds, frames, desc=f"validate {folder.name}")
     length = column([s["tracking_length"] for s in summaries], [not s["lost_beyond_recovery"] for s in summaries])
-    result = {"key": key, "tracking_length": length.as_dict(), "tracking_lengths": [s["tracking_length"] for s in summaries],
+    result = {"key": key, "engine": engine, "tracking_length": length.as_dict(),
+              "tracking_lengths": [s["tracking_length"] for s in summaries],
               "immediate_reward_yaw": float(np.mean([s["immediate_reward_yaw"] for s in summaries])),
               "immediate_reward_pitch": float(np.mean([s["immediate_reward_pitch"] for s in summaries]))}
     cached.write_text(json.dumps(result, indent=2))
@@ -89,7 +99,11 @@ def plot_curves(out: Path, folders: dict) -> None:
     plt.close(fig)
 
 
-def main(argv=None) -> int:
+MINIMAL_ARGS: list[str] = []
+"""The fewest arguments the parser takes (tests)."""
+
+
+def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m research.dqn.train_policies", description=__doc__,
                                 formatter_class=HelpFormatter)
     p.add_argument("--out", type=Path, default=Path("runs/policies"),
@@ -102,8 +116,21 @@ def main(argv=None) -> int:
     p.add_argument("--validation-trials", type=int, default=5)
     p.add_argument("--validation-frames", type=int, default=9000)
     p.add_argument("--ship", action="store_true", help="copy each chosen policy to services/dqn/policies/dqn_h<H>.pt")
+    p.add_argument("--engine", default="batched", choices=ENGINES,
+                   help="where the validation trials run: batched (research.engine.evaluate, the same summaries as "
+                        "inprocess, faster), inprocess (one InProcessStack per trial); bus is refused (the validation "
+                        "is in-process; bus trials: research.studies.experiments)")
     add_config_args(p, TrainerConfig)
+    return p
+
+
+def main(argv=None) -> int:
+    p = parser()
     ns = p.parse_args(argv)
+    if ns.engine not in VALIDATION_ENGINES:
+        print(f"train_policies: --engine {ns.engine}: the validation runs batched or inprocess, not on the bus "
+              "(bus trials of a policy: research.studies.experiments)", file=sys.stderr)
+        return 2
     cfg = config_from_args(TrainerConfig, ns)
     ns.out = ns.out.resolve()  # the trainings run with cwd ROOT: a relative --out means this cwd's
     t0 = time.perf_counter()
@@ -120,7 +147,7 @@ def main(argv=None) -> int:
         for r in runs:
             folders[r] = trainings[r].result()
             bar.update()
-        validations = {r: pool.submit(validate_one, folders[r], r[0], ns.validation_trials, ns.validation_frames)
+        validations = {r: pool.submit(validate_one, folders[r], r[0], ns.validation_trials, ns.validation_frames, ns.engine)
                        for r in runs}
         results = {}
         for r in runs:
@@ -135,7 +162,8 @@ def main(argv=None) -> int:
              f"{json.dumps({k: v for k, v in vars(cfg).items() if k not in ('history', 'seed')})}",
              f"- validation: {ns.validation_trials} greedy trials (fixed weights, epsilon 0, the DQN alone) of at most "
              f"{ns.validation_frames} frames on seeds {VALIDATION_SEED0}-{VALIDATION_SEED0 + ns.validation_trials - 1}, "
-             f"in-process stack; a trial ends when the target is lost for more than {LOST_LIMIT_FRAMES} frames", "",
+             f"{ns.engine} engine (research.engine.evaluate); a trial ends when the target is lost for more than "
+             f"{LOST_LIMIT_FRAMES} frames", "",
              "| H | training seed | validation tracking length [frames] | immediate reward yaw / pitch "
              "| train wall [s] | chosen |",
              "|---|---|---|---|---|---|"]

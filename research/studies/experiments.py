@@ -6,6 +6,13 @@
     ... experiments models --trials 5 --frames 9000
     ... experiments all --quick        # every experiment, small: what CI runs
     ... experiments table --trials 10 --frames 45000 --workers 2 --out results   # the recorded table
+    .venv/bin/python -m research.studies.experiments table --engine batched --trials 20   # no bus needed
+
+--engine: where the trials run. bus (services.launcher through deploy/isolated-bus.sh, every service its
+own process); batched (research.engine.evaluate: the same greedy trials on the batched engine, all of a
+column at once, the in-process stack's summaries exactly); inprocess (one InProcessStack per trial). Not
+given: batched for the table, bus for the other experiments (they learn online, fog the detector or run
+the simple model, which the batched engine does not).
 
 What it runs and writes, in detail: research/README.md (experiments).
 """
@@ -123,17 +130,81 @@ def pid_args(gains: dict) -> list[str]:
     return [f"--extra=pid:--{k.replace('_', '-')}={v}" for k, v in gains.items()]
 
 
+ENGINES = ("batched", "inprocess", "bus")
+"""research.engine.evaluate.ENGINES: the batched engine, the in-process stack, the bus stack."""
+BUS_ONLY = {"study2": "study 2 learns online (the DQN carries its weights from trial to trial), which the batched "
+                      "engine does not (greedy only)",
+            "study3": "study 3 trains online in shared control with a fogged detector, which the batched engine does "
+                      "not (greedy, no fog)",
+            "models": "models runs the simple hydrodynamic model too, and the batched engine runs the coupled model only"}
+"""Why the experiments other than the table run on the bus only."""
+
+
+def engine_for(name: str, engine: str | None, hydro: str = SwimmerParams.hydro) -> str:
+    """The engine experiment ``name`` runs on (``engine`` None: batched for the table, bus for the others);
+    raises ValueError with the one-line reason for a combination that cannot run."""
+    if engine is None:
+        engine = "batched" if name == "table" and hydro == "coupled" else "bus"
+    if engine != "bus" and name in BUS_ONLY:
+        raise ValueError(f"--engine {engine}: {BUS_ONLY[name]}: use --engine bus")
+    if engine == "batched" and hydro != "coupled":
+        raise ValueError(f"--engine batched runs the coupled model only, not --hydro {hydro}: use --engine inprocess or bus")
+    return engine
+
+
+def table_configs(tuned: dict | None) -> dict[str, dict]:
+    """The table's columns: name -> mode, history, policy file (None: PID only or fresh weights), PID gains."""
+    configs = {f"DQN H={h}": {"mode": "rl_only", "history": h, "policy": shipped_policy(h), "gains": {}}
+               for h in PAPER_HISTORIES}
+    configs["PID tuned" if tuned else "PID configured"] = {"mode": "pid_only", "history": STUDY_HISTORY, "policy": None,
+                                                           "gains": tuned or {}}
+    configs["PID paper gains"] = {"mode": "pid_only", "history": STUDY_HISTORY, "policy": None, "gains": PAPER_PID_GAINS}
+    return configs
+
+
+def bus_args(spec: dict) -> list[str]:
+    if spec["mode"] == "pid_only":
+        return ["--mode", "pid_only", "--policy", "none", *pid_args(spec["gains"])]
+    return ["--mode", spec["mode"], *policy_args(spec["history"]), *GREEDY]
+
+
+def local_table(ns, out: Path, configs: dict[str, dict]) -> dict[str, list[dict]]:
+    """The table's trials on the batched engine or the in-process stack (research.engine.evaluate), one
+    column at a time; each column's summaries also in OUT/<column>/trials.json."""
+    from research.dqn.vector_train import agent_for
+    from research.engine.evaluate import trials
+    from services.dqn.agent import DqnConfig
+    from services.dqn.config import ROBOT_DQN_DEFAULTS
+    from services.dqn.core import ControllerConfig
+    from services.pid.core import PidConfig
+
+    seeds = list(range(EVAL_SEED0, EVAL_SEED0 + ns.trials))
+    results = {}
+    for name, spec in configs.items():
+        policy = spec["policy"]
+        if spec["mode"] != "pid_only" and not policy.is_file():  # as the bus column: fresh weights
+            policy = agent_for(ControllerConfig(history=spec["history"], training=False, stage=3),
+                               DqnConfig(**ROBOT_DQN_DEFAULTS), None)
+        summaries = trials(ns.engine, policy if spec["mode"] != "pid_only" else None, spec["history"], seeds, ns.frames,
+                           mode=spec["mode"], pid=PidConfig(**spec["gains"]), desc=name)
+        folder = out / name.replace(" ", "_").replace("=", "")
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "trials.json").write_text(json.dumps([{"seed": s, **m} for s, m in zip(seeds, summaries)], indent=1))
+        results[name] = [{"metrics": m, "wall_s": m["wall_s"], REUSED: False} for m in summaries]
+    return results
+
+
 def table(ns, out: Path, pool) -> str:
-    configs = {f"DQN H={h}": ["--mode", "rl_only", *policy_args(h), *GREEDY] for h in PAPER_HISTORIES}
     tuned = json.loads(PID_SEARCH.read_text()) if PID_SEARCH.is_file() else None
-    configs["PID tuned" if tuned else "PID configured"] = ["--mode", "pid_only", "--policy", "none",
-                                                             *pid_args(tuned or {})]
-    configs["PID paper gains"] = ["--mode", "pid_only", "--policy", "none", *pid_args(PAPER_PID_GAINS)]
-    jobs = {(name, t): pool.submit(run_trial, out / name.replace(" ", "_").replace("=", "") / f"trial{t}",
-                                   [*args, "--hydro", ns.hydro, "--frames", str(ns.frames),
-                                    "--seed", str(EVAL_SEED0 + t), "--scenario", "random"])
-            for name, args in configs.items() for t in range(ns.trials)}
-    results = {name: [jobs[(name, t)].result() for t in range(ns.trials)] for name in configs}
+    configs = table_configs(tuned)
+    if ns.engine == "bus":
+        jobs = {(name, t): pool.submit(run_trial, out / name.replace(" ", "_").replace("=", "") / f"trial{t}",
+                                       [*bus_args(spec), "--hydro", ns.hydro, "--frames", str(ns.frames),
+                                        "--seed", str(EVAL_SEED0 + t), "--scenario", "random"])
+                for name, spec in configs.items() for t in range(ns.trials)}
+        results = {name: [jobs[(name, t)].result() for t in range(ns.trials)] for name in configs}
+    else:
+        results = local_table(ns, out, configs)
     rows, data = column_table(results, ns.frames)
     strict = []
     for limit in SENSITIVITY_LOST_LIMITS:
@@ -151,8 +222,13 @@ def table(ns, out: Path, pool) -> str:
     note = (f"\nNo shipped policy for H = {missing}: those columns use fresh weights.\n" if missing else "")
     gains = (f"PID tuned: the gains of the recorded search ({PID_SEARCH.relative_to(ROOT)}: {tuned})"
              if tuned else "no PID search found: the PID column uses the configured gains")
+    where = {"bus": "the bus stack (services.launcher, every service its own process)",
+             "batched": "the batched engine (research.engine.evaluate: BatchedWorld + BatchControl, the in-process "
+                        "stack's trials exactly)",
+             "inprocess": "the in-process stack (research.harness.inprocess, one per trial)"}[ns.engine]
     return ("## History size vs separate PIDs (random diver)\n\n"
-            f"Evaluation: the {ns.hydro} model, {ns.trials} trials per column of at most {ns.frames} frames, seeds "
+            f"Engine: {where}. Evaluation: the {ns.hydro} model, {ns.trials} trials per column of at most {ns.frames} "
+            "frames, seeds "
             f"{EVAL_SEED0} to {EVAL_SEED0 + ns.trials - 1} (no training or gain search saw them); every DQN column "
             f"evaluates the shipped policy's fixed weights greedily (no learning, epsilon 0); {gains}; PID paper "
             f"gains: {PAPER_PID_GAINS} (the paper's released P gains in this project's units). A trial ends when "
@@ -414,7 +490,11 @@ class ProgressPool:
         self.bar.close()
 
 
-def main(argv=None) -> int:
+MINIMAL_ARGS = ["table"]
+"""The fewest arguments the parser takes (tests)."""
+
+
+def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m research.studies.experiments", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("experiment", choices=(*EXPERIMENTS, "all"))
@@ -430,12 +510,24 @@ def main(argv=None) -> int:
     p.add_argument("--backend", default="local", choices=BACKENDS,
                    help="local: --workers trials side by side here; ray: each trial (or chain of trials) a Ray task")
     p.add_argument("--ray-address", default=None, help="Ray cluster to join (ray start --head ...); not given: a local Ray")
-    ns = p.parse_args(argv)
+    p.add_argument("--engine", default=None, choices=ENGINES,
+                   help="where the trials run: bus (the launcher), batched (research.engine.evaluate) or inprocess; "
+                        "not given: batched for the table, bus for the others (which refuse the other engines)")
+    return p
+
+
+def main(argv=None) -> int:
+    ns = parser().parse_args(argv)
     if ns.quick:
         ns.trials, ns.frames = 1, 300
     if ns.out is None:
         ns.out = QUICK_OUT if ns.quick else DEFAULT_OUT
     names = list(EXPERIMENTS) if ns.experiment == "all" else [ns.experiment]
+    try:
+        engines = {name: engine_for(name, ns.engine, ns.hydro) for name in names}
+    except ValueError as exc:
+        print(f"experiments: {exc}", file=sys.stderr)
+        return 2
     try:
         pool = open_pool(ns.backend, ns.workers, ns.ray_address)
     except BackendError as exc:
@@ -449,14 +541,16 @@ def main(argv=None) -> int:
             trials = max(2, ns.trials) if (name in ("study2", "study3") and ns.quick) else ns.trials
             jobs = ProgressPool(pool, name)
             try:
-                body = EXPERIMENTS[name](argparse.Namespace(**{**vars(ns), "trials": trials}), out, jobs)
+                body = EXPERIMENTS[name](argparse.Namespace(**{**vars(ns), "trials": trials, "engine": engines[name]}),
+                                         out, jobs)
             finally:
                 jobs.close()
             wall = time.perf_counter() - t0
             cmd = (f"python -m research.studies.experiments {name} --trials {trials} --frames {ns.frames} "
                    f"--workers {ns.workers} --hydro {ns.hydro}" + (" --backend ray" if ns.backend == "ray" else "")
-                   + f" --out {rel(ns.out)}")
-            times = jobs.time_line(wall, ns.workers)
+                   + f" --engine {engines[name]} --out {rel(ns.out)}")
+            times = (jobs.time_line(wall, ns.workers) if engines[name] == "bus" else
+                     f"wall time: {wall:.0f} s, {engines[name]} engine in this process (--workers unused)")
             (out / "report.md").write_text(f"# {name}\n\n- command: `{cmd}`\n- {times}\n\n{body}")
             print(f"{name}: {out / 'report.md'} ({times})", flush=True)
     finally:

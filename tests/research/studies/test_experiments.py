@@ -38,7 +38,8 @@ def test_trial_metrics_by_hand():
 
 
 def test_all_experiments_quick(tmp_path):
-    out = subprocess.run([sys.executable, "-m", "research.studies.experiments", "all", "--quick", "--out", str(tmp_path)],
+    out = subprocess.run([sys.executable, "-m", "research.studies.experiments", "all", "--quick", "--engine", "bus",
+                          "--out", str(tmp_path)],
                          cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stdout + out.stderr
     table = (tmp_path / "table" / "report.md").read_text()
