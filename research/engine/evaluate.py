@@ -110,7 +110,7 @@ def _summary(control: BatchControl, i: int, strict_row: np.ndarray, events: np.n
 
 
 def _chunk(policy, history: int, seeds, frames: int, mode: str, pid: PidConfig | None, scenario: str,
-           world: WorldParams | None, bar, recorder) -> list[dict]:
+           world: WorldParams | None, bar, recorder, start: int) -> list[dict]:
     configs = [trial_config(history, s, mode, pid, scenario, world) for s in seeds]
     n = len(seeds)
     twin = BatchedWorld(n, seeds, [c.world for c in configs], scenario)
@@ -126,7 +126,7 @@ def _chunk(policy, history: int, seeds, frames: int, mode: str, pid: PidConfig |
         events += control.metrics.lost_run[:, None] == thresholds[None, :] + 1
         events[out.lost_now, -1] += 1  # the loss beyond recovery (its metrics, lost run included, were reset)
         if recorder is not None:
-            recorder(k, obs, out, done)
+            recorder(start, k, obs, out, done)
         for episode in control.episodes:
             i = episode.pop("env")
             if not done[i]:
@@ -149,8 +149,9 @@ def batched_trials(policy, history: int, seeds, frames: int, mode: str = "rl_onl
                    desc: str = "batched trials", recorder=None) -> list[dict]:
     """One greedy trial per seed on the batched engine (module docstring); ``policy``: a checkpoint path or
     anything with ``q_values`` (None in pid_only); ``pid``: the PID gains (the seed is the trial's);
-    ``world``: the WorldParams besides scenario and seed (coupled model); ``recorder(k, obs, out, done)``:
-    called every frame of a chunk (research/engine/parity.py). Summaries in the order of ``seeds``."""
+    ``world``: the WorldParams besides scenario and seed (coupled model); ``recorder(start, k, obs, out, done)``:
+    called every frame k of the chunk of trials start, start + 1, ... (research/engine/parity.py). Summaries in
+    the order of ``seeds``."""
     import torch
 
     check_supported(mode, world)
@@ -166,7 +167,7 @@ def batched_trials(policy, history: int, seeds, frames: int, mode: str = "rl_onl
         with progress_bar(len(seeds) * frames, desc, "frame") as bar:
             for start in range(0, len(seeds), chunk):
                 summaries += _chunk(policy, history, seeds[start:start + chunk], frames, mode, pid, scenario, world, bar,
-                                    recorder)
+                                    recorder, start)
     finally:
         torch.set_num_threads(threads)
     wall = time.perf_counter() - t0
@@ -181,7 +182,8 @@ def inprocess_trials(policy, history: int, seeds, frames: int, mode: str = "rl_o
                      recorder=None) -> list[dict]:
     """The same trials on the in-process PyBullet stack (InProcessStack, one after another), the same summary
     (TrialMetrics.summary() and the loss events); in rl_only with a policy file this is
-    research.dqn.vector_train.greedy_trials. ``recorder(t, k, stack, cmd, status)``: called every frame."""
+    research.dqn.vector_train.greedy_trials. ``recorder(t, k, state, tracks, cmd, status)``: called every frame
+    (``state``: the swimmer's state of frame k, before the step; the others: the frame's messages)."""
     import torch
 
     seeds = [int(s) for s in seeds]
@@ -207,10 +209,11 @@ def _inprocess_trial(agent, history, seed, frames, mode, pid, scenario, world, b
     t0 = time.perf_counter()
     try:
         for k in range(frames):
-            _tracks, cmd, status = stack.step()
+            state = stack.sim.swimmer.state() if recorder is not None else None  # frame k's, before the step
+            tracks, cmd, status = stack.step()
             events += np.array([stack.metrics.lost_run == t + 1 for t in LOSS_THRESHOLDS])
             if recorder is not None:
-                recorder(k, stack, cmd, status)
+                recorder(k, state, tracks, cmd, status)
             bar.update()
             if stack.metrics.tracking_length is not None:
                 bar.update(frames - k - 1)
