@@ -9,7 +9,8 @@
    - the trainer with 8 stacks and the same schedule (its default),
    - the trainer with 8 stacks, one gradient step of 400 every 8 frames (the same 50 samples per frame,
      an eighth of the gradient steps);
-   with the gradient steps per env frame and the batch of each. Target: >= 1,000 frames/s.
+   - the same 8 stacks and schedule on the fused learner (research/engine/learner.py, the trainer's default);
+   with the gradient steps per env frame and the batch of each. Target: >= 1,400 frames/s (issue 24).
 2. The bound of an asynchronous learner on the second core (Ape-X style: actors on one core, the
    learner on the other): the 8 stacks acting without learning, and the learner's gradient steps
    (batch 50) on a full replay memory, each pinned to its own core, first alone and then both at once;
@@ -34,6 +35,7 @@ import numpy as np
 import torch
 
 from research.dqn.vector_train import VectorStacks, agent_for, stack_config, validate
+from research.engine.learner import install_fused
 from research.harness.inprocess import InProcessStack
 from research.studies.statistics import column
 from services.dqn.agent import DqnConfig
@@ -63,11 +65,16 @@ def speed(frames: int, start: Path, history: int) -> dict:
     out["single in-process stack"] = {"frames_per_s": frames / wall, "gradient_steps_per_frame":
                                       (stack.dqn.agent.updates - before) / frames, "batch": 50}
     stack.close()
-    for name, schedule in (("trainer, 1 stack", SINGLE), ("trainer, 8 stacks", VECTOR),
-                           ("trainer, 8 stacks, batch 400", VECTOR_BIG_BATCH)):
+    for name, schedule, fused in (("trainer, 1 stack", SINGLE, False), ("trainer, 8 stacks", VECTOR, False),
+                                  ("trainer, 8 stacks, batch 400", VECTOR_BIG_BATCH, False),
+                                  ("trainer, 8 stacks, fused learner (its default)", VECTOR, True)):
         dqn = DqnConfig(**{**ROBOT_DQN_DEFAULTS, "learning_rate": 1e-4, "batch_size": schedule["batch_size"],
                            "train_every": schedule["train_every"]})
         agent = agent_for(controller, dqn, start)
+        if fused:
+            install_fused(agent).learner.step(agent.memory.sample(50) if agent.memory.size >= 50 else
+                                              _warm_batch(agent), agent.steps)  # compile outside the clock
+            agent.update = install_fused(agent)  # fresh from the agent's weights
         before = agent.updates
         vec = VectorStacks([stack_config(controller, dqn, mux, PidConfig(), "random", 900 + i)
                             for i in range(schedule["envs"])], agent)
@@ -79,6 +86,14 @@ def speed(frames: int, start: Path, history: int) -> dict:
                      "batch": schedule["batch_size"]}
         vec.close()
     return out
+
+
+def _warm_batch(agent):
+    """A random batch of the agent's shapes, to compile the fused learner before timing."""
+    rng = np.random.default_rng(0)
+    s = torch.as_tensor(rng.normal(size=(50, agent.state_dim)).astype(np.float32))
+    a = torch.as_tensor(rng.integers(0, 9, (50, len(agent.n_actions))))
+    return s, a, torch.ones(50), s, torch.zeros(50)
 
 
 def _pinned_rate(role: str, start: Path, history: int, seconds: float, core: int, result) -> None:
