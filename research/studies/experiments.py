@@ -168,29 +168,40 @@ def bus_args(spec: dict) -> list[str]:
     return ["--mode", spec["mode"], *policy_args(spec["history"]), *GREEDY]
 
 
-def local_table(ns, out: Path, configs: dict[str, dict]) -> dict[str, list[dict]]:
+def local_table(ns, out: Path, configs: dict[str, dict], pool) -> dict[str, list[dict]]:
     """The table's trials on the batched engine or the in-process stack (research.engine.evaluate), one
-    column at a time; each column's summaries also in OUT/<column>/trials.json."""
+    column at a time; each column's summaries in OUT/<column>/trials.json, reused (as the bus trials'
+    summary.json) when a later run asks for the same trials of the same policy file."""
     from research.dqn.vector_train import agent_for
     from research.engine.evaluate import trials
     from services.dqn.agent import DqnConfig
     from services.dqn.config import ROBOT_DQN_DEFAULTS
     from services.dqn.core import ControllerConfig
     from services.pid.core import PidConfig
+    from sim.core import WorldParams
 
     seeds = list(range(EVAL_SEED0, EVAL_SEED0 + ns.trials))
+    world = WorldParams(swimmer=SwimmerParams(hydro=ns.hydro))
     results = {}
     for name, spec in configs.items():
         policy = spec["policy"]
-        if spec["mode"] != "pid_only" and not policy.is_file():  # as the bus column: fresh weights
-            policy = agent_for(ControllerConfig(history=spec["history"], training=False, stage=3),
-                               DqnConfig(**ROBOT_DQN_DEFAULTS), None)
-        summaries = trials(ns.engine, policy if spec["mode"] != "pid_only" else None, spec["history"], seeds, ns.frames,
-                           mode=spec["mode"], pid=PidConfig(**spec["gains"]), desc=name)
-        folder = out / name.replace(" ", "_").replace("=", "")
-        folder.mkdir(parents=True, exist_ok=True)
-        (folder / "trials.json").write_text(json.dumps([{"seed": s, **m} for s, m in zip(seeds, summaries)], indent=1))
-        results[name] = [{"metrics": m, "wall_s": m["wall_s"], REUSED: False} for m in summaries]
+        sha = sha256_of(policy) if policy is not None and policy.is_file() else None
+        key = {"engine": ns.engine, "hydro": ns.hydro, "frames": ns.frames, "seeds": seeds, "mode": spec["mode"],
+               "history": spec["history"], "gains": spec["gains"], "policy_sha256": sha}
+        path = out / name.replace(" ", "_").replace("=", "") / "trials.json"
+        if path.is_file() and json.loads(path.read_text()).get("key") == key:
+            summaries, reused = json.loads(path.read_text())["trials"], True
+        else:
+            if spec["mode"] != "pid_only" and sha is None:  # as the bus column: fresh weights
+                policy = agent_for(ControllerConfig(history=spec["history"], training=False, stage=3),
+                                   DqnConfig(**ROBOT_DQN_DEFAULTS), None)
+            summaries = trials(ns.engine, policy if spec["mode"] != "pid_only" else None, spec["history"], seeds,
+                               ns.frames, mode=spec["mode"], pid=PidConfig(**spec["gains"]), world=world, desc=name)
+            summaries, reused = [{"seed": s, **m} for s, m in zip(seeds, summaries)], False
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps({"key": key, "trials": summaries}, indent=1))
+        results[name] = [{"metrics": m, "wall_s": m["wall_s"], REUSED: reused} for m in summaries]
+        pool.local += results[name]
     return results
 
 
@@ -204,7 +215,7 @@ def table(ns, out: Path, pool) -> str:
                 for name, spec in configs.items() for t in range(ns.trials)}
         results = {name: [jobs[(name, t)].result() for t in range(ns.trials)] for name in configs}
     else:
-        results = local_table(ns, out, configs)
+        results = local_table(ns, out, configs, pool)
     rows, data = column_table(results, ns.frames)
     strict = []
     for limit in SENSITIVITY_LOST_LIMITS:
@@ -451,6 +462,8 @@ class ProgressPool:
         self.pool, self.frames = pool, 0
         self.bar = progress_bar(0, desc, "job")
         self.futures: list = []
+        self.local: list[dict] = []
+        """Summaries of trials run in this process (the batched and in-process engines), for the time line."""
 
     def submit(self, fn, *args):
         future = self.pool.submit(fn, *args)
@@ -472,11 +485,13 @@ class ProgressPool:
         and the trials reused from earlier runs (counted apart: their run time was not spent now). From
         the finished jobs' results (not the done callbacks, which may still be running)."""
         ran, reused = [], []
+        summaries = list(self.local)
         for future in self.futures:
             if future.done() and future.exception() is None:
                 result = future.result()
-                for s in result if isinstance(result, list) else [result]:
-                    (reused if s.get(REUSED) else ran).append(float(s["wall_s"]))
+                summaries += result if isinstance(result, list) else [result]
+        for s in summaries:
+            (reused if s.get(REUSED) else ran).append(float(s["wall_s"]))
         line = (f"wall time: {wall:.0f} s ({workers} workers); trials run now: {len(ran)}, their own run time "
                 f"{sum(ran):.0f} s")
         if reused:
@@ -549,8 +564,9 @@ def main(argv=None) -> int:
             cmd = (f"python -m research.studies.experiments {name} --trials {trials} --frames {ns.frames} "
                    f"--workers {ns.workers} --hydro {ns.hydro}" + (" --backend ray" if ns.backend == "ray" else "")
                    + f" --engine {engines[name]} --out {rel(ns.out)}")
-            times = (jobs.time_line(wall, ns.workers) if engines[name] == "bus" else
-                     f"wall time: {wall:.0f} s, {engines[name]} engine in this process (--workers unused)")
+            times = jobs.time_line(wall, ns.workers if engines[name] == "bus" else 1)
+            if engines[name] != "bus":
+                times += f" ({engines[name]} engine, in this process; a batch's run time is shared out among its trials)"
             (out / "report.md").write_text(f"# {name}\n\n- command: `{cmd}`\n- {times}\n\n{body}")
             print(f"{name}: {out / 'report.md'} ({times})", flush=True)
     finally:
