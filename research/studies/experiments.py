@@ -7,6 +7,7 @@
     ... experiments all --quick        # every experiment, small: what CI runs
     ... experiments table --trials 10 --frames 45000 --workers 2 --out results   # the recorded table
     .venv/bin/python -m research.studies.experiments table --engine batched --trials 20   # no bus needed
+    .venv/bin/python -m research.studies.experiments benchmark --quick   # the benchmark ladder (research/studies/benchmark.py)
 
 --engine: where the trials run. bus (services.launcher through deploy/isolated-bus.sh, every service its
 own process); batched (research.engine.evaluate: the same greedy trials on the batched engine, all of a
@@ -532,6 +533,11 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["benchmark"]:  # the PLAN.md ladder, options of its own: research/studies/benchmark.py
+        from research.studies.benchmark import main as benchmark
+
+        return benchmark(argv[1:])
     ns = parser().parse_args(argv)
     if ns.quick:
         ns.trials, ns.frames = 1, 300
