@@ -410,7 +410,8 @@ def plot_rates(figures: dict, path: Path) -> None:
             rate = np.array([r["rate"] for r in rs])
             lo = np.array([r["ci95"][0] for r in rs])
             hi = np.array([r["ci95"][1] if r["events"] else r["upper95"] for r in rs])
-            ax.bar(x, rate, width, yerr=[rate - lo, hi - rate], capsize=2, label=arm, color=f"C{j}")
+            ax.bar(x, rate, width, yerr=[rate - lo, hi - rate], capsize=2, label=arm, color=f"C{j}",
+                   error_kw={"ecolor": f"C{j}"})
         ax.set_xticks(range(len(levels)), levels)
         ax.set_title(f"loss events per hour, lost > {t} frames (95% CI;\n0 events: one-sided upper bound)", fontsize=9)
         ax.set_ylabel("events / h")
