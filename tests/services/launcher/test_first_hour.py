@@ -200,7 +200,8 @@ def test_summary_carries_the_resolved_config(sim_logs):
     cfg = summary["config"]
     assert cfg["scenario"] == "random" and cfg["seed"] == 0 and cfg["mode"] == "shared" and cfg["backend"] == "oracle"
     assert cfg["policy"].endswith("dqn_h20.pt") and cfg["dqn_learning"] is True
-    assert cfg["dqn_exploration"].startswith("epsilon 0.2 -> 0.02") and "p = 0.3" in cfg["shield_exploration"]
+    # the shipped policy has trained past the 20,000-step decay: its epsilon stays at the end value
+    assert cfg["dqn_exploration"].startswith("epsilon 0.02 throughout") and "p = 0.3" in cfg["shield_exploration"]
     assert cfg["clock"] == "lockstep" and cfg["hydro"] == "coupled"
     md = (sim_logs["oracle"].parent / "summary.md").read_text()
     head = md.split("- command:")[0]
