@@ -18,12 +18,19 @@ PyBullet stack and on the bus stack, compared.
    own timing, message order, late frames), so it agrees in distribution, not trial by trial.
 
 Writes OUT/parity.json and OUT/report.md (OUT: runs/engine-parity); the bus trials' folders under OUT/bus/.
+
+    .venv/bin/python -m research.engine.parity --bench [--sizes 1 64 256]
+
+instead measures, in one run pinned to one CPU, the greedy evaluation loop's env frames/s: the in-process stack
+(InProcessStack, the shipped policy, rl_only) and batched_trials at each N (the same trials, the policy's
+forward pass included), and prints them as JSON.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import multiprocessing
+import os
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -196,6 +203,26 @@ def report(ns, seeds, batched, b_wall, inproc, i_wall, bus, bus_wall, twin_short
     return "\n".join(lines) + "\n", data
 
 
+def bench(history: int, sizes: list[int], frames: int) -> dict:
+    """Env frames/s of greedy trials (seeds 500+, shipped policy, the DQN alone): in-process, then batched at
+    each N, in this process on one CPU (trials that end early are not restarted: --frames is short)."""
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    policy = shipped_policy(history)
+    batched_trials(policy, history, [EVAL_SEED0], 20)  # kernels compiled or loaded, warm
+    out = {"cpu_load_1min": os.getloadavg()[0], "frames": frames}
+    t0 = time.perf_counter()
+    summaries = inprocess_trials(policy, history, [EVAL_SEED0, EVAL_SEED0 + 1], frames)
+    out["inprocess_fps"] = sum(s["frames"] for s in summaries) / (time.perf_counter() - t0)
+    for n in sizes:
+        k = max(200, frames * 2 // n)
+        t0 = time.perf_counter()
+        summaries = batched_trials(policy, history, range(EVAL_SEED0, EVAL_SEED0 + n), k)
+        out[f"batched_fps_n{n}"] = sum(s["frames"] for s in summaries) / (time.perf_counter() - t0)
+    out["cpu_load_1min_after"] = os.getloadavg()[0]
+    return out
+
+
 def main(argv=None) -> int:
     global _TRACE
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -208,7 +235,12 @@ def main(argv=None) -> int:
     p.add_argument("--tol", type=float, default=1e-6, help="a difference above this is a divergence")
     p.add_argument("--no-inprocess", action="store_true", help="skip the batched vs in-process part")
     p.add_argument("--out", type=Path, default=ROOT / "runs" / "engine-parity")
+    p.add_argument("--bench", action="store_true", help="measure the greedy loop's frames/s instead (module docstring)")
+    p.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 256], help="--bench: batch sizes N")
     ns = p.parse_args(argv)
+    if ns.bench:
+        print(json.dumps(bench(ns.history, ns.sizes, min(ns.frames, 3000))))
+        return 0
     ns.argv = argv
     policy = shipped_policy(ns.history)
     if not policy.is_file():
