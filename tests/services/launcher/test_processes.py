@@ -106,7 +106,8 @@ def test_garbage_flood_is_counted_and_valid_messages_still_handled(proc, variant
         t0 = time.monotonic()
         next_t = t0
         seq = 0
-        while time.monotonic() - t0 < 2.0:
+        # ~1 kHz for 2 s; on a loaded machine the sender itself is slower: then on until 1,500 (at most 8 s)
+        while (time.monotonic() - t0 < 2.0 or sent_garbage + sent_nan + sent_valid < 1500) and time.monotonic() - t0 < 8.0:
             seq += 1
             channel = variant.inputs[seq % len(variant.inputs)]
             kind = (seq // len(variant.inputs)) % 5

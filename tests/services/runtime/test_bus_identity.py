@@ -163,19 +163,21 @@ def launcher(udpm_url: str, tmp_path, name: str, *extra: str, during=None) -> tu
            "pid_only", "--frames", "250", "--seed", "3", "--report-dir", str(tmp_path / name), *extra]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     if during is not None:
-        threading.Thread(target=during, daemon=True).start()
+        threading.Thread(target=during, args=(proc,), daemon=True).start()
     out, err = proc.communicate(timeout=180)
     summary_path = tmp_path / name / "summary.json"
     return (subprocess.CompletedProcess(cmd, proc.returncode, out, err),
             json.loads(summary_path.read_text()) if summary_path.is_file() else {})
 
 
-def forge_stops(udpm_url: str) -> None:
-    """A foreign SIM_CONTROL stop every 0.5 s for 20 s, while a stack runs."""
+def forge_stops(udpm_url: str, proc: subprocess.Popen) -> None:
+    """A foreign SIM_CONTROL stop every 0.5 s while the stack's launcher runs (at most 150 s): however
+    long a loaded machine takes to start the stack, the simulator hears the forger once it listens."""
     bus = Bus(udpm_url)
     stop = aquatrack.sim_control_t()
     stop.command = aquatrack.sim_control_t.COMMAND_STOP
-    for _ in range(40):
+    deadline = time.monotonic() + 150.0
+    while proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.5)
         bus.publish(ch.SIM_CONTROL, stop)
 
@@ -183,7 +185,7 @@ def forge_stops(udpm_url: str) -> None:
 def test_authenticated_stack_runs_the_same_trial_and_ignores_a_foreign_stop(udpm_url, tmp_path):
     _plain, plain = launcher(udpm_url, tmp_path, "plain")
 
-    run, auth = launcher(udpm_url, tmp_path, "auth", "--bus-auth", during=lambda: forge_stops(udpm_url))
+    run, auth = launcher(udpm_url, tmp_path, "auth", "--bus-auth", during=lambda proc: forge_stops(udpm_url, proc))
     assert run.returncode == 0, run.stderr[-2000:]
     assert auth["bus_auth"] and auth["metrics"]["frames"] == plain["metrics"]["frames"] == 250
     assert auth["metrics"]["tracking_length"] == plain["metrics"]["tracking_length"]
@@ -192,7 +194,7 @@ def test_authenticated_stack_runs_the_same_trial_and_ignores_a_foreign_stop(udpm
 
 
 def test_unauthenticated_stack_stopped_by_a_foreign_sender_exits_non_zero_saying_so(udpm_url, tmp_path):
-    run, summary = launcher(udpm_url, tmp_path, "plain", "--frames", "100000", during=lambda: forge_stops(udpm_url))
+    run, summary = launcher(udpm_url, tmp_path, "plain", "--frames", "100000", during=lambda proc: forge_stops(udpm_url, proc))
     assert run.returncode == 1
     assert "SIM_CONTROL from another sender" in run.stderr and "--bus-auth" in run.stderr
     assert summary["foreign_sim_control"] and summary["metrics"]["frames"] < 100000
