@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[2]
 def table_wall_s(backend: str, trials: int, frames: int) -> float:
     out = Path(tempfile.mkdtemp())
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "research.studies.experiments", "table", "--trials", str(trials),
+    subprocess.run([sys.executable, "-m", "research.studies.experiments", "table", "--engine", "bus", "--trials", str(trials),
                     "--frames", str(frames), "--workers", "2", "--backend", backend, "--out", str(out)],
                    check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
     return time.perf_counter() - t0

@@ -20,8 +20,9 @@ METRICS = ("frames", "tracking_length", "cumulative_reward_yaw", "cumulative_rew
 
 
 def experiments(out: Path, *extra: str, wait: bool = True):
-    cmd = [sys.executable, "-m", "research.studies.experiments", "table", "--quick", "--workers", "2", "--out",
-           str(out), *extra]
+    # the bus trials (the table's batched default runs in this process, not as jobs)
+    cmd = [sys.executable, "-m", "research.studies.experiments", "table", "--quick", "--engine", "bus", "--workers", "2",
+           "--out", str(out), *extra]
     if not wait:
         return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
