@@ -75,11 +75,12 @@ def test_quick_modes_write_under_runs_and_leave_results_alone(tmp_path):
     copy = copy_of_the_working_tree(tmp_path / "tree")
     assert git(copy, "status", "--porcelain", "--ignored", "--", "results") == ""
 
-    # experiments: the quick mode CI runs, then the table again: every trial reused, and the report says so
-    run(copy, "research.studies.experiments", "all", "--quick", timeout=600)
+    # experiments: the table's quick mode (every experiment takes its output folder from the same default;
+    # all of them at quick size run in tests/research/studies/test_experiments.py), then the table again:
+    # every trial reused, and the report says so
+    run(copy, "research.studies.experiments", "table", "--quick", timeout=600)
     quick = copy / "runs" / "experiments-quick"
-    for name in ("table", "study2", "study3", "models"):
-        assert (quick / name / "report.md").is_file(), name
+    assert (quick / "table" / "report.md").is_file()
     first = (quick / "table" / "report.md").read_text()
     assert "trials run now: 6," in first and "none reused from earlier runs" in first
     run(copy, "research.studies.experiments", "table", "--quick")
