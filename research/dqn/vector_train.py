@@ -19,11 +19,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from research.engine.control import BatchControl, ControlConfig
+from research.engine.evaluate import EngineUnsupported, padded
 from research.engine.learner import install_fused
+from research.engine.twin import BatchedWorld
 from research.harness.inprocess import InProcessStack, StackConfig
 from services.dqn.agent import DoubleDqnAgent, DqnConfig
 from services.dqn.config import ROBOT_DQN_DEFAULTS
-from services.dqn.core import ControllerConfig, DqnCore
+from services.dqn.core import ControllerConfig, DqnCore, policy_meta
 from services.dqn.tensorboard import LearningLog, TensorBoardMissing
 from services.launcher.lost_target import lost_beyond_recovery_now, reset_seed
 from services.launcher.metrics import TrialMetrics
@@ -37,12 +40,16 @@ from sim.diver import DEFAULT_SCENARIO
 
 STAGE1_REPLAY_SIZE = 200_000
 """Replay capacity while collecting the stage-1 data set [transitions] (research.dqn.pretrain's)."""
+STAGE1_NO_LEARNING = 10**12
+"""learning_starts while collecting the stage-1 data set: keep every transition, learn later [transitions]."""
 TRAIN_SEED_BASE = 100_000
 """Training scenario seeds: TRAIN_SEED_BASE (seed + 1) + 100 stage + stack."""
 
 
 LEARNERS = ("fused", "torch")
 """The trainer's gradient-step implementations (TrainerConfig.learner)."""
+TRAIN_ENGINES = ("batched", "inprocess")
+"""Where the trainer's stacks run (TrainerConfig.train_engine): ``BatchedStacks`` or ``VectorStacks``."""
 
 
 def learner_for(agent: DoubleDqnAgent, learner: str):
@@ -75,6 +82,10 @@ class TrainerConfig:
     learner: str = param("fused", "gradient step: fused (research/engine/learner.py, one compiled call, the same "
                                   "update to float32 rounding) or torch (the agent's eager update)",
                          choices=LEARNERS)
+    train_engine: str = param("batched", "where the N stacks run: batched (BatchedStacks: research/engine's "
+                                         "BatchedWorld and BatchControl, the same transitions and updates to float32 "
+                                         "rounding, tests/research/engine/test_train.py) or inprocess (VectorStacks: "
+                                         "N in-process PyBullet stacks of the service cores)", choices=TRAIN_ENGINES)
 
 
 def stack_config(controller: ControllerConfig, dqn: DqnConfig, mux: MuxConfig, pid: PidConfig,
@@ -96,6 +107,7 @@ class VectorStacks:
         """One summary per finished episode: stack, first frame, then TrialMetrics.summary() fields."""
         self._episode = [TrialMetrics(lost_limit_frames=cfg.lost_limit_frames) for cfg in configs]
         self._episode_start = [0] * len(configs)
+        self.n = len(configs)
         self.frames = 0
         """Env frames so far, all stacks together."""
         self.steps = 0
@@ -142,6 +154,57 @@ class VectorStacks:
             self.log.close()
 
 
+class BatchedStacks:
+    """VectorStacks on the batched engine: the N stacks' worlds in one BatchedWorld, their control side in one
+    BatchControl whose training DQN stores into, explores with and learns through ``agent`` as the N
+    DqnCores do (research/engine/control.py BatchDqn); a target lost beyond recovery restarts that env's
+    scenario with the same seed as VectorStacks. The stacks' configs must differ only in their seeds."""
+
+    def __init__(self, configs: list[StackConfig], agent: DoubleDqnAgent):
+        self.agent, self.n = agent, len(configs)
+        seeds = [cfg.world.sim.seed for cfg in configs]
+        self.world = BatchedWorld(self.n, seeds, [cfg.world for cfg in configs], configs[0].world.sim.scenario)
+        self.control = BatchControl(ControlConfig.from_stack(configs[0]), seeds, agent)
+        self.episodes: list[dict] = []
+        """One summary per finished episode: stack, first frame, then BatchMetrics.summary() fields."""
+        self._episode_start = np.zeros(self.n, np.int64)
+        self.frames = 0
+        """Env frames so far, all stacks together."""
+        self.steps = 0
+        """Vector steps so far (frames of each stack)."""
+
+    def step(self) -> None:
+        world, control = self.world, self.control
+        obs = world.observe()
+        out = control.step(padded(world.detect(obs.view)), world.utime, -obs.position_m[:, 2])
+        world.step(np.column_stack([out.speed, np.zeros(self.n), out.pitch, out.yaw, out.heave]))
+        if out.lost_now.any():
+            lost = np.flatnonzero(out.lost_now)
+            world.reset(out.reset_seeds[lost], rows=lost)
+        for episode in control.episodes:
+            i = episode.pop("env")
+            self.episodes.append({"stack": i, "first_frame": int(self._episode_start[i]), **episode})
+            self._episode_start[i] = self.steps + 1
+        control.episodes.clear()
+        self.frames += self.n
+        self.steps += 1
+
+    def close(self) -> None:
+        """Nothing to release (VectorStacks' interface)."""
+
+
+def stacks_for(engine: str, configs: list[StackConfig], agent: DoubleDqnAgent, learn: bool = True,
+               log: LearningLog | None = None):
+    """The trainer's N stacks on ``engine``. The batched engine learns whenever the schedule makes a phase
+    due (``learn`` False needs a schedule that never does, as stage 1's) and writes no TensorBoard log
+    (``train`` refuses one)."""
+    if engine == "inprocess":
+        return VectorStacks(configs, agent, learn, log)
+    if not learn and agent.config.learning_starts < STAGE1_NO_LEARNING:
+        raise ValueError("the batched engine learns on the agent's schedule: set learning_starts out of reach")
+    return BatchedStacks(configs, agent)
+
+
 def agent_for(controller: ControllerConfig, dqn: DqnConfig, checkpoint: Path | None) -> DoubleDqnAgent:
     """A fresh agent, loading ``checkpoint`` as the DQN service's --checkpoint does."""
     core = DqnCore(controller, dqn, StackConfig().reward)
@@ -150,18 +213,18 @@ def agent_for(controller: ControllerConfig, dqn: DqnConfig, checkpoint: Path | N
     return core.agent
 
 
-def run_stage(name: str, vec: VectorStacks, frames: int) -> dict:
+def run_stage(name: str, vec: VectorStacks | BatchedStacks, frames: int) -> dict:
     t0 = time.perf_counter()
     with progress_bar(frames, name, "frame") as bar:
         while vec.frames < frames:
             vec.step()
-            bar.update(len(vec.stacks))
+            bar.update(vec.n)
     wall = time.perf_counter() - t0
     lengths = [e["tracking_length"] for e in vec.episodes]
     return {"frames": vec.frames, "wall_s": round(wall, 1), "frames_per_s": round(vec.frames / wall, 1),
             "updates": vec.agent.updates, "episodes": len(vec.episodes),
             "mean_episode_tracking_length": float(np.mean(lengths)) if lengths else None,
-            "unfinished_episodes": len(vec.stacks)}
+            "unfinished_episodes": vec.n}
 
 
 def stage_configs(cfg: TrainerConfig, stage: int, controller: ControllerConfig, dqn: DqnConfig, mux: MuxConfig,
@@ -174,6 +237,9 @@ def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: 
     """Runs the stages not yet done under ``out``, up to ``last_stage`` (2: stop after shared control);
     returns the report (also written to out/train.json). ``tensorboard``: event files of stages 2 and 3
     under out/tensorboard/."""
+    if tensorboard and cfg.train_engine != "inprocess":
+        raise EngineUnsupported("--tensorboard needs --train-engine inprocess: the batched engine keeps no per-frame "
+                                "learner statistics")
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
     dqn = DqnConfig(**{**ROBOT_DQN_DEFAULTS, "learning_rate": cfg.learning_rate, "batch_size": cfg.batch_size,
@@ -187,10 +253,10 @@ def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: 
     episodes: list[dict] = []
     if not pre.is_file():
         controller = ControllerConfig(history=cfg.history, training=True, stage=1)
-        collect = replace(dqn, replay_size=STAGE1_REPLAY_SIZE, learning_starts=10**12)  # keep all, learn later
+        collect = replace(dqn, replay_size=STAGE1_REPLAY_SIZE, learning_starts=STAGE1_NO_LEARNING)  # keep all, learn later
         agent = agent_for(controller, collect, None)
-        vec = VectorStacks(stage_configs(cfg, 1, controller, collect, MuxConfig(mode="pid_only"),
-                                         PidConfig(random_setpoints=True)), agent, learn=False)
+        vec = stacks_for(cfg.train_engine, stage_configs(cfg, 1, controller, collect, MuxConfig(mode="pid_only"),
+                                                   PidConfig(random_setpoints=True)), agent, learn=False)
         report["stage1"] = run_stage("stage1", vec, cfg.stage1_frames)
         episodes += [{"stage": 1, **e} for e in vec.episodes]
         vec.close()
@@ -213,13 +279,13 @@ def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: 
         controller = ControllerConfig(history=cfg.history, training=True, stage=stage)
         agent = agent_for(controller, dqn, previous)
         sync = learner_for(agent, cfg.learner)
-        vec = VectorStacks(stage_configs(cfg, stage, controller, dqn, mux), agent,
-                           log=LearningLog(out / "tensorboard" / f"stage{stage}") if tensorboard else None)
+        vec = stacks_for(cfg.train_engine, stage_configs(cfg, stage, controller, dqn, mux), agent,
+                         log=LearningLog(out / "tensorboard" / f"stage{stage}") if tensorboard else None)
         report[f"stage{stage}"] = run_stage(f"stage{stage}", vec, frames)
         episodes += [{"stage": stage, **e} for e in vec.episodes]
         vec.close()
         sync()
-        agent.save(checkpoint, meta=vec.stacks[0].dqn.meta)
+        agent.save(checkpoint, meta=policy_meta(controller))
     if episodes:
         with open(out / "episodes.csv", "a", newline="") as f:
             writer = csv.writer(f)
@@ -273,7 +339,7 @@ def main(argv=None) -> int:
     cfg = config_from_args(TrainerConfig, ns)
     try:
         report = train(cfg, ns.out, ns.tensorboard)
-    except TensorBoardMissing as exc:
+    except (TensorBoardMissing, EngineUnsupported) as exc:
         print(f"vector_train: {exc}", file=sys.stderr)
         return 2
     print(json.dumps({k: report[k] for k in ("stage1", "pretrain", "stage2", "stage3") if k in report}))

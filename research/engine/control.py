@@ -12,8 +12,11 @@ Per frame, in the in-process stack's order:
 - PID (``BatchPid``): yaw/pitch/speed PIDs through services.pid.core.pid_update, random setpoints from
   each env's own generator;
 - spiral search (``BatchSpiral``): services.spiral.core.segment_at / search_rates / remembered_sign;
-- DQN, greedy (``BatchDqn``): the history state (services.dqn.state.step_features), one Q forward for
-  all envs that see the target, argmax per head; the reward terms (services.dqn.reward.reward_term_arrays);
+- DQN (``BatchDqn``): the history state (services.dqn.state.step_features), one Q forward for all envs
+  that see the target, argmax per head; the reward terms (services.dqn.reward.reward_term_arrays); with
+  ``controller.training`` also DqnCore's learning: the transitions it stores (the executed action from the
+  mux's command, the lost-target end of chain) into the shared DoubleDqnAgent, its epsilon exploration and
+  the learning phases due (research.dqn.vector_train's batched engine);
 - mux (``BatchMux``): modes, outer region, exploration draws from each env's own generator, safety,
   services.mux.core.limit_command; in lockstep an input is fresh exactly when it is valid for this frame;
 - metrics (``BatchMetrics``): the TrialMetrics figures the evaluation needs, and the lost-target rule
@@ -21,9 +24,9 @@ Per frame, in the in-process stack's order:
 
 What the scalar cores have that this has not: SORT classic mode; the mux's wait-for-inputs bookkeeping
 (``misses``/``ready``, which decide when the bus mux decides, never what) and its reason strings;
-``decide_without_tracks`` (wall-clock stops); DQN learning and epsilon exploration (greedy only);
+``decide_without_tracks`` (wall-clock stops); DqnCore's learner statistics (LEARNER_STATS) and its
+lookup of the executed command by frame number (in lockstep it is always the previous frame's);
 TrialMetrics' block means, x_c histogram and mux share dict (the source counts are kept per env).
-The DQN here is greedy whatever ``controller.training`` says.
 
 Equality with N scalar cores: tests/research/engine/test_control.py (to 1e-6; in practice bit-identical but
 for the Kalman covariance's (1 - k)^2, which Python's ``**`` takes from libm's pow and numpy squares: 1 ulp
@@ -38,7 +41,7 @@ import numpy as np
 
 from services.detector.core import DetectorConfig
 from services.detector.sort import BoxModel, SortConfig, associate
-from services.dqn.core import ControllerConfig, levels
+from services.dqn.core import ControllerConfig, levels, nearest_level
 from services.dqn.reward import RewardConfig, reward_term_arrays
 from services.dqn.state import FEATURES, state_scales, step_features
 from services.launcher.lost_target import lost_beyond_recovery_now, reset_seed
@@ -386,13 +389,21 @@ class BatchSpiral:
         return np.where(lost, yaw, 0.0), np.where(lost, pitch, 0.0), lost.copy()
 
 
-# -- DQN, greedy ----------------------------------------------------------------------------------------
+# -- DQN ------------------------------------------------------------------------------------------------
 class BatchDqn:
-    """services.dqn.core.DqnCore in greedy evaluation for N envs: history states, one Q forward for the
-    envs that see the target, argmax per head (first maximal action, as numpy's and torch's argmax)."""
+    """services.dqn.core.DqnCore for N envs: history states, one Q forward for the envs that see the target,
+    argmax per head (first maximal action, as numpy's and torch's argmax).
+
+    With ``config.training`` (``policy`` then a DoubleDqnAgent) it learns as N DqnCores sharing the agent:
+    each frame it stores, env by env, the transition DqnCore stores (s_{k-1}, the executed a_{k-1} mapped to
+    the nearest levels, r_k, s_k, done False; or, where the target is lost now, the zero state and done True:
+    the chain ends), acts epsilon-greedily with the agent's own schedule and draws (``act_batch``), and after
+    the mux decided runs the learning the stores made due (``learn``). Greedy otherwise."""
 
     def __init__(self, n: int, config: ControllerConfig, reward: RewardConfig, policy):
         self.config, self.reward_cfg, self.policy = config, reward, policy
+        if config.training and not hasattr(policy, "store"):
+            raise ValueError("a training BatchDqn needs a DoubleDqnAgent (store, epsilon, act_batch, learn_if_due)")
         self.yaw_levels = levels(config.n_yaw_levels, config.yaw_rate_max_rad_s)
         self.pitch_levels = levels(config.n_pitch_levels, config.pitch_rate_max_rad_s)
         self.scales = state_scales(config.area_scale, config.speed_scale_m_s,
@@ -419,13 +430,36 @@ class BatchDqn:
         self.prev_valid = visible
         return self.history[visible].reshape(-1, self.history.shape[1] * self.history.shape[2])
 
-    def act(self, lost, target_state):
-        """(actions (N, 2), -1 where lost; yaw, pitch proposals (N,); valid (N,))."""
+    def _store(self, chained, prev_states, lost, states, reward) -> None:
+        """The transitions this frame completes, in env order (as N DqnCores store them one after another)."""
+        actions = np.column_stack([nearest_level(self.yaw_levels, self.executed[chained, 0]),
+                                   nearest_level(self.pitch_levels, self.executed[chained, 1])])
+        row_of = np.cumsum(~lost) - 1  # env -> its row in ``states``
+        zeros = np.zeros(prev_states.shape[1], np.float32)
+        store = self.policy.store
+        for j, i in enumerate(np.flatnonzero(chained)):
+            if lost[i]:
+                store(prev_states[j], actions[j], reward[i], zeros, True)
+            else:
+                store(prev_states[j], actions[j], reward[i], states[row_of[i]], False)
+
+    def act(self, lost, target_state, reward):
+        """(actions (N, 2), -1 where lost; yaw, pitch proposals (N,); valid (N,)). ``reward`` (N,): r_k, the
+        sum of the frame's reward terms (lost penalty where lost), which training stores."""
+        training = self.config.training
+        if training:
+            chained = self.prev_valid.copy()  # a chain runs into this frame: DqnCore's _prev
+            prev_states = self.history[chained].reshape(int(chained.sum()), self.history[0].size)
         states = self.observe(lost, target_state)
+        if training:
+            self._store(chained, prev_states, lost, states, reward)
         actions = np.full((len(lost), 2), -1, np.int64)
         if len(states):
-            qs = self.policy.q_values(states)
-            actions[~lost] = np.stack([np.asarray(q).argmax(axis=1) for q in qs], axis=1)
+            if training:
+                actions[~lost] = self.policy.act_batch(states, self.policy.epsilon())[0]
+            else:
+                qs = self.policy.q_values(states)
+                actions[~lost] = np.stack([np.asarray(q).argmax(axis=1) for q in qs], axis=1)
         visible = ~lost
         yaw = np.where(visible, self.yaw_levels[np.maximum(actions[:, 0], 0)], 0.0)
         pitch = np.where(visible, self.pitch_levels[np.maximum(actions[:, 1], 0)], 0.0)
@@ -435,6 +469,11 @@ class BatchDqn:
         """What the DQN hears after the mux decided: this frame's PID_SPEED and the executed ROBOT_CMD."""
         self.last_speed = np.where(pid_speed_valid, pid_speed, self.last_speed)
         self.executed = np.column_stack([yaw, pitch])
+
+    def learn(self) -> int:
+        """The gradient steps the frame's stores made due (DqnCore.learn: after the command is decided, so
+        the next frame acts on the new weights); none in greedy evaluation."""
+        return self.policy.learn_if_due() if self.config.training else 0
 
 
 # -- mux ------------------------------------------------------------------------------------------------
@@ -613,12 +652,14 @@ class ControlStep:
 
 class BatchControl:
     """The in-process stack's control side for N envs: per frame, detections -> tracker -> PID, spiral,
-    greedy DQN -> mux -> command, then the metrics and the lost-target rule (as research.dqn.vector_train
-    does: the episode's metrics restart, the controllers carry on).
+    DQN -> mux -> command, the DQN's learning (``controller.training``), then the metrics and the
+    lost-target rule (as research.dqn.vector_train does: the episode's metrics restart, the controllers
+    carry on).
 
     ``seeds``: each env's trial seed (its PID and mux generators' seeds too, as vector_train sets them);
-    ``policy``: anything with ``q_values(states) -> [q per head]`` (DoubleDqnAgent, OnnxPolicy); None only
-    in pid_only mode."""
+    ``policy``: anything with ``q_values(states) -> [q per head]`` (DoubleDqnAgent, OnnxPolicy), a
+    DoubleDqnAgent when training; None (no DQN) only in pid_only mode, where a policy's DQN still acts and,
+    training, stores the PID's transitions (the curriculum's stage 1)."""
 
     def __init__(self, config: ControlConfig, seeds, policy=None):
         self.config = config
@@ -629,7 +670,7 @@ class BatchControl:
         self.tracker = BatchTracker(n, config.sort, config.detector)
         self.pid = BatchPid(n, config.pid, self.seeds)
         self.spiral = BatchSpiral(n, config.spiral)
-        self.dqn = BatchDqn(n, config.controller, config.reward, policy) if config.mux.mode != "pid_only" else None
+        self.dqn = BatchDqn(n, config.controller, config.reward, policy) if policy is not None else None
         self.mux = BatchMux(n, config.mux, self.seeds)
         self.metrics = BatchMetrics(n, config.lost_limit_frames)
         self.resets = np.zeros(n, np.int64)
@@ -647,17 +688,17 @@ class BatchControl:
         target, lost, target_id = self.tracker.step(dets)
         pid_speed, pid_yaw, pid_pitch, pid_valid = self.pid.step(lost, target, utime)
         spiral_yaw, spiral_pitch, spiral_valid = self.spiral.step(lost, target, utime)
+        reward_yaw, reward_pitch = reward_term_arrays(target[:, 0], target[:, 1], target[:, 4], lost, self.config.reward)
         if self.dqn is not None:
-            actions, dqn_yaw, dqn_pitch, dqn_valid = self.dqn.act(lost, target)
+            actions, dqn_yaw, dqn_pitch, dqn_valid = self.dqn.act(lost, target, reward_yaw + reward_pitch)
         else:
             actions, dqn_yaw, dqn_pitch, dqn_valid = np.full((n, 2), -1), np.zeros(n), np.zeros(n), np.zeros(n, bool)
-        reward_cfg = self.config.reward
-        reward_yaw, reward_pitch = reward_term_arrays(target[:, 0], target[:, 1], target[:, 4], lost, reward_cfg)
         source, flags, speed, yaw, pitch, heave, margin = self.mux.decide(
             lost, target, (pid_yaw, pid_pitch, pid_valid, pid_valid, pid_speed), (spiral_yaw, spiral_pitch, spiral_valid),
             (dqn_yaw, dqn_pitch, dqn_valid), depth_m, depth_fresh)
         if self.dqn is not None:
             self.dqn.after_command(pid_speed, pid_valid, speed, yaw, pitch)
+            self.dqn.learn()
         self.metrics.on_frame(lost, target, source)
         lost_now = lost_beyond_recovery_now(self.metrics)
         seeds = np.full(n, -1, np.int64)

@@ -59,6 +59,12 @@ def levels(n: int, max_abs: float) -> np.ndarray:
     return np.linspace(-max_abs, max_abs, n)
 
 
+def nearest_level(level_values: np.ndarray, rate):
+    """Index of the level nearest ``rate`` (the first on a tie), for a rate or an array of rates: how an
+    executed command maps to the action it stands for. Shared with the batched research stack."""
+    return np.abs(level_values - np.asarray(rate)[..., None]).argmin(axis=-1)
+
+
 class DqnCore:
     def __init__(self, config: ControllerConfig, dqn: DqnConfig, reward: RewardConfig, agent=None):
         """``agent``: a DoubleDqnAgent (made here when None) or anything that acts like one, such as
@@ -102,7 +108,7 @@ class DqnCore:
         state, actions, seq = self._prev
         if seq in self._executed:
             yaw, pitch = self._executed[seq]
-            return (np.array([int(np.abs(self.yaw_levels - yaw).argmin()), int(np.abs(self.pitch_levels - pitch).argmin())]),
+            return (np.array([int(nearest_level(self.yaw_levels, yaw)), int(nearest_level(self.pitch_levels, pitch))]),
                     yaw, pitch)
         return actions, float(self.yaw_levels[actions[0]]), float(self.pitch_levels[actions[1]])
 

@@ -1,0 +1,125 @@
+"""The trainer on the batched engine (research.dqn.vector_train BatchedStacks: BatchedWorld and a training
+BatchControl) against the trainer on N in-process stacks of the service cores (VectorStacks: PyBullet
+SimCore, DqnCore, MuxCore, ...): from the same seeds and initial weights both store the same transitions
+and end with the same weights, to float32 rounding.
+
+Exploration needs no forcing: the mux's random actions draw from each env's generator seeded as MuxCore's,
+and the agent's epsilon draws come from the agent's own generator in one ``act_batch`` call per frame over
+the acting envs in env order on both sides, so equal states give equal draws."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from research.dqn.vector_train import BatchedStacks, TrainerConfig, VectorStacks, agent_for, learner_for, stage_configs, train
+from services.dqn.agent import DqnConfig
+from services.dqn.config import ROBOT_DQN_DEFAULTS
+from services.dqn.core import ControllerConfig
+from services.mux.core import MuxConfig
+from tests.helpers import assert_float32_close
+
+FIELDS = ("states", "actions", "rewards", "next_states", "dones")
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def memory(agent) -> dict:
+    n = agent.memory.size
+    return {k: getattr(agent.memory, k)[:n] for k in FIELDS}
+
+
+def weights(agent) -> list[np.ndarray]:
+    return [p.detach().numpy().copy() for p in (*agent.q_current.parameters(), *agent.q_target.parameters())]
+
+
+def run(stacks_class, configs, controller, dqn, steps: int):
+    agent = agent_for(controller, dqn, None)  # DqnConfig.seed: the same initial weights and generators
+    sync = learner_for(agent, "fused")
+    vec = stacks_class(configs, agent)
+    for _ in range(steps):
+        vec.step()
+    vec.close()
+    sync()
+    return agent, vec
+
+
+@pytest.mark.parametrize("mode", ["shared", "rl_only"])
+def test_batched_trainer_stores_and_learns_what_the_in_process_trainer_does(mode):
+    """4 envs x 300 frames, learning from frame 200 at the paper's schedule (one step of batch 50 per
+    frame), epsilon from the robot schedule (0.2 ->), a 20-frame lost limit so that envs are lost beyond
+    recovery and restart: transitions (done ones included) and the final current and target weights agree."""
+    controller = ControllerConfig(history=5, training=True, stage=2 if mode == "shared" else 3)
+    dqn = DqnConfig(**{**ROBOT_DQN_DEFAULTS, "learning_rate": 1e-3, "seed": 3})
+    mux = MuxConfig(mode=mode, outer_margin_decay_frames=300 if mode == "shared" else 0)
+    cfg = TrainerConfig(envs=4, seed=2)
+    configs = [dataclasses.replace(c, lost_limit_frames=20) for c in stage_configs(cfg, 2, controller, dqn, mux)]
+    start = weights(agent_for(controller, dqn, None))
+    batched, batched_vec = run(BatchedStacks, configs, controller, dqn, 300)
+    inprocess, inprocess_vec = run(VectorStacks, configs, controller, dqn, 300)
+    batched_episodes, inprocess_episodes = batched_vec.episodes, inprocess_vec.episodes
+    sources = sum(np.array(e["sources"]) for e in batched_episodes) + batched_vec.control.metrics.sources.sum(axis=0)
+    a, b = memory(batched), memory(inprocess)
+    print(f"{mode}: {len(b['rewards'])} transitions, {int(b['dones'].sum())} done, {inprocess.updates} updates, "
+          f"{len(inprocess_episodes)} episodes; epsilon at the end {inprocess.epsilon():.3f}; frames per mux source "
+          f"(stop, dqn, pid, spiral, random) {sources.tolist()}")
+    assert len(a["rewards"]) == len(b["rewards"]) > 900
+    assert sources[1] > 0 and sources[3] > 0  # the DQN drove, the target was lost and searched for
+    if mode == "shared":
+        assert sources[2] > 0 and sources[4] > 0  # the PID drove and the mux explored
+    else:
+        assert b["dones"].sum() >= 4 and len(inprocess_episodes) >= 2  # chains ended, envs restarted
+    assert np.array_equal(a["actions"], b["actions"]) and np.array_equal(a["dones"], b["dones"])
+    for k in ("states", "rewards", "next_states"):
+        assert_float32_close(a[k], b[k])
+    assert [(e["stack"], e["first_frame"], e["tracking_length"]) for e in batched_episodes] == \
+        [(e["stack"], e["first_frame"], e["tracking_length"]) for e in inprocess_episodes]
+    assert batched.steps == inprocess.steps and batched.updates == inprocess.updates > 800
+    moved = max(float(np.abs(w - w0).max()) for w, w0 in zip(weights(inprocess), start))
+    assert moved > 1e-3  # the weights learned: equal ends are not equal starts
+    gaps = [float(np.abs(w - v).max() / np.abs(v).max()) for w, v in zip(weights(batched), weights(inprocess))]
+    print(f"largest weight gap {max(gaps):.3g} of the tensor's largest |weight|; weights moved up to {moved:.3g}")
+    for w, v in zip(weights(batched), weights(inprocess)):
+        assert_float32_close(w, v, ulps=256)
+
+
+def test_the_curriculum_on_either_engine_gives_the_same_checkpoints(tmp_path):
+    """research.dqn.vector_train.train end to end (stage 1 PID data set, pre-training, shared control, the DQN
+    alone) with --train-engine batched and inprocess: the same frames, updates, episodes and weights of every
+    checkpoint."""
+    controller = ControllerConfig(history=5, training=False)
+    checkpoints = ("pretrained.pt", "stage2.pt", "stage3.pt")
+    runs = {}
+    for engine in ("batched", "inprocess"):
+        cfg = TrainerConfig(history=5, envs=3, seed=1, learning_rate=1e-3, stage1_frames=300, pretrain_steps=50,
+                            stage2_frames=600, stage3_frames=600, train_engine=engine)
+        report = train(cfg, tmp_path / engine)
+        agents = [agent_for(controller, DqnConfig(**ROBOT_DQN_DEFAULTS), tmp_path / engine / c) for c in checkpoints]
+        csv = tmp_path / engine / "episodes.csv"  # written when an episode ended (none at these lengths, so far)
+        runs[engine] = (report, agents, csv.read_text() if csv.is_file() else "")
+    (report, agents, episodes), (report_ip, agents_ip, episodes_ip) = runs["batched"], runs["inprocess"]
+    for stage in ("stage1", "stage2", "stage3"):
+        for key in ("frames", "updates", "episodes", "mean_episode_tracking_length"):
+            assert report[stage][key] == report_ip[stage][key], (stage, key)
+    assert report["stage3"]["updates"] > 500 and report["stage1"]["frames"] == 300
+    assert episodes == episodes_ip
+    for a, b in zip(agents, agents_ip):
+        assert a.steps == b.steps and a.updates == b.updates
+        for w, v in zip(weights(a), weights(b)):
+            assert_float32_close(w, v, ulps=256)
+
+
+def test_tensorboard_needs_the_in_process_engine(tmp_path, capsys):
+    from research.dqn.vector_train import main
+
+    assert main(["--out", str(tmp_path), "--tensorboard"]) == 2
+    assert "--train-engine inprocess" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())  # refused before any stage ran
