@@ -30,8 +30,9 @@ TrialMetrics' block means, x_c histogram and mux share dict (the source counts a
 
 Equality with N scalar cores: tests/research/engine/test_control.py (to 1e-6; in practice bit-identical but
 for the Kalman covariance's (1 - k)^2, which Python's ``**`` takes from libm's pow and numpy squares: 1 ulp
-apart on ~0.1% of values, seen as <= 7e-18 in the area and 6e-17 in the speed). Speed:
-tests/benchmarks/bench_control_batched.py.
+apart on ~0.1% of values, seen as <= 7e-18 in the area and 6e-17 in the speed); the training DQN's
+transitions and weights against the in-process trainer's: tests/research/engine/test_train.py. Speed:
+tests/benchmarks/bench_control_batched.py, tests/benchmarks/bench_trainer_batched.py.
 """
 from __future__ import annotations
 
