@@ -1,7 +1,11 @@
 """Detector + SORT tracker: camera frames (or oracle detections) to one filtered target box."""
+from pathlib import Path
 
 BACKENDS = ("oracle", "color", "cnn", "yolo")
 """Detector backends (--backend): oracle tracks the simulator's ORACLE_DETECTIONS; the others detect in
 CAMERA_IMAGE frames."""
 IMAGE_BACKENDS = BACKENDS[1:]
 """The backends that read CAMERA_IMAGE."""
+DEFAULT_WEIGHTS = Path(__file__).with_name("weights") / "diver_cnn.pt"
+"""The shipped CNN weights (made by research.detector.train_cnn); here, not in cnn.py, so that naming them
+does not import torch (an oracle-backend detector starts without it)."""

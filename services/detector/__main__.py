@@ -10,8 +10,8 @@ import logging
 import time
 from pathlib import Path
 
+from services.detector import DEFAULT_WEIGHTS
 from services.detector.backends import ColorConfig, ColorDetector, OnnxYoloDetector, YoloConfig
-from services.detector.cnn import DEFAULT_WEIGHTS, CnnDetector
 from services.detector.core import DetectorConfig, DetectorCore
 from services.detector.sort import SortConfig
 from services.runtime import channels as ch
@@ -27,6 +27,8 @@ def make_detector(config: DetectorConfig, color: ColorConfig, yolo: YoloConfig, 
     if config.backend == "color":
         return ColorDetector(color)
     if config.backend == "cnn":
+        from services.detector.cnn import CnnDetector  # torch: only in a detector that runs the CNN
+
         return CnnDetector(weights)
     if config.backend == "yolo":
         return OnnxYoloDetector(yolo)

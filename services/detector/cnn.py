@@ -16,10 +16,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from services.detector import DEFAULT_WEIGHTS
 from services.runtime.modelfile import ModelFileError, check_finite, verify_file, write_checksum
 
 WEIGHTS_FORMAT = "aquatrack-diver-cnn-v1"
-DEFAULT_WEIGHTS = Path(__file__).with_name("weights") / "diver_cnn.pt"
 
 
 def conv(cin: int, cout: int, stride: int = 1, dilation: int = 1) -> nn.Sequential:

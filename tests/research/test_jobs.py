@@ -40,6 +40,14 @@ def test_quick_table_on_ray_gives_the_local_backends_trials(tmp_path):
     experiments(tmp_path / "ray", "--backend", "ray")
     local, on_ray = trial_metrics(tmp_path / "local"), trial_metrics(tmp_path / "ray")
     assert len(local) == 6 and on_ray == local  # lockstep trials are deterministic under their seeds
+    # the table's bus trials: the DQN columns evaluate fixed weights (no learning, no exploration), the paper's
+    # gains reach the PID, and every trial was a whole supervised stack
+    table = tmp_path / "local" / "table"
+    assert "--training false" in json.loads((table / "DQN_H20" / "trial0" / "summary.json").read_text())["command"]
+    paper = json.loads((table / "PID_paper_gains" / "trial0" / "summary.json").read_text())
+    assert "--extra=pid:--pitch-kp=0.065" in paper["command"]
+    summary = json.loads((table / "PID_tuned" / "trial0" / "summary.json").read_text())
+    assert summary["metrics"]["frames"] >= 1 and set(summary["restarts"]) >= {"sim", "detector", "pid", "mux"}
 
 
 def test_a_worker_killed_mid_trial_is_retried_and_every_trial_runs_once(tmp_path):

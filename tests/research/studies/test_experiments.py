@@ -38,8 +38,9 @@ def test_trial_metrics_by_hand():
 
 
 def test_all_experiments_quick(tmp_path):
-    out = subprocess.run([sys.executable, "-m", "research.studies.experiments", "all", "--quick", "--engine", "bus",
-                          "--out", str(tmp_path)],
+    # each experiment's default engine: the table batched (its bus trials: tests/research/test_jobs.py), the
+    # studies on the bus
+    out = subprocess.run([sys.executable, "-m", "research.studies.experiments", "all", "--quick", "--out", str(tmp_path)],
                          cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stdout + out.stderr
     table = (tmp_path / "table" / "report.md").read_text()
@@ -51,11 +52,6 @@ def test_all_experiments_quick(tmp_path):
     results = json.loads((tmp_path / "table" / "table.json").read_text())
     assert results["PID tuned"]["tracking_length"]["mean"] > 0 and results["PID tuned"]["tracking_length"]["n"] == 1
     assert "greedily (no learning, epsilon 0)" in table and "95% bootstrap CI" in table
-    # the DQN columns evaluate fixed weights: no learning, no exploration
-    dqn = json.loads((tmp_path / "table" / "DQN_H20" / "trial0" / "summary.json").read_text())
-    assert "--training false" in dqn["command"]
-    paper = json.loads((tmp_path / "table" / "PID_paper_gains" / "trial0" / "summary.json").read_text())
-    assert "--extra=pid:--pitch-kp=0.065" in paper["command"]
     study2 = (tmp_path / "study2" / "report.md").read_text()
     assert "right_rear_flipper_failed" in study2 and (tmp_path / "study2" / "study2.png").stat().st_size > 5000
     # study 2's DQN carries its weights from trial to trial
@@ -74,8 +70,8 @@ def test_all_experiments_quick(tmp_path):
     assert "--on-lost continue" in json.loads((tmp_path / "study2" / "right_rear_flipper_failed" / "pid" / "trial0" /
                                                "summary.json").read_text())["command"]
     assert "--mode shared" in trial1["command"]
-    # every trial was a whole supervised stack that ran its frames or stopped when the target was lost
-    summary = json.loads((tmp_path / "table" / "PID_tuned" / "trial0" / "summary.json").read_text())
+    # every study trial was a whole supervised stack that ran its frames
+    summary = json.loads((tmp_path / "study2" / "right_rear_flipper_failed" / "pid" / "trial0" / "summary.json").read_text())
     assert summary["metrics"]["frames"] >= 1 and set(summary["restarts"]) >= {"sim", "detector", "pid", "mux"}
 
 

@@ -113,16 +113,38 @@ def test_a_fast_dry_run_plays_and_answers_every_frame_of_the_log(sim_logs, tmp_p
     assert "played 150 of 150 frames" in res.stdout
 
 
+FLIPPED_BYTES = 200
+
+
 def damaged_copy(log, tmp_path, how: str):
     data = bytearray(log.read_bytes())
     if how == "flipped":
-        for k in range(200):  # 200 bytes flipped a third of the way in
+        for k in range(FLIPPED_BYTES):  # flipped a third of the way in
             data[len(data) // 3 + k] ^= 0xFF
     else:
         data = data[: len(data) * 2 // 3]
     out = tmp_path / f"{how}.lcmlog"
     out.write_bytes(bytes(data))
     return out
+
+
+def frames_whose_header_is_flipped(log) -> int:
+    """Frame events of the original log whose header (sync word to channel name, 28 bytes + name) lies in
+    the flipped span: no reader can find them again. Offsets are read from LCM's own reader."""
+    import lcm
+
+    from services.runtime import channels as ch
+
+    start = log.stat().st_size // 3
+    flipped = range(start, start + FLIPPED_BYTES)
+    reader, begin, hit = lcm.EventLog(str(log), "r"), 0, 0
+    for event in reader:
+        header_end = begin + 28 + len(event.channel)
+        if event.channel == ch.ORACLE_DETECTIONS and begin < flipped.stop and header_end > flipped.start:
+            hit += 1
+        begin = reader.tell()
+    reader.close()
+    return hit
 
 
 @pytest.mark.parametrize("how", ["flipped", "truncated"])
@@ -138,7 +160,8 @@ def test_a_damaged_log_is_refused_with_where_and_what_is_lost_unless_accepted(si
     dry = summary["dry_run"]
     assert 0 < dry["frames_played"] < 150 and dry["frames_unanswered"] == 0 and "unreadable from byte" in dry["log_damage"]
     if how == "flipped":  # the events past the damage are still there: counted as lost
-        assert dry["frames_in_log"] == 150 and dry["frames_played"] + dry["frames_lost_to_damage"] >= 149
+        assert dry["frames_in_log"] == 150 - frames_whose_header_is_flipped(sim_logs["oracle"])
+        assert dry["frames_played"] + dry["frames_lost_to_damage"] == dry["frames_in_log"]
     else:  # what was never written cannot be counted: the log says it was cut off
         assert dry["frames_in_log"] == dry["frames_played"] and "truncated" in dry["log_damage"]
     assert "damaged log" in (tmp_path / "dry" / "summary.md").read_text()
