@@ -1,4 +1,4 @@
-"""The Ray backend: the same per-trial results as the local one, a killed worker retried, the sweep,
+"""The Ray backend: the same per-trial results as the local one with a killed worker retried, the sweep,
 and a clear message without Ray. Each test starts a local Ray of 2 CPUs (through the command)."""
 from __future__ import annotations
 
@@ -35,11 +35,8 @@ def trial_metrics(out: Path) -> dict:
             for p in sorted((out / "table").rglob("summary.json"))}
 
 
-def test_quick_table_on_ray_gives_the_local_backends_trials(tmp_path):
+def test_quick_table_on_ray_gives_the_local_backends_trials_with_a_killed_worker_retried(tmp_path):
     experiments(tmp_path / "local", "--backend", "local")
-    experiments(tmp_path / "ray", "--backend", "ray")
-    local, on_ray = trial_metrics(tmp_path / "local"), trial_metrics(tmp_path / "ray")
-    assert len(local) == 6 and on_ray == local  # lockstep trials are deterministic under their seeds
     # the table's bus trials: the DQN columns evaluate fixed weights (no learning, no exploration), the paper's
     # gains reach the PID, and every trial was a whole supervised stack
     table = tmp_path / "local" / "table"
@@ -48,9 +45,7 @@ def test_quick_table_on_ray_gives_the_local_backends_trials(tmp_path):
     assert "--extra=pid:--pitch-kp=0.065" in paper["command"]
     summary = json.loads((table / "PID_tuned" / "trial0" / "summary.json").read_text())
     assert summary["metrics"]["frames"] >= 1 and set(summary["restarts"]) >= {"sim", "detector", "pid", "mux"}
-
-
-def test_a_worker_killed_mid_trial_is_retried_and_every_trial_runs_once(tmp_path):
+    # the same table on Ray, one worker SIGKILLed mid-trial
     out = tmp_path / "ray"
     proc = experiments(out, "--backend", "ray", wait=False)
     killed = None
@@ -70,9 +65,11 @@ def test_a_worker_killed_mid_trial_is_retried_and_every_trial_runs_once(tmp_path
     summary = json.loads((killed[1] / "summary.json").read_text())
     assert summary["stopped_early"] is None and summary["metrics"]["frames"] == 300  # the retry ran it whole
     assert json.loads((killed[1] / "worker.json").read_text())["pid"] != killed[0]
-    table = json.loads((out / "table" / "table.json").read_text())
-    assert all(column["tracking_length"]["n"] == 1 for column in table.values())  # once each
-    assert len(trial_metrics(out)) == 6
+    on_ray = json.loads((out / "table" / "table.json").read_text())
+    assert all(column["tracking_length"]["n"] == 1 for column in on_ray.values())  # once each
+    # lockstep trials are deterministic under their seeds: Ray's, the retried one included, are the local ones
+    local = trial_metrics(tmp_path / "local")
+    assert len(local) == 6 and trial_metrics(out) == local
 
 
 def test_sweep_runs_four_tiny_trials_and_writes_its_report(tmp_path):
