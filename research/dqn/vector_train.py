@@ -21,7 +21,7 @@ import torch
 
 from research.engine.control import BatchControl, ControlConfig
 from research.engine.evaluate import EngineUnsupported, padded
-from research.engine.learner import install_fused
+from research.engine.learner import LEARNERS, learner_for
 from research.engine.twin import BatchedWorld
 from research.harness.inprocess import InProcessStack, StackConfig
 from services.dqn.agent import DoubleDqnAgent, DqnConfig
@@ -46,18 +46,8 @@ TRAIN_SEED_BASE = 100_000
 """Training scenario seeds: TRAIN_SEED_BASE (seed + 1) + 100 stage + stack."""
 
 
-LEARNERS = ("fused", "torch")
-"""The trainer's gradient-step implementations (TrainerConfig.learner)."""
 TRAIN_ENGINES = ("batched", "inprocess")
 """Where the trainer's stacks run (TrainerConfig.train_engine): ``BatchedStacks`` or ``VectorStacks``."""
-
-
-def learner_for(agent: DoubleDqnAgent, learner: str):
-    """Installs the chosen gradient step on the agent; returns a callable that writes its state back into
-    the agent before a save (a no-op for torch)."""
-    if learner == "torch":
-        return lambda: None
-    return install_fused(agent).sync
 
 
 @dataclass(frozen=True)

@@ -354,3 +354,15 @@ def install_fused(agent) -> FusedUpdate:
     """Makes the agent learn through the fused learner from its present state; returns the update."""
     agent.update = FusedUpdate(agent)
     return agent.update
+
+
+LEARNERS = ("fused", "torch")
+"""The trainers' gradient-step implementations (--learner): this module's fused step, or the agent's own torch one."""
+
+
+def learner_for(agent, learner: str):
+    """Installs the chosen gradient step on the agent; returns a callable that writes its state back into
+    the agent before its weights are saved or copied (a no-op for torch)."""
+    if learner == "torch":
+        return lambda: None
+    return install_fused(agent).sync

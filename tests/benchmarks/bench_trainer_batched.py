@@ -25,7 +25,8 @@ from pathlib import Path
 
 import torch
 
-from research.dqn.vector_train import STAGE1_NO_LEARNING, BatchedStacks, VectorStacks, agent_for, learner_for, stack_config
+from research.dqn.vector_train import STAGE1_NO_LEARNING, BatchedStacks, VectorStacks, agent_for, stack_config
+from research.engine.learner import learner_for
 from services.dqn.agent import DqnConfig
 from services.dqn.config import ROBOT_DQN_DEFAULTS
 from services.dqn.core import ControllerConfig

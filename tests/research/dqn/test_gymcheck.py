@@ -1,5 +1,7 @@
-"""The same agent code learns CartPole-v1: greedy mean return >= 475 within 100,000 steps, 3 seeds.
-The three trainings run side by side (one process each); each stops early once solved."""
+"""The same agent code learns CartPole-v1: greedy mean return >= 475 within 100,000 steps, 3 seeds, with the
+gradient step the trainer uses (the fused one, equal to the agent's torch update to 1e-5:
+tests/research/engine/test_learner.py). The three trainings run side by side (one process each); each stops
+early once solved."""
 import json
 import subprocess
 import sys
@@ -12,7 +14,7 @@ from tests.conftest import ROOT
 @pytest.mark.slow
 def test_gymcheck_cartpole_three_seeds():
     procs = {seed: subprocess.Popen([sys.executable, "-m", "research.dqn.gymcheck", "--env", "CartPole-v1",
-                                     "--steps", "100000", "--seed", str(seed)], cwd=ROOT, stdout=subprocess.PIPE,
+                                     "--steps", "100000", "--seed", str(seed), "--learner", "fused"], cwd=ROOT, stdout=subprocess.PIPE,
                                     stderr=subprocess.DEVNULL, text=True)
              for seed in (1, 2, 3)}
     results = {}
@@ -21,7 +23,7 @@ def test_gymcheck_cartpole_three_seeds():
         assert proc.returncode == 0
         results[seed] = json.loads(out.strip().splitlines()[-1])
     for seed, r in results.items():
-        assert r["steps_run"] <= 100_000 and r["episodes"] >= 20
+        assert r["steps_run"] <= 100_000 and r["episodes"] >= 20 and r["learner"] == "fused"
         assert r["greedy_mean_return"] >= 475, (seed, r)
 
 

@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 import torch
 
-from research.dqn.vector_train import BatchedStacks, TrainerConfig, VectorStacks, agent_for, learner_for, stage_configs, train
+from research.dqn.vector_train import BatchedStacks, TrainerConfig, VectorStacks, agent_for, stage_configs, train
+from research.engine.learner import learner_for
 from services.dqn.agent import DqnConfig
 from services.dqn.config import ROBOT_DQN_DEFAULTS
 from services.dqn.core import ControllerConfig

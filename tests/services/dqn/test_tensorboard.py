@@ -24,7 +24,9 @@ def scalars(folder) -> dict[str, list]:
 
 
 def test_trainer_writes_learning_and_episode_scalars(tmp_path):
-    cfg = TrainerConfig(history=5, envs=2, stage1_frames=200, pretrain_steps=20, stage2_frames=600, stage3_frames=1500)
+    # event files come from the in-process trainer (the batched one refuses them: tests/research/engine/test_train.py)
+    cfg = TrainerConfig(history=5, envs=2, stage1_frames=200, pretrain_steps=20, stage2_frames=600, stage3_frames=1500,
+                        train_engine="inprocess")
     train(cfg, tmp_path, tensorboard=True)
     stage3 = scalars(tmp_path / "tensorboard" / "stage3")
     for tag in ("train/loss", "q/mean_max_yaw", "q/mean_max_pitch", "train/epsilon", "reward/yaw", "reward/pitch"):
