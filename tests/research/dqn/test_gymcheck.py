@@ -14,8 +14,8 @@ from tests.conftest import ROOT
 @pytest.mark.slow
 def test_gymcheck_cartpole_three_seeds():
     procs = {seed: subprocess.Popen([sys.executable, "-m", "research.dqn.gymcheck", "--env", "CartPole-v1",
-                                     "--steps", "100000", "--seed", str(seed), "--learner", "fused"], cwd=ROOT, stdout=subprocess.PIPE,
-                                    stderr=subprocess.DEVNULL, text=True)
+                                     "--steps", "100000", "--seed", str(seed), "--learner", "fused"],
+                                    cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
              for seed in (1, 2, 3)}
     results = {}
     for seed, proc in procs.items():
