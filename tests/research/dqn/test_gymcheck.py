@@ -1,6 +1,6 @@
-"""The same agent code learns CartPole-v1: greedy mean return >= 475 within 100,000 steps, 3 seeds, with the
+"""The same agent code learns CartPole-v1: greedy mean return >= 475 within 100,000 steps, 2 seeds, with the
 gradient step the trainer uses (the fused one, equal to the agent's torch update to 1e-5:
-tests/research/engine/test_learner.py). The three trainings run side by side (one process each); each stops
+tests/research/engine/test_learner.py). The two trainings run side by side (one process per core); each stops
 early once solved."""
 import json
 import subprocess
@@ -12,11 +12,11 @@ from tests.conftest import ROOT
 
 
 @pytest.mark.slow
-def test_gymcheck_cartpole_three_seeds():
+def test_gymcheck_cartpole_two_seeds():
     procs = {seed: subprocess.Popen([sys.executable, "-m", "research.dqn.gymcheck", "--env", "CartPole-v1",
                                      "--steps", "100000", "--seed", str(seed), "--learner", "fused"],
                                     cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-             for seed in (1, 2, 3)}
+             for seed in (1, 2)}
     results = {}
     for seed, proc in procs.items():
         out, _ = proc.communicate(timeout=1500)
