@@ -70,7 +70,7 @@ def train(env_id: str, steps: int, config: DqnConfig, eval_every: int = 0, selec
     env = gymnasium.make(env_id)
     state_dim = int(np.prod(env.observation_space.shape))
     agent = DoubleDqnAgent(state_dim, head_sizes(env.action_space), config)
-    learner_for(agent, learner)  # the fused step writes the current net back after every step: acting sees it
+    learner_for(agent, learner)  # the fused step updates the agent's nets in place (shared memory): acting sees it
     obs, _ = env.reset(seed=config.seed)
     env.action_space.seed(config.seed)
     obs = np.asarray(obs, np.float32).ravel()

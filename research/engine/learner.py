@@ -7,6 +7,8 @@ ships (numpy's BLAS where torch exports none), the rest are plain loops. The wei
 from a DoubleDqnAgent and store back into it (``load_from`` / ``store_into``), so the trainer still saves
 the torch .pt the DQN service loads. Same update to float32 rounding (tests/research/engine/test_learner.py);
 argmax ties go to the first maximal action, as torch's argmax does. Speed: tests/benchmarks/bench_learner.py.
+Every kernel compiles with numba's numpy error model: the default (Python's) tests each float division for
+zero, which kept the Adam loop from vectorising (227 us against 33 us a step, the same bits).
 """
 from __future__ import annotations
 
@@ -37,7 +39,7 @@ _SGEMM = _torch_sgemm()
 HAVE_MKL = _SGEMM is not None
 
 
-@nb.njit  # no cache=True: numba cannot cache a function holding a ctypes pointer
+@nb.njit(error_model="numpy")  # no cache=True: numba cannot cache a function holding a ctypes pointer
 def _gemm_blas(a, ta, b, tb, c):
     """Row-major c = op(a) @ op(b) through column-major sgemm_: c^T = op(b)^T op(a)^T."""
     m, n = c.shape
@@ -53,7 +55,7 @@ def _gemm_blas(a, ta, b, tb, c):
            ints[4:].ctypes.data, scalars[1:].ctypes.data, c.ctypes.data, ints[5:].ctypes.data)
 
 
-@nb.njit
+@nb.njit(error_model="numpy")
 def _gemm_numpy(a, ta, b, tb, c):
     np.dot(a.T if ta else a, b.T if tb else b, c)
 
@@ -61,7 +63,7 @@ def _gemm_numpy(a, ta, b, tb, c):
 _gemm = _gemm_blas if HAVE_MKL else _gemm_numpy
 
 
-@nb.njit(fastmath=True)
+@nb.njit(fastmath=True, error_model="numpy")
 def _sum_of_squares(v):
     """sum v^2 in float64; fastmath lets the sum vectorise (a sequential sum is ~4 cycles an element)."""
     sq = 0.0
@@ -70,7 +72,7 @@ def _sum_of_squares(v):
     return sq
 
 
-@nb.njit
+@nb.njit(error_model="numpy")
 def _forward(params, inp, dims, buf):
     """The net on inp [rows, state_dim]; layer outputs (ReLU but the last) one after the other in buf."""
     rows = inp.shape[0]
@@ -92,7 +94,7 @@ def _forward(params, inp, dims, buf):
         ao += rows * dout
 
 
-@nb.njit
+@nb.njit(error_model="numpy")
 def _offsets(dims, layer, rows):
     """Where layer ``layer`` starts in the flat parameters and in an activation buffer of ``rows`` rows."""
     po, ao = 0, 0
@@ -102,7 +104,7 @@ def _offsets(dims, layer, rows):
     return po, ao
 
 
-@nb.njit
+@nb.njit(error_model="numpy")
 def _loss_and_head_grads(P, G, dims, head_starts, a, r, d, acts, tacts, dh, gamma):
     """Double-DQN targets, the Huber loss summed over the heads, the heads' gradients and the gradient dh
     [B, width] at the last hidden layer: one nonzero output gradient per head and sample."""
@@ -145,7 +147,7 @@ def _loss_and_head_grads(P, G, dims, head_starts, a, r, d, acts, tacts, dh, gamm
     return loss
 
 
-@nb.njit
+@nb.njit(error_model="numpy")
 def _backward_trunk(P, G, dims, s, acts, grads, dh):
     """From dh at the last hidden layer down to the first layer's weight gradient."""
     B = s.shape[0]
@@ -170,7 +172,7 @@ def _backward_trunk(P, G, dims, s, acts, grads, dh):
             dh = dprev
 
 
-@nb.njit
+@nb.njit(error_model="numpy")
 def _clip_adam_soft(P, T, G, M, V, lr, t, max_norm, tau, soft):
     """Gradient-norm clip (clip_grad_norm_), Adam (torch's fused formula), soft target update (lerp)."""
     coef = np.float32(1.0)
@@ -192,7 +194,7 @@ def _clip_adam_soft(P, T, G, M, V, lr, t, max_norm, tau, soft):
             T[k] = T[k] + tau32 * (p - T[k])
 
 
-@nb.njit
+@nb.njit(error_model="numpy")
 def _fused_step(P, T, G, M, V, dims, head_starts, s, a, r, s2, d, x, acts, tacts, grads,
                 gamma, lr, t, max_norm, tau, soft):
     """One update in place on the flat parameters P, target T, gradient G, Adam moments M, V.
@@ -270,20 +272,22 @@ class FusedLearner:
                     view[...] = state[p][key].numpy() if p in state else 0.0
         self.updates = agent.updates
 
-    def store_weights_into(self, agent) -> None:
-        """Writes only the current net into the agent: what acting needs after each step."""
+    def share_nets_with(self, agent) -> None:
+        """Re-points the agent's current and target nets at this learner's flat vectors (torch views of the
+        same memory): each step then updates the weights the agent acts with, and no copy is made."""
         with torch.no_grad():
-            for view, p in zip(self._views(self.params), agent.current_params):
-                p.copy_(torch.from_numpy(view))
+            for flat, params in ((self.params, agent.current_params), (self.target, agent.target_params)):
+                for view, p in zip(self._views(flat), params):
+                    p.data = torch.from_numpy(view)
 
     def store_into(self, agent) -> None:
         """Writes the nets, Adam moments and step, and update count into the agent (for saving, acting)."""
         state = agent.optimizer.state
         with torch.no_grad():
-            for view, p in zip(self._views(self.params), agent.current_params):
-                p.copy_(torch.from_numpy(view))
-            for view, t in zip(self._views(self.target), agent.target_params):
-                t.copy_(torch.from_numpy(view))
+            for flat, params in ((self.params, agent.current_params), (self.target, agent.target_params)):
+                for view, p in zip(self._views(flat), params):
+                    if p.data_ptr() != view.ctypes.data:  # not shared (share_nets_with): copy
+                        p.copy_(torch.from_numpy(view))
             for p, m, v in zip(agent.current_params, self._views(self.exp_avg), self._views(self.exp_avg_sq)):
                 if self.adam_steps == 0 and p not in state:
                     continue
@@ -333,16 +337,16 @@ class FusedLearner:
 
 
 class FusedUpdate:
-    """The fused learner as an agent's gradient step (``agent.update``): each step runs on the learner and
-    copies the new current weights into the agent, so the agent acts on them at once; ``sync`` writes the
-    rest (target net, Adam state, counts) back before the agent is saved."""
+    """The fused learner as an agent's gradient step (``agent.update``). The agent's nets share the learner's
+    memory (``share_nets_with``), so the agent acts on each step's weights at once without a copy; ``sync``
+    writes the rest (Adam state, counts) back before the agent is saved."""
 
     def __init__(self, agent):
         self.agent, self.learner = agent, FusedLearner.from_agent(agent)
+        self.learner.share_nets_with(agent)
 
     def __call__(self, batch) -> float:
         loss = self.learner.step(batch, self.agent.steps)
-        self.learner.store_weights_into(self.agent)
         self.agent.updates, self.agent.last_loss = self.learner.updates, loss
         return loss
 
