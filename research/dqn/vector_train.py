@@ -11,6 +11,7 @@ import argparse
 import csv
 import dataclasses
 import json
+import shutil
 import sys
 import time
 from dataclasses import dataclass
@@ -19,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from research.dqn import plateau
 from research.engine.control import BatchControl, ControlConfig
 from research.engine.evaluate import EngineUnsupported, padded
 from research.engine.learner import LEARNERS, learner_for
@@ -34,6 +36,7 @@ from services.mux.core import MuxConfig
 from services.pid.core import PidConfig
 from services.runtime.cli import run_tool
 from services.runtime.config import HelpFormatter, add_config_args, config_from_args, config_to_json, param, replace
+from services.runtime.modelfile import write_checksum
 from services.runtime.progress import progress_bar
 from sim.core import SimConfig, WorldParams
 from sim.diver import DEFAULT_SCENARIO
@@ -67,7 +70,15 @@ class TrainerConfig:
     stage1_frames: int = param(20_000, "PID with random setpoints, all stacks together [frames]")
     pretrain_steps: int = param(20_000, "offline gradient steps on the stage-1 data set [steps]")
     stage2_frames: int = param(60_000, "shared control, outer margin 20% -> 0, all stacks together [frames]")
-    stage3_frames: int = param(120_000, "the DQN alone, learning online, all stacks together [frames]")
+    stage3_frames: int = param(120_000, "the DQN alone, learning online, all stacks together [frames]; with "
+                                         "--stage3-block-frames the most it runs")
+    stage3_block_frames: int = param(0, "train stage 3 to plateau (research.dqn.plateau): a checkpoint every this "
+                                        "many frames, each scored on the validation set, stopping after --patience "
+                                        "checkpoints without improvement; stage3.pt is the best one [frames]; 0: "
+                                        "one block, no validation")
+    patience: int = param(2, "checkpoints without improvement on the best that end stage 3 [count] (PLAN.md section 8)")
+    validation_frames: int = param(plateau.VALIDATION_FRAMES, "frames of each validation trial [frames]")
+    replay_size: int = param(DqnConfig.replay_size, "replay capacity of stages 2 and 3 [transitions]")
     scenario: str = param(DEFAULT_SCENARIO, "diver scenario of the training stacks")
     learner: str = param("fused", "gradient step: fused (research/engine/learner.py, one compiled call, the same "
                                   "update to float32 rounding) or torch (the agent's eager update)",
@@ -204,14 +215,15 @@ def agent_for(controller: ControllerConfig, dqn: DqnConfig, checkpoint: Path | N
 
 
 def run_stage(name: str, vec: VectorStacks | BatchedStacks, frames: int) -> dict:
-    t0 = time.perf_counter()
-    with progress_bar(frames, name, "frame") as bar:
+    """Steps ``vec`` until it has run ``frames`` env frames in all; frames_per_s counts this call's."""
+    t0, frames0 = time.perf_counter(), vec.frames
+    with progress_bar(frames - frames0, name, "frame") as bar:
         while vec.frames < frames:
             vec.step()
             bar.update(vec.n)
     wall = time.perf_counter() - t0
     lengths = [e["tracking_length"] for e in vec.episodes]
-    return {"frames": vec.frames, "wall_s": round(wall, 1), "frames_per_s": round(vec.frames / wall, 1),
+    return {"frames": vec.frames, "wall_s": round(wall, 1), "frames_per_s": round((vec.frames - frames0) / wall, 1),
             "updates": vec.agent.updates, "episodes": len(vec.episodes),
             "mean_episode_tracking_length": float(np.mean(lengths)) if lengths else None,
             "unfinished_episodes": vec.n}
@@ -234,7 +246,8 @@ def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: 
     torch.set_num_threads(1)
     dqn = DqnConfig(**{**ROBOT_DQN_DEFAULTS, "learning_rate": cfg.learning_rate, "batch_size": cfg.batch_size,
                        "train_every": cfg.train_every, "gradient_steps": cfg.gradient_steps, "seed": cfg.seed,
-                       "gamma": cfg.gamma, "hidden_sizes": cfg.hidden_sizes})
+                       "gamma": cfg.gamma, "hidden_sizes": cfg.hidden_sizes,
+                       "replay_size": cfg.replay_size})
     report_path = out / "train.json"
     report = json.loads(report_path.read_text()) if report_path.is_file() else {}
     report["config"] = dataclasses.asdict(cfg)
@@ -271,11 +284,14 @@ def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: 
         sync = learner_for(agent, cfg.learner)
         vec = stacks_for(cfg.train_engine, stage_configs(cfg, stage, controller, dqn, mux), agent,
                          log=LearningLog(out / "tensorboard" / f"stage{stage}") if tensorboard else None)
-        report[f"stage{stage}"] = run_stage(f"stage{stage}", vec, frames)
+        if stage == 3 and cfg.stage3_block_frames > 0:
+            report["stage3"] = train_to_plateau(cfg, vec, sync, controller, out)
+        else:
+            report[f"stage{stage}"] = run_stage(f"stage{stage}", vec, frames)
+            sync()
+            agent.save(checkpoint, meta=policy_meta(controller))
         episodes += [{"stage": stage, **e} for e in vec.episodes]
         vec.close()
-        sync()
-        agent.save(checkpoint, meta=policy_meta(controller))
     if episodes:
         with open(out / "episodes.csv", "a", newline="") as f:
             writer = csv.writer(f)
@@ -287,6 +303,29 @@ def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: 
                              for e in episodes)
     report_path.write_text(json.dumps(report, indent=2))
     return report
+
+
+def train_to_plateau(cfg: TrainerConfig, vec: VectorStacks | BatchedStacks, sync, controller: ControllerConfig,
+                     out: Path) -> dict:
+    """Stage 3 in blocks of ``stage3_block_frames``: after each block the agent is saved as stage3-<frames>.pt
+    and scored on the validation set (research.dqn.plateau); it stops at the patience rule or at
+    ``stage3_frames``, and stage3.pt becomes the best checkpoint. Returns the stage's report with every block
+    (the validation curve) and the frames simulated, validation included (the budget B_DQN counts both)."""
+    rule, blocks, t0 = plateau.Plateau(cfg.patience), [], time.perf_counter()
+    while not blocks or (vec.frames < cfg.stage3_frames and not rule.stalled):
+        block = run_stage("stage3", vec, min((len(blocks) + 1) * cfg.stage3_block_frames, cfg.stage3_frames))
+        sync()
+        path = out / f"stage3-{vec.frames}.pt"
+        vec.agent.save(path, meta=policy_meta(controller))
+        score = plateau.validate(path, cfg.history, cfg.validation_frames)
+        blocks.append({**block, "checkpoint": path.name, **score, "best": rule.add(score["objective"])})
+    best = blocks[rule.best]
+    shutil.copyfile(out / best["checkpoint"], out / "stage3.pt")
+    write_checksum(out / "stage3.pt")
+    return {"frames": vec.frames, "wall_s": round(time.perf_counter() - t0, 1), "updates": vec.agent.updates,
+            "episodes": len(vec.episodes), "stopped": "frame limit" if vec.frames >= cfg.stage3_frames else "patience",
+            "best_checkpoint": best["checkpoint"], "best_objective": best["objective"],
+            "validation_frames": sum(b["validation_frames"] for b in blocks), "blocks": blocks}
 
 
 VALIDATION_SEED0 = 800

@@ -1,0 +1,65 @@
+"""Training to plateau (results/benchmark/PLAN.md section 8): the validation objective that picks DQN
+checkpoints (and, in section 7, PID gains), and the patience rule that ends stage 3.
+
+The validation set: 10 greedy trials of 9,000 frames that go on after a loss beyond recovery (the scenario
+reset, as the bus launcher's ``--on-lost reset``), seeds 800-804 at the nominal level L0 and 805-809 at L6 (all
+of the ladder's factors) so that the ranking sees losses; on the batched engine
+(research.studies.benchmark.batched_continuing_trials). The objective, lower is better, compared
+lexicographically: (250-frame loss events, 100-frame events, 20-frame events, -(mean yaw + mean pitch
+immediate reward) / 2), events summed over the set, rewards the mean over its trials.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from research.studies import loss_events as le
+from research.studies.benchmark import batched_continuing_trials, level_world
+
+VALIDATION_SETS = (("L0", tuple(range(800, 805))), ("L6", tuple(range(805, 810))))
+"""(ladder level, validation seeds) of the validation set (PLAN.md sections 6 and 7)."""
+VALIDATION_FRAMES = 9000
+"""Frames of each validation trial (PLAN.md section 7)."""
+
+
+def objective(records: list[dict]) -> tuple[int, int, int, float]:
+    """The plan's validation objective of trial records (research.studies.benchmark.trial_record)."""
+    events = [sum(r["loss_events"][str(t)]["events"] for r in records) for t in sorted(le.THRESHOLDS, reverse=True)]
+    reward = float(np.mean([(r["immediate_reward_yaw"] + r["immediate_reward_pitch"]) / 2 for r in records]))
+    return (*events, -reward)
+
+
+def validate(policy, history: int, frames: int = VALIDATION_FRAMES) -> dict:
+    """The validation set's trials of a greedy policy (a checkpoint path): the objective, its parts per level
+    and the frames simulated."""
+    records, per_level = [], {}
+    for level, seeds in VALIDATION_SETS:
+        level_records = batched_continuing_trials(policy, history, seeds, frames, world=level_world(level))
+        per_level[level] = list(objective(level_records))
+        records += level_records
+    return {"objective": list(objective(records)), "per_level": per_level, "validation_frames": frames * len(records)}
+
+
+@dataclass
+class Plateau:
+    """The patience rule: training stops when ``patience`` successive checkpoints do not improve on the best
+    so far (lexicographically lower objective; a tie is no improvement, so the earlier checkpoint stays best)."""
+
+    patience: int
+    best: int | None = None
+    """Index of the best checkpoint so far."""
+    objectives: list[tuple] = field(default_factory=list)
+
+    def add(self, value) -> bool:
+        """Records the next checkpoint's objective; True when it is the new best."""
+        value = tuple(value)
+        self.objectives.append(value)
+        if self.best is None or value < self.objectives[self.best]:
+            self.best = len(self.objectives) - 1
+            return True
+        return False
+
+    @property
+    def stalled(self) -> bool:
+        return self.best is not None and len(self.objectives) - 1 - self.best >= self.patience
