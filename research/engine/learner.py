@@ -195,16 +195,26 @@ def _clip_adam_soft(P, T, G, M, V, lr, t, max_norm, tau, soft):
 
 
 @nb.njit(error_model="numpy")
-def _fused_step(P, T, G, M, V, dims, head_starts, s, a, r, s2, d, x, acts, tacts, grads,
-                gamma, lr, t, max_norm, tau, soft):
+def _gather(states, actions, rewards, next_states, dones, idx, x, a, r, d):
+    """The minibatch of replay rows idx into the step's inputs: x = [states; next states], a, r, d."""
+    B = idx.shape[0]
+    for i in range(B):
+        k = idx[i]
+        x[i] = states[k]
+        x[B + i] = next_states[k]
+        a[i] = actions[k]
+        r[i], d[i] = rewards[k], dones[k]
+
+
+@nb.njit(error_model="numpy")
+def _fused_step(P, T, G, M, V, dims, head_starts, x, a, r, d, acts, tacts, grads, gamma, lr, t, max_norm, tau, soft):
     """One update in place on the flat parameters P, target T, gradient G, Adam moments M, V.
     dims: [state_dim, hidden..., sum of head sizes]; head_starts: first output column of each head (+ end).
-    x [2B, state_dim] workspace; acts / tacts / grads: flat workspaces of the activations of the current
-    net on [batch; next states], of the target net on the next states, and of the backward pass.
+    x [2B, state_dim]: the batch's states, then its next states; acts / tacts / grads: flat workspaces of the
+    activations of the current net on x, of the target net on the next states, and of the backward pass.
     Returns the Huber loss summed over the heads."""
-    B = s.shape[0]
-    x[:B] = s
-    x[B:] = s2
+    B = a.shape[0]
+    s, s2 = x[:B], x[B:]
     G[:] = 0.0
     _forward(P, x, dims, acts)  # the current net on the batch and the next states in one pass
     _forward(T, s2, dims, tacts)
@@ -311,6 +321,8 @@ class FusedLearner:
         if batch != self._workspace_batch:
             widths = self.dims[1:]
             self._x = np.zeros((2 * batch, self.state_dim), np.float32)
+            self._a = np.zeros((batch, len(self.n_actions)), np.int64)
+            self._r, self._d = np.zeros(batch, np.float32), np.zeros(batch, np.float32)
             self._acts = np.zeros(int(2 * batch * widths.sum()), np.float32)
             self._tacts = np.zeros(int(batch * widths.sum()), np.float32)
             self._grads = np.zeros(int(batch * widths[:-1].sum()) + 1, np.float32)
@@ -321,15 +333,26 @@ class FusedLearner:
         tensors (as ReplayMemory.sample gives) or arrays; ``env_steps``: the agent's ``steps``, for the
         step-size schedule. Returns the Huber loss summed over the heads, as DoubleDqnAgent.learn_batch."""
         s, a, r, s2, d = (x.numpy() if isinstance(x, torch.Tensor) else np.asarray(x) for x in batch)
-        s, s2 = np.ascontiguousarray(s, np.float32), np.ascontiguousarray(s2, np.float32)
-        a = np.ascontiguousarray(a, np.int64)
-        r, d = np.ascontiguousarray(r, np.float32), np.ascontiguousarray(d, np.float32)
         self._workspaces(len(s))
+        n = len(s)
+        self._x[:n], self._x[n:] = s, s2
+        self._a[...], self._r[...], self._d[...] = a, r, d
+        return self._step(env_steps)
+
+    def step_on_replay(self, memory, idx: np.ndarray, env_steps: int = 0) -> float:
+        """``step`` on the rows ``idx`` of a ReplayMemory, gathered straight into the step's inputs (the same
+        minibatch as ``memory.sample`` draws for those indices, without its copies)."""
+        self._workspaces(len(idx))
+        _gather(memory.states, memory.actions, memory.rewards, memory.next_states, memory.dones, idx,
+                self._x, self._a, self._r, self._d)
+        return self._step(env_steps)
+
+    def _step(self, env_steps: int) -> float:
         c = self.config
         self.adam_steps += 1
         self.updates += 1
         loss = _fused_step(self.params, self.target, self.grad, self.exp_avg, self.exp_avg_sq, self.dims,
-                           self.head_starts, s, a, r, s2, d, self._x, self._acts, self._tacts, self._grads,
+                           self.head_starts, self._x, self._a, self._r, self._d, self._acts, self._tacts, self._grads,
                            c.gamma, self.lr(env_steps), self.adam_steps, c.max_grad_norm, c.tau,
                            self.updates % c.target_update_every == 0)
         self.last_loss = float(loss)
@@ -345,8 +368,8 @@ class FusedUpdate:
         self.agent, self.learner = agent, FusedLearner.from_agent(agent)
         self.learner.share_nets_with(agent)
 
-    def __call__(self, batch) -> float:
-        loss = self.learner.step(batch, self.agent.steps)
+    def __call__(self, memory, batch_size: int) -> float:
+        loss = self.learner.step_on_replay(memory, memory.sample_indices(batch_size), self.agent.steps)
         self.agent.updates, self.agent.last_loss = self.learner.updates, loss
         return loss
 

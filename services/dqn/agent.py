@@ -62,8 +62,12 @@ class ReplayMemory:
         self.position = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
+    def sample_indices(self, batch_size: int) -> np.ndarray:
+        """The rows of a uniform minibatch (with replacement): what ``sample`` draws."""
+        return self.rng.integers(0, self.size, size=batch_size)
+
     def sample(self, batch_size: int) -> tuple[torch.Tensor, ...]:
-        idx = self.rng.integers(0, self.size, size=batch_size)
+        idx = self.sample_indices(batch_size)
         return (torch.from_numpy(self.states[idx]), torch.from_numpy(self.actions[idx]),
                 torch.from_numpy(self.rewards[idx]), torch.from_numpy(self.next_states[idx]),
                 torch.from_numpy(self.dones[idx]))
@@ -102,9 +106,9 @@ class DoubleDqnAgent:
         self.steps = 0
         self.updates = 0
         self._phases_due = 0
-        self.update = self.learn_batch
-        """The gradient step ``learn_step`` runs on a minibatch: ``learn_batch``, or an equal, faster one a
-        trainer installs (research/engine/learner.py ``FusedUpdate``)."""
+        self.update = self.learn_sampled
+        """The gradient step ``learn_step`` runs, ``update(memory, batch_size)``: ``learn_sampled``, or an
+        equal, faster one a trainer installs (research/engine/learner.py ``FusedUpdate``)."""
         self.last_loss = float("nan")
 
     # -- acting ---------------------------------------------------------------------------------------
@@ -150,7 +154,11 @@ class DoubleDqnAgent:
 
     def learn_step(self) -> float:
         """One gradient step on a replay minibatch; returns the Huber loss summed over the heads."""
-        return self.update(self.memory.sample(self.config.batch_size))
+        return self.update(self.memory, self.config.batch_size)
+
+    def learn_sampled(self, memory: ReplayMemory, batch_size: int) -> float:
+        """``learn_batch`` on a minibatch sampled from ``memory`` (the agent's own ``update``)."""
+        return self.learn_batch(memory.sample(batch_size))
 
     def learn_batch(self, batch: tuple[torch.Tensor, ...]) -> float:
         """One gradient step on ``batch`` = (states, actions [n, heads], rewards, next states, dones), as

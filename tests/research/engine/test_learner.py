@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from research.engine.learner import FusedLearner
+from research.engine.learner import FusedLearner, install_fused
 from services.dqn.agent import DoubleDqnAgent, DqnConfig
 
 STATE_DIM, N_ACTIONS = 120, (9, 9)
@@ -70,6 +70,25 @@ def test_same_update_after_1_and_100_steps(name):
         if step in (1, 100):
             assert_same_update(learner, agent)
         agent.steps += 1
+
+
+def test_the_installed_update_samples_the_agents_replay_and_its_nets_see_every_step():
+    """agent.learn_step through FusedUpdate (the minibatch gathered from the replay rows the memory draws)
+    against the torch agent's learn_step from the same start: the same 50 updates; between steps the agent's
+    own nets already hold the learner's weights (shared memory), with no sync."""
+    torch.set_num_threads(1)
+    config = CONFIGS["robot"]
+    torch_agent, fused_agent = filled_agent(config), filled_agent(config)
+    update = install_fused(fused_agent)
+    for _ in range(50):
+        assert fused_agent.learn_step() == pytest.approx(torch_agent.learn_step(), rel=RTOL)
+    probe = torch.from_numpy(fused_agent.memory.states[:8])
+    with torch.no_grad():
+        for ours, theirs in zip(fused_agent.q_current(probe), torch_agent.q_current(probe)):
+            assert_relative(ours, theirs, "Q of the fused agent's own net, unsynced")
+    assert fused_agent.updates == torch_agent.updates == 55
+    update.sync()
+    assert_same_update(update.learner, torch_agent)
 
 
 def test_argmax_ties_go_to_the_first_action_as_in_torch():
