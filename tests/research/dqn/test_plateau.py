@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from research.dqn import plateau
+from research.dqn import plateau, plateau_screen
 from research.dqn.vector_train import TrainerConfig, train
 
 
@@ -55,3 +55,15 @@ def test_stage3_to_plateau_keeps_every_block_and_ships_the_best_checkpoint(tmp_p
     again = plateau.validate(tmp_path / "stage3.pt", 5, 300)
     assert again["objective"] == pytest.approx(blocks[best]["objective"])
     assert set(again["per_level"]) == {"L0", "L6"}
+
+
+def test_the_screen_chooses_the_configuration_whose_worse_seed_is_best():
+    def run(gamma, replay, seed, objective):
+        return {"gamma": gamma, "replay_size": replay, "seed": seed, "best_objective": objective}
+    runs = [run(0.95, 2000, 0, [0, 1, 4, -0.5]), run(0.95, 2000, 1, [2, 0, 0, -0.6]),   # worse seed: 2 long losses
+            run(0.99, 2000, 0, [1, 1, 1, -0.4]), run(0.99, 2000, 1, [1, 0, 9, -0.3]),   # worse: (1, 1, 1, -0.4)
+            run(0.99, 50000, 0, [0, 0, 0, -0.7]), run(0.99, 50000, 1, [1, 2, 0, -0.7])]  # worse: (1, 2, 0, -0.7)
+    choice = plateau_screen.choose(runs)
+    assert choice["worse_seed_objective"] == {"g0.95-r2000": [2, 0, 0, -0.6], "g0.99-r2000": [1, 1, 1, -0.4],
+                                              "g0.99-r50000": [1, 2, 0, -0.7]}
+    assert choice["chosen"] == "g0.99-r2000"  # its best seed is worse than 50000's, its worse seed better
