@@ -29,7 +29,7 @@ PLAN_TRAINER = TrainerConfig(history=20, stage1_frames=20_000, pretrain_steps=20
                              stage3_frames=600_000, stage3_block_frames=60_000, patience=2)
 """PLAN.md section 8's run: the vectorised curriculum's settings, stage 3 to plateau in blocks of 60,000."""
 QUICK_TRAINER = replace(PLAN_TRAINER, envs=2, stage1_frames=200, pretrain_steps=20, stage2_frames=400, stage3_frames=800,
-                        stage3_block_frames=400, validation_frames=300)
+                        stage3_block_frames=400, plateau_validation_frames=300)
 """--quick: the same procedure at toy sizes, to check a setup (its choice means nothing)."""
 
 

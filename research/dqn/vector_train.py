@@ -77,7 +77,8 @@ class TrainerConfig:
                                         "checkpoints without improvement; stage3.pt is the best one [frames]; 0: "
                                         "one block, no validation")
     patience: int = param(2, "checkpoints without improvement on the best that end stage 3 [count] (PLAN.md section 8)")
-    validation_frames: int = param(plateau.VALIDATION_FRAMES, "frames of each validation trial [frames]")
+    plateau_validation_frames: int = param(plateau.VALIDATION_FRAMES, "frames of each validation trial of training to "
+                                                                  "plateau [frames]")
     replay_size: int = param(DqnConfig.replay_size, "replay capacity of stages 2 and 3 [transitions]")
     scenario: str = param(DEFAULT_SCENARIO, "diver scenario of the training stacks")
     learner: str = param("fused", "gradient step: fused (research/engine/learner.py, one compiled call, the same "
@@ -317,7 +318,7 @@ def train_to_plateau(cfg: TrainerConfig, vec: VectorStacks | BatchedStacks, sync
         sync()
         path = out / f"stage3-{vec.frames}.pt"
         vec.agent.save(path, meta=policy_meta(controller))
-        score = plateau.validate(path, cfg.history, cfg.validation_frames)
+        score = plateau.validate(path, cfg.history, cfg.plateau_validation_frames)
         blocks.append({**block, "checkpoint": path.name, **score, "best": rule.add(score["objective"])})
     best = blocks[rule.best]
     shutil.copyfile(out / best["checkpoint"], out / "stage3.pt")

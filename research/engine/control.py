@@ -36,6 +36,7 @@ tests/benchmarks/bench_control_batched.py, tests/benchmarks/bench_trainer_batche
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -306,13 +307,33 @@ class BatchPidBank:
         return out
 
 
-class BatchPid:
-    """services.pid.core.PidCore for N envs; random setpoints (if enabled) from each env's own generator."""
+RATE_GAIN_FIELDS = tuple(f"{axis}_{g}" for axis in ("yaw", "pitch") for g in ("kp", "ki", "kd"))
+"""The PidConfig fields that may differ between the envs of one BatchPid (a gain search's candidates)."""
 
-    def __init__(self, n: int, config: PidConfig, seeds):
+
+def env_rate_gains(config: PidConfig, axis: str, env_configs) -> PidGains:
+    """``config``'s gains of ``axis`` with kp, ki, kd as arrays, one entry per env from ``env_configs``
+    (PidConfigs that differ from ``config`` in RATE_GAIN_FIELDS and the seed at most, each env's seed being
+    BatchPid's ``seeds``; ValueError otherwise)."""
+    for other in env_configs:
+        diff = [f.name for f in dataclasses.fields(PidConfig) if f.name not in (*RATE_GAIN_FIELDS, "seed")
+                and getattr(other, f.name) != getattr(config, f.name)]
+        if diff:
+            raise ValueError(f"per-env PID configs may differ only in the yaw/pitch gains, not in {', '.join(diff)}")
+    return dataclasses.replace(config.rate_gains(axis), **{g: np.array([getattr(c, f"{axis}_{g}") for c in env_configs])
+                                                           for g in ("kp", "ki", "kd")})
+
+
+class BatchPid:
+    """services.pid.core.PidCore for N envs; random setpoints (if enabled) from each env's own generator.
+    ``env_configs``: one PidConfig per env whose yaw / pitch gains that env runs (``env_rate_gains``)."""
+
+    def __init__(self, n: int, config: PidConfig, seeds, env_configs=None):
         self.config = config
-        self.yaw = BatchPidBank(n, config.rate_gains("yaw"))
-        self.pitch = BatchPidBank(n, config.rate_gains("pitch"))
+        rate = ({axis: env_rate_gains(config, axis, env_configs) for axis in ("yaw", "pitch")} if env_configs is not None
+                else {axis: config.rate_gains(axis) for axis in ("yaw", "pitch")})
+        self.yaw = BatchPidBank(n, rate["yaw"])
+        self.pitch = BatchPidBank(n, rate["pitch"])
         self.speed = BatchPidBank(n, config.speed_gains())
         self.rngs = [np.random.default_rng(int(s)) for s in seeds] if config.random_setpoints else []
         self.setpoint = np.zeros((n, 2))
@@ -660,16 +681,17 @@ class BatchControl:
     ``seeds``: each env's trial seed (its PID and mux generators' seeds too, as vector_train sets them);
     ``policy``: anything with ``q_values(states) -> [q per head]`` (DoubleDqnAgent, OnnxPolicy), a
     DoubleDqnAgent when training; None (no DQN) only in pid_only mode, where a policy's DQN still acts and,
-    training, stores the PID's transitions (the curriculum's stage 1)."""
+    training, stores the PID's transitions (the curriculum's stage 1). ``pid_configs``: per env, the
+    PidConfig whose yaw / pitch gains it runs (BatchPid's ``env_configs``; None: ``config.pid`` everywhere)."""
 
-    def __init__(self, config: ControlConfig, seeds, policy=None):
+    def __init__(self, config: ControlConfig, seeds, policy=None, pid_configs=None):
         self.config = config
         self.seeds = np.asarray(seeds, np.int64)
         n = self.n = len(self.seeds)
         if policy is None and config.mux.mode != "pid_only":
             raise ValueError(f"mux mode {config.mux.mode!r} needs a policy")
         self.tracker = BatchTracker(n, config.sort, config.detector)
-        self.pid = BatchPid(n, config.pid, self.seeds)
+        self.pid = BatchPid(n, config.pid, self.seeds, pid_configs)
         self.spiral = BatchSpiral(n, config.spiral)
         self.dqn = BatchDqn(n, config.controller, config.reward, policy) if policy is not None else None
         self.mux = BatchMux(n, config.mux, self.seeds)

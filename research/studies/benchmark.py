@@ -151,11 +151,14 @@ def _batched_chunk(policy, history, seeds, frames, mode, pid, world, lost_limit)
     from research.engine.twin import BatchedWorld
 
     t0 = time.perf_counter()
-    configs = [trial_config(history, s, mode, pid, "random", world) for s in seeds]
+    per_trial = isinstance(pid, (list, tuple))
+    pids = list(pid) if per_trial else [pid] * len(seeds)
+    configs = [trial_config(history, s, mode, p, "random", world) for s, p in zip(seeds, pids)]
     configs = [dataclasses.replace(c, lost_limit_frames=lost_limit) for c in configs]
     n = len(seeds)
     twin = BatchedWorld(n, seeds, [c.world for c in configs], "random")
-    control = BatchControl(ControlConfig.from_stack(configs[0]), seeds, policy)
+    control = BatchControl(ControlConfig.from_stack(configs[0]), seeds, policy,
+                           pid_configs=[c.pid for c in configs] if per_trial else None)
     lost = np.zeros((frames, n), bool)
     episodes: list[list[dict]] = [[] for _ in range(n)]
     for k in range(frames):
@@ -178,7 +181,8 @@ def batched_continuing_trials(policy, history: int, seeds, frames: int, mode: st
                               lost_limit: int = LOST_LIMIT_FRAMES, chunk: int = DEFAULT_CHUNK) -> list[dict]:
     """One trial per seed on the batched engine, each running all ``frames`` with the scenario reset after
     every loss beyond recovery; ``policy``: a checkpoint path or anything with q_values (None in pid_only);
-    ``pid``: the PID gains (None: configured; the seed is the trial's)."""
+    ``pid``: the PID gains (None: configured; the seed is the trial's), or a list of one PidConfig per seed
+    differing in the yaw / pitch gains only (a gain search's candidates, side by side in one batch)."""
     import torch
 
     from research.engine.evaluate import check_supported, load_policy
@@ -189,8 +193,11 @@ def batched_continuing_trials(policy, history: int, seeds, frames: int, mode: st
     torch.set_num_threads(1)
     try:
         seeds = [int(s) for s in seeds]
+        if isinstance(pid, (list, tuple)) and len(pid) != len(seeds):
+            raise ValueError(f"{len(pid)} PID configs for {len(seeds)} seeds")
         return [r for i in range(0, len(seeds), chunk)
-                for r in _batched_chunk(agent, history, seeds[i:i + chunk], frames, mode, pid, world, lost_limit)]
+                for r in _batched_chunk(agent, history, seeds[i:i + chunk], frames, mode,
+                                        pid[i:i + chunk] if isinstance(pid, (list, tuple)) else pid, world, lost_limit)]
     finally:
         torch.set_num_threads(threads)
 

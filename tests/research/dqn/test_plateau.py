@@ -38,7 +38,7 @@ def test_the_patience_rule_keeps_the_first_best_and_stops_after_two_without_impr
 def test_stage3_to_plateau_keeps_every_block_and_ships_the_best_checkpoint(tmp_path):
     cfg = TrainerConfig(history=5, envs=2, batch_size=32, train_every=2, stage1_frames=200, pretrain_steps=20,
                         stage2_frames=400, stage3_frames=1200, stage3_block_frames=400, patience=1,
-                        validation_frames=300)
+                        plateau_validation_frames=300)
     stage3 = train(cfg, tmp_path)["stage3"]
     blocks = stage3["blocks"]
     assert [b["frames"] for b in blocks] == [400, 800, 1200][:len(blocks)]

@@ -1,0 +1,214 @@
+"""Equal tuning of the yaw / pitch PID (results/benchmark/PLAN.md section 7): random gains screened by
+successive halving on the screening seeds with the DQN's frame budget, ranked by the validation objective that
+picks DQN checkpoints (research.dqn.plateau), the last rung's best 10 ranked on the validation set.
+
+    .venv/bin/python -m research.studies.pid_tune --budget-from runs/plateau-screen/screen.json --out results/pid_tune
+    .venv/bin/python -m research.studies.pid_tune --quick          # toy sizes, into runs/pid_tune-quick
+
+Candidates: the configured gains (PidConfig), the previous grid search's best (results/pid_search/best.json),
+then random ones: kp and kd log-uniform over [0.1x, 10x] of the configured gain, ki 0 with probability 1/3 and
+otherwise uniform over [0, 10x], each of the six independently (seeded by --seed). Rung r (0, 1, 2) ranks the
+candidates left on their first 2 x 3^r screening trials of TRIAL_FRAMES (3,000, 9,000, 27,000 frames each,
+the earlier rungs' trials reused), trial j on seed 1000 + j at L0 (j even) or L6 (j odd), going on after a
+loss as the validation trials do; the best third (eta = 3) goes on. The number of candidates is what the budget
+buys after the final ranking's frames. All on the batched engine, every candidate's trials in one batch.
+Writes OUT/search.json (every candidate, its objective at each rung it ran, the final ranking), OUT/best.json
+(the chosen gains as PidConfig fields) and OUT/report.md (both budgets, the ranks of the configured and the
+previous gains).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from research.dqn import plateau
+from research.studies.benchmark import batched_continuing_trials, level_world
+from services.pid.core import PidConfig
+from services.runtime.cli import run_tool
+from services.runtime.config import replace
+
+ROOT = Path(__file__).resolve().parents[2]
+PREVIOUS_BEST = ROOT / "results" / "pid_search" / "best.json"
+SCREEN_SEED0 = 1000
+TRIAL_FRAMES = 1500
+"""Frames of one screening trial: rung r's 2 x 3^r trials give the plan's 3,000 / 9,000 / 27,000 frames."""
+RUNGS = 3
+ETA = 3
+FINALISTS = 10
+GAINS = tuple(f"{axis}_{g}" for axis in ("yaw", "pitch") for g in ("kp", "ki", "kd"))
+
+
+def random_candidates(n: int, seed: int, base: PidConfig = PidConfig()) -> list[dict]:
+    """n random gain sets around ``base`` (the module docstring's distributions)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        c = {}
+        for name in GAINS:
+            b = getattr(base, name)
+            if name.endswith("_ki"):
+                c[name] = 0.0 if rng.random() < 1 / 3 else float(rng.uniform(0.0, 10.0 * b))
+            else:
+                c[name] = float(b * 10.0 ** rng.uniform(-1.0, 1.0))
+        out.append(c)
+    return out
+
+
+def rung_trials(rung: int) -> int:
+    return 2 * ETA ** rung
+
+
+def screen_frames(n0: int, trial_frames: int = TRIAL_FRAMES) -> int:
+    """Frames the screen simulates for n0 candidates (each rung runs only its new trials)."""
+    total, kept, done = 0, n0, 0
+    for r in range(RUNGS):
+        total += kept * (rung_trials(r) - done) * trial_frames
+        done, kept = rung_trials(r), math.ceil(kept / ETA)
+    return total
+
+
+def candidates_for_budget(budget_frames: int, final_frames: int, trial_frames: int = TRIAL_FRAMES) -> int:
+    """The most candidates whose screen fits the budget beside the final ranking's frames."""
+    lo, hi = 0, max(0, (budget_frames - final_frames) // (rung_trials(0) * trial_frames))  # rung 0 alone bounds n
+    while lo < hi:  # screen_frames grows with n: the largest n that fits
+        mid = (lo + hi + 1) // 2
+        lo, hi = (mid, hi) if screen_frames(mid, trial_frames) + final_frames <= budget_frames else (lo, mid - 1)
+    return int(lo)
+
+
+def screening_trials(cands: list[dict], first: int, last: int, trial_frames: int) -> list[list[dict]]:
+    """Trials first..last-1 of every candidate, per candidate a list of trial records."""
+    out: list[list[dict]] = [[] for _ in cands]
+    for parity, level in ((0, "L0"), (1, "L6")):
+        js = [j for j in range(first, last) if j % 2 == parity]
+        if not js:
+            continue
+        pids = [replace(PidConfig(), **c) for c in cands for _ in js]
+        seeds = [SCREEN_SEED0 + j for _ in cands for j in js]
+        records = batched_continuing_trials(None, 20, seeds, trial_frames, mode="pid_only", world=level_world(level),
+                                            pid=pids, chunk=4096)
+        for k in range(len(cands)):
+            out[k] += records[k * len(js):(k + 1) * len(js)]
+    return out
+
+
+def search(n0: int, seed: int, trial_frames: int, final_frames_per_trial: int) -> dict:
+    base = PidConfig()
+    configured = {g: getattr(base, g) for g in GAINS}
+    previous = {**configured, **json.loads(PREVIOUS_BEST.read_text())} if PREVIOUS_BEST.is_file() else None
+    cands = [{"name": "configured", "gains": configured}]
+    if previous is not None:
+        cands.append({"name": "previous search", "gains": previous})
+    cands += [{"name": f"random {i}", "gains": g} for i, g in enumerate(random_candidates(max(0, n0 - len(cands)), seed))]
+    for c in cands:
+        c["records"], c["rungs"] = [], []
+    alive, done, frames, t0 = list(range(len(cands))), 0, 0, time.perf_counter()
+    for r in range(RUNGS):
+        need = rung_trials(r)
+        new = screening_trials([cands[i]["gains"] for i in alive], done, need, trial_frames)
+        for i, recs in zip(alive, new):
+            cands[i]["records"] += recs
+            cands[i]["rungs"].append(list(plateau.objective(cands[i]["records"])))
+        frames += len(alive) * (need - done) * trial_frames
+        done = need
+        alive.sort(key=lambda i: tuple(cands[i]["rungs"][-1]))
+        if r < RUNGS - 1:
+            alive = alive[:math.ceil(len(alive) / ETA)]
+    finalists = alive[:FINALISTS]
+    finals = plateau.validate_pids([replace(PidConfig(), **cands[i]["gains"]) for i in finalists], final_frames_per_trial)
+    for i, v in zip(finalists, finals):
+        cands[i]["validation"] = v
+    ranking = sorted(finalists, key=lambda i: tuple(cands[i]["validation"]["objective"]))
+    screen_rank = {i: k + 1 for k, i in enumerate(alive)}
+    for c in cands:
+        c.pop("records")
+    return {"candidates": cands, "finalists": finalists, "ranking": ranking, "best": cands[ranking[0]],
+            "screen_frames": frames, "final_frames": sum(v["validation_frames"] for v in finals),
+            "wall_s": time.perf_counter() - t0, "last_rung_rank": screen_rank}
+
+
+def report_text(result: dict, budget: int, budget_source: str, cmd: str) -> str:
+    cands = result["candidates"]
+    used = result["screen_frames"] + result["final_frames"]
+
+    def rung_reached(c):
+        return len(c["rungs"])
+
+    lines = ["# Equal tuning of the yaw / pitch PID (results/benchmark/PLAN.md section 7)", "", f"- command: `{cmd}`",
+             f"- budget B_PID = B_DQN = {budget:,} frames ({budget_source}); used {used:,} (screen "
+             f"{result['screen_frames']:,}, final ranking {result['final_frames']:,}), {result['wall_s']:.0f} s wall",
+             f"- {len(cands)} candidates, successive halving (eta {ETA}, {RUNGS} rungs of {rung_trials(0)}, "
+             f"{rung_trials(1)}, {rung_trials(2)} screening trials), the last rung's best {FINALISTS} on the "
+             "validation set", "",
+             "| final rank | candidate | " + " | ".join(GAINS) + " | validation objective |",
+             "|---|---|" + "---|" * len(GAINS) + "---|"]
+    for k, i in enumerate(result["ranking"], 1):
+        c = cands[i]
+        o = c["validation"]["objective"]
+        lines.append(f"| {k} | {c['name']} | " + " | ".join(f"{c['gains'][g]:.3g}" for g in GAINS)
+                     + f" | {o[0]}, {o[1]}, {o[2]}, {o[3]:.4f} |")
+    lines.append("")
+    for c in cands[:2]:
+        where = (f"final rank {result['ranking'].index(cands.index(c)) + 1}" if "validation" in c else
+                 f"dropped at rung {rung_reached(c) - 1}" if rung_reached(c) < RUNGS else
+                 f"rank {result['last_rung_rank'][cands.index(c)]} of the last rung, not a finalist")
+        lines.append(f"- {c['name']} gains: {where}; objective at each rung it ran: {c['rungs']}")
+    best = result["best"]
+    lines += ["", f"**Chosen: {best['name']}** (" + ", ".join(f"{g} {best['gains'][g]:.3g}" for g in GAINS) + ").", ""]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m research.studies.pid_tune", description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", type=Path, default=None, help="default runs/pid_tune (with --quick runs/pid_tune-quick)")
+    budget = p.add_mutually_exclusive_group()
+    budget.add_argument("--budget-frames", type=int, help="B_PID in simulated frames")
+    budget.add_argument("--budget-from", type=Path, help="a plateau_screen.json (or several runs' screen.json): "
+                                                         "B_PID = the frames its runs simulated")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random candidates")
+    p.add_argument("--quick", action="store_true", help="toy sizes: 9 candidates, 300-frame trials")
+    ns = p.parse_args(argv)
+    if ns.quick:
+        trial_frames, final_frames, budget, source = 300, 300, None, "--quick"
+    else:
+        trial_frames, final_frames = TRIAL_FRAMES, plateau.VALIDATION_FRAMES
+        if ns.budget_frames is not None:
+            budget, source = ns.budget_frames, "--budget-frames"
+        elif ns.budget_from is not None:
+            try:
+                runs = json.loads(ns.budget_from.read_text())["runs"]
+                budget, source = int(sum(r["frames_simulated"] for r in runs)), f"the frames of {ns.budget_from}'s runs"
+            except (OSError, ValueError, KeyError, TypeError) as exc:
+                print(f"pid_tune: cannot read a budget from {ns.budget_from}: {exc}", file=sys.stderr)
+                return 2
+        else:
+            print("pid_tune: give --budget-frames or --budget-from (the plan ties B_PID to B_DQN)", file=sys.stderr)
+            return 2
+    final_total = FINALISTS * sum(len(s) for _, s in plateau.VALIDATION_SETS) * final_frames
+    n0 = 9 if ns.quick else candidates_for_budget(budget, final_total, trial_frames)
+    if n0 < FINALISTS and not ns.quick:
+        print(f"pid_tune: a budget of {budget:,} frames buys {n0} candidates, fewer than the {FINALISTS} finalists",
+              file=sys.stderr)
+        return 2
+    out = ns.out or ROOT / "runs" / ("pid_tune-quick" if ns.quick else "pid_tune")
+    result = search(n0, ns.seed, trial_frames, final_frames)
+    if ns.quick:  # no budget to match: report what was used
+        budget = result["screen_frames"] + result["final_frames"]
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "search.json").write_text(json.dumps({"budget_frames": budget, "budget_source": source, **{
+        k: v for k, v in result.items() if k != "last_rung_rank"}}, indent=1))
+    (out / "best.json").write_text(json.dumps(result["best"]["gains"], indent=2) + "\n")
+    cmd = "python -m research.studies.pid_tune " + " ".join(sys.argv[1:] if argv is None else argv)
+    (out / "report.md").write_text(report_text(result, budget, source, cmd))
+    print(f"pid_tune: chosen {result['best']['name']}: {json.dumps(result['best']['gains'])}; report {out / 'report.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(run_tool(main, "pid_tune"))
