@@ -20,7 +20,8 @@ FLIPPERS = ("left_front", "left_mid", "left_rear", "right_front", "right_mid", "
 N_FLIPPERS = len(FLIPPERS)
 
 HYDRO_MODELS = ("coupled", "simple")
-FOG_REGIONS = {"none": (0.0, 0.0), "left": (0.0, 1 / 3), "left_half": (0.0, 0.5), "right": (2 / 3, 1.0)}
+FOG_REGIONS = {"none": (0.0, 0.0), "left": (0.0, 1 / 3), "left_half": (0.0, 0.5), "right": (2 / 3, 1.0),
+               "right_half": (0.5, 1.0)}
 """Fog regions as fractions of the image width [from, to): the left or right third, or the left half
 (study 3: a weakness that reaches the image centre, where the controllers hold the target)."""
 WATER_MODES = ("auto", "on", "off")
@@ -126,7 +127,7 @@ class CameraParams:
     far_m: float = param(40.0, "far clip plane [m]")
     attenuation_per_m: float = param(0.12, "clear-water attenuation: visibility = exp(-c d) [1/m]")
     turbidity: float = param(0.0, "extra attenuation and scatter noise, 0 clear .. 1 murky [-]")
-    fog_region: str = param("none", "image region with strong fog: none | left | left_half | right",
+    fog_region: str = param("none", "image region with strong fog: none | left | left_half | right | right_half",
                              choices=tuple(FOG_REGIONS))
     fog_attenuation_per_m: float = param(0.5, "attenuation inside the fog region [1/m]")
     water_rgb: tuple[int, ...] = param((20, 85, 110), "colour of deep water [0..255]")

@@ -11,6 +11,15 @@ run of misses, which sets the two-state Markov chain of sim/oracle.py. The seeds
 training set's (research.detector.train_cnn), so the detector never saw these frames. The table goes to
 runs/perception_calibration.json unless --out says otherwise: the oracle's committed model
 (sim/perception_calibration.json) changes only with that explicit --out.
+
+    python -m research.detector.calibrate --weakness left_half --out runs/weakness-left_half.json
+
+instead measures study 3's weakness ladder (results/study3/PLAN.md section 2): for each fog attenuation of
+--attenuations over the region, the CNN's recall (with its 95% Wilson interval) and mean confidence (95%
+bootstrap interval) with the diver's box centre in the weak half and in the clear half, at 2.5-3.5, 3.5-4.5 and
+4.5-5.0 m, --frames-per-cell frames with the diver in view per cell (default 500 in this mode), seeds
+35,900 + j; and the plan's choice: the smallest attenuation at which every cell's weak-half miss rate is at
+least 30% and its mean confidence at most 0.6 x the clear half's.
 """
 from __future__ import annotations
 
@@ -35,6 +44,14 @@ from sim.params import CameraParams
 
 DISTANCE_EDGES_M = (1.6, 3.0, 5.0, 7.0, 9.0, 12.0)
 TURBIDITIES = (0.0, 0.3, 0.6)
+WEAKNESS_ATTENUATIONS_PER_M = (0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0)
+"""Study 3's ladder of fog attenuation [1/m] (results/study3/PLAN.md section 2: coastal to turbid harbour water)."""
+WEAKNESS_CELLS_M = ((2.5, 3.5), (3.5, 4.5), (4.5, 5.0))
+WEAKNESS_SEED0 = 35_900
+WEAKNESS_MIN_MISS_RATE, WEAKNESS_MAX_CONFIDENCE_RATIO = 0.30, 0.6
+"""The plan's choice rule: the weak half's miss rate at least this, its mean confidence at most this x the clear's."""
+WEAK_SIDE = {"left_half": ("left_half", "right_half"), "right_half": ("right_half", "left_half")}
+"""Fog region -> (the bearing in it, the bearing in the clear half) of render_samples."""
 
 
 def corner_errors(dets: np.ndarray, box) -> tuple[list[float], float]:
@@ -119,10 +136,72 @@ def measure_bursts(detector, frames: int, seed: int) -> dict:
             "mean_miss_run_frames": float(np.mean(runs)) if runs else 1.0, "miss_runs": len(runs)}
 
 
+def wilson_ci(successes: int, n: int) -> list[float]:
+    from scipy.stats import binomtest
+
+    if n == 0:
+        return [0.0, 1.0]
+    ci = binomtest(successes, n).proportion_ci(confidence_level=0.95, method="wilson")
+    return [float(ci.low), float(ci.high)]
+
+
+def measure_half(detector, region: str, bearing: str, attenuation: float, cell: tuple[float, float], frames: int,
+                 seed: int) -> dict:
+    """Recall and confidence of the CNN over ``frames`` rendered frames with the diver in view at ``bearing``."""
+    from research.studies.statistics import bootstrap_ci
+
+    shown, hits, confs = 0, 0, []
+    base = CameraParams(fog_attenuation_per_m=attenuation)
+    for sample in render_samples(4 * frames, seed, vary_water=False, fog=region, bearing=bearing, negatives=0.0,
+                                 min_distance_m=cell[0], max_distance_m=cell[1], base=base):
+        if sample.box is None:  # out of sight: not the detector's miss
+            continue
+        if ((sample.box[0] + sample.box[2]) / 2 < base.width_px / 2) != (bearing == "left_half"):
+            continue  # the box centre on the other side: not this half's frame (the oracle's fog test)
+        shown += 1
+        tp, _extra, _fn, _, conf = match_frame(detector.detect(sample.rgb), sample.box)
+        if tp:
+            hits += 1
+            confs.append(conf)
+        if shown == frames:
+            break
+    return {"frames_with_diver": shown, "detections": hits, "recall": hits / shown if shown else None,
+            "recall_ci95": wilson_ci(hits, shown),
+            "mean_confidence": float(np.mean(confs)) if confs else None,
+            "confidence_ci95": list(bootstrap_ci(confs)) if len(confs) > 1 else None}
+
+
+def measure_weakness(detector, region: str, attenuations, frames: int) -> dict:
+    """Study 3's ladder over ``region`` (module docstring); returns the cells and the chosen attenuation."""
+    weak_bearing, clear_bearing = WEAK_SIDE[region]
+    rungs, j = [], 0 if region == "left_half" else len(attenuations) * len(WEAKNESS_CELLS_M) * 2
+    for c in attenuations:
+        cells = []
+        for cell in WEAKNESS_CELLS_M:
+            weak = measure_half(detector, region, weak_bearing, c, cell, frames, WEAKNESS_SEED0 + j)
+            clear = measure_half(detector, region, clear_bearing, c, cell, frames, WEAKNESS_SEED0 + j + 1)
+            j += 2
+            ok = (weak["recall"] is not None and 1 - weak["recall"] >= WEAKNESS_MIN_MISS_RATE
+                  and (weak["mean_confidence"] is None or (clear["mean_confidence"] is not None and weak["mean_confidence"]
+                                                           <= WEAKNESS_MAX_CONFIDENCE_RATIO * clear["mean_confidence"])))
+            cells.append({"distance_m": list(cell), "weak": weak, "clear": clear, "meets_rule": bool(ok)})
+        rungs.append({"fog_attenuation_per_m": c, "cells": cells, "meets_rule": all(x["meets_rule"] for x in cells)})
+        print(json.dumps({"region": region, "fog_attenuation_per_m": c, "meets_rule": rungs[-1]["meets_rule"],
+                          "weak_recall": [x["weak"]["recall"] for x in cells],
+                          "clear_recall": [x["clear"]["recall"] for x in cells]}), flush=True)
+    chosen = next((r["fog_attenuation_per_m"] for r in rungs if r["meets_rule"]), None)
+    return {"region": region, "rungs": rungs, "chosen_fog_attenuation_per_m": chosen}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m research.detector.calibrate", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--frames-per-cell", type=int, default=60, help="rendered frames per cell")
+    parser.add_argument("--frames-per-cell", type=int, default=None,
+                        help="rendered frames per cell (default 60; with --weakness 500 with the diver in view)")
+    parser.add_argument("--weakness", choices=tuple(WEAK_SIDE), default=None,
+                        help="measure study 3's weakness ladder over this fog region instead (module docstring)")
+    parser.add_argument("--attenuations", type=float, nargs="+", default=list(WEAKNESS_ATTENUATIONS_PER_M),
+                        help="--weakness: the fog attenuations [1/m] of the ladder")
     parser.add_argument("--burst-frames", type=int, default=150, help="consecutive frames per simulated run")
     parser.add_argument("--seed", type=int, default=4242, help="render seed (not a training seed)")
     parser.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="CNN weights")
@@ -131,6 +210,19 @@ def main(argv=None) -> int:
     ns = parser.parse_args(argv)
     detector = CnnDetector(ns.weights)
     t0 = time.perf_counter()
+    if ns.weakness is not None:
+        frames = ns.frames_per_cell or 500
+        table = {"command": f"python -m research.detector.calibrate --weakness {ns.weakness} --frames-per-cell {frames} "
+                            f"--attenuations {' '.join(f'{a:g}' for a in ns.attenuations)}",
+                 "detector": "cnn (services/detector/weights)",
+                 **measure_weakness(detector, ns.weakness, ns.attenuations, frames),
+                 "wall_s": round(time.perf_counter() - t0, 1)}
+        out = ns.out if ns.out != Path("runs/perception_calibration.json") else Path(f"runs/weakness-{ns.weakness}.json")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(table, indent=1) + "\n")
+        print(json.dumps({"out": str(out), "chosen_fog_attenuation_per_m": table["chosen_fog_attenuation_per_m"]}))
+        return 0
+    ns.frames_per_cell = ns.frames_per_cell or 60
     cells, box = measure_cells(detector, ns.frames_per_cell, ns.seed)
     bursts = measure_bursts(detector, ns.burst_frames, ns.seed + 50_000)
     table = {"command": f"python -m research.detector.calibrate --frames-per-cell {ns.frames_per_cell} "

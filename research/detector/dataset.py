@@ -28,6 +28,13 @@ class Sample:
     in_fog: bool
 
 
+BEARINGS = {"any": (-0.95, 0.95), "left": (0.38, 0.95), "right": (-0.95, -0.38), "left_half": (0.15, 0.95),
+            "right_half": (-0.95, -0.15)}
+"""render_samples' bearings: the diver's bearing off the camera axis as a range of fractions of the half field
+of view (positive: left in the image). The halves keep 0.15 off the centre: the robot's roll (up to 0.15 rad)
+moves a box above or below the centre sideways by up to about a tenth of the half width."""
+
+
 def random_camera(rng: np.random.Generator, base: CameraParams, fog: str | None, vary_water: bool) -> CameraParams:
     if not vary_water:
         return dataclasses.replace(base, fog_region=fog or "none")
@@ -41,9 +48,9 @@ def random_camera(rng: np.random.Generator, base: CameraParams, fog: str | None,
 def render_samples(n: int, seed: int, vary_water: bool = True, fog: str | None = None,
                    bearing: str = "any", negatives: float = 0.1, max_distance_m: float = 12.0,
                    base: CameraParams = CameraParams(), min_distance_m: float = 1.6):
-    """Yields n Samples. ``fog``: force a fog region (None: random when vary_water); ``bearing``:
-    'any', 'left' or 'right' third of the image; ``negatives``: share of frames without the diver;
-    the diver's distance is uniform in [min_distance_m, max_distance_m]; without vary_water the
+    """Yields n Samples. ``fog``: force a fog region (None: random when vary_water); ``bearing``: where the
+    diver is (BEARINGS: anywhere, the left or right third, the left or right half); ``negatives``: share
+    of frames without the diver; the diver's distance is uniform in [min_distance_m, max_distance_m]; without vary_water the
     water is ``base`` (its turbidity, attenuation, ...)."""
     rng = np.random.default_rng(seed)
     sim = SwimmerSim()
@@ -63,7 +70,7 @@ def render_samples(n: int, seed: int, vary_water: bool = True, fog: str | None =
             yaw_off = rng.uniform(math.pi / 2, 3 * math.pi / 2)  # behind the camera: nothing in view
             pitch_off = 0.0
         else:
-            lo, hi = {"any": (-0.95, 0.95), "left": (0.38, 0.95), "right": (-0.95, -0.38)}[bearing]
+            lo, hi = BEARINGS[bearing]
             yaw_off = rng.uniform(lo, hi) * half_hfov
             pitch_off = rng.uniform(-0.8, 0.8) * half_vfov
         distance = rng.uniform(min_distance_m, max_distance_m)
