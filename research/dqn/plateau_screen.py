@@ -43,7 +43,7 @@ def run_one(job: tuple[TrainerConfig, str]) -> dict:
     report = train(cfg, Path(out))
     s3 = report["stage3"]
     frames = report["stage1"]["frames"] + report["stage2"]["frames"] + s3["frames"] + s3["validation_frames"]
-    return {"gamma": cfg.gamma, "replay_size": cfg.replay_size, "seed": cfg.seed, "out": out,
+    return {"history": cfg.history, "gamma": cfg.gamma, "replay_size": cfg.replay_size, "seed": cfg.seed, "out": out,
             "best_checkpoint": s3["best_checkpoint"], "best_objective": s3["best_objective"], "stopped": s3["stopped"],
             "curve": [[b["frames"], b["objective"]] for b in s3["blocks"]], "frames_simulated": frames,
             "wall_s": round(time.perf_counter() - t0, 1)}
@@ -83,11 +83,14 @@ def main(argv=None) -> int:
     p.add_argument("--gammas", type=float, nargs="+", default=list(PLAN_GAMMAS))
     p.add_argument("--replay-sizes", type=int, nargs="+", default=list(PLAN_REPLAY_SIZES))
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    p.add_argument("--history", type=int, default=PLAN_TRAINER.history,
+                   help="frames of (state, action) history (the plan's H = 5, 10, 30 runs: the chosen configuration "
+                        "with --gammas/--replay-sizes of one value each)")
     p.add_argument("--workers", type=int, default=2, help="runs side by side (one core each)")
     p.add_argument("--quick", action="store_true", help="toy sizes (QUICK_TRAINER): checks the setup in about a minute")
     ns = p.parse_args(argv)
     base = QUICK_TRAINER if ns.quick else PLAN_TRAINER
-    jobs = [(replace(base, gamma=g, replay_size=r, seed=s), str(ns.out / config_name(g, r) / f"seed{s}"))
+    jobs = [(replace(base, history=ns.history, gamma=g, replay_size=r, seed=s), str(ns.out / config_name(g, r) / f"seed{s}"))
             for g in ns.gammas for r in ns.replay_sizes for s in ns.seeds]
     with ProcessPoolExecutor(ns.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
         runs = []

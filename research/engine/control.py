@@ -412,6 +412,30 @@ class BatchSpiral:
 
 
 # -- DQN ------------------------------------------------------------------------------------------------
+class PolicyPerEnv:
+    """Greedy policies side by side in one batch: env i acts on ``policies[env_policy[i]]`` (a benchmark arm
+    of K training seeds in one run). BatchDqn hands it the env of each state row (``q_values_for``)."""
+
+    def __init__(self, policies, env_policy):
+        self.policies = list(policies)
+        self.env_policy = np.asarray(env_policy, np.int64)
+        if self.env_policy.min(initial=0) < 0 or self.env_policy.max(initial=0) >= len(self.policies):
+            raise ValueError(f"env_policy indexes {len(self.policies)} policies")
+
+    def q_values_for(self, envs: np.ndarray, states: np.ndarray) -> list[np.ndarray]:
+        """Q values per head for the states of ``envs`` (rows in that order), each row from its env's policy."""
+        owner = self.env_policy[envs]
+        out: list[np.ndarray] = []
+        for k, policy in enumerate(self.policies):
+            rows = np.flatnonzero(owner == k)
+            if len(rows):
+                qs = policy.q_values(states[rows])
+                out = out or [np.empty((len(states), q.shape[1]), q.dtype) for q in qs]
+                for o, q in zip(out, qs):
+                    o[rows] = q
+        return out
+
+
 class BatchDqn:
     """services.dqn.core.DqnCore for N envs: history states, one Q forward for the envs that see the target,
     argmax per head (first maximal action, as numpy's and torch's argmax).
@@ -426,6 +450,8 @@ class BatchDqn:
         self.config, self.reward_cfg, self.policy = config, reward, policy
         if config.training and not hasattr(policy, "store"):
             raise ValueError("a training BatchDqn needs a DoubleDqnAgent (store, epsilon, act_batch, learn_if_due)")
+        if isinstance(policy, PolicyPerEnv) and len(policy.env_policy) != n:
+            raise ValueError(f"PolicyPerEnv for {len(policy.env_policy)} envs, not {n}")
         self.yaw_levels = levels(config.n_yaw_levels, config.yaw_rate_max_rad_s)
         self.pitch_levels = levels(config.n_pitch_levels, config.pitch_rate_max_rad_s)
         self.scales = state_scales(config.area_scale, config.speed_scale_m_s,
@@ -480,7 +506,8 @@ class BatchDqn:
             if training:
                 actions[~lost] = self.policy.act_batch(states, self.policy.epsilon())[0]
             else:
-                qs = self.policy.q_values(states)
+                qs = (self.policy.q_values_for(np.flatnonzero(~lost), states) if isinstance(self.policy, PolicyPerEnv)
+                      else self.policy.q_values(states))
                 actions[~lost] = np.stack([np.asarray(q).argmax(axis=1) for q in qs], axis=1)
         visible = ~lost
         yaw = np.where(visible, self.yaw_levels[np.maximum(actions[:, 0], 0)], 0.0)
@@ -679,9 +706,9 @@ class BatchControl:
     carry on).
 
     ``seeds``: each env's trial seed (its PID and mux generators' seeds too, as vector_train sets them);
-    ``policy``: anything with ``q_values(states) -> [q per head]`` (DoubleDqnAgent, OnnxPolicy), a
-    DoubleDqnAgent when training; None (no DQN) only in pid_only mode, where a policy's DQN still acts and,
-    training, stores the PID's transitions (the curriculum's stage 1). ``pid_configs``: per env, the
+    ``policy``: anything with ``q_values(states) -> [q per head]`` (DoubleDqnAgent, OnnxPolicy) or a
+    PolicyPerEnv (greedy), a DoubleDqnAgent when training; None (no DQN) only in pid_only mode, where a
+    policy's DQN still acts and, training, stores the PID's transitions (the curriculum's stage 1). ``pid_configs``: per env, the
     PidConfig whose yaw / pitch gains it runs (BatchPid's ``env_configs``; None: ``config.pid`` everywhere)."""
 
     def __init__(self, config: ControlConfig, seeds, policy=None, pid_configs=None):

@@ -6,13 +6,19 @@ log-rank test of time to first loss and the immediate reward per axis; a report 
     .venv/bin/python -m research.studies.experiments benchmark --trials 4 --frames 9000 --out runs/benchmark-small
     .venv/bin/python -m research.studies.benchmark ...                          # the same, directly
 
-What this is and is not: the arms are the PID with its configured gains (the plan's equal-tuning search,
-section 7, is not run here) and the shipped DQN policies H = 5, 10, 20, 30 (services/dqn/policies, one
-training seed each, not trained to the plan's plateau, section 8), greedy; the trials run on the batched
-engine (research.engine.evaluate's BatchedWorld + BatchControl, the in-process stack's trials exactly), not
-on the bus stack the plan's evaluation needs. So the report is a pilot-like look at the ladder, never the
-plan's confirmatory run; its seeds are the pilot class (s mod 1000 in 900-999; the evaluation class, 10,500+,
-stays unused, as the plan requires).
+Three uses. ``--plan pilot`` and ``--plan evaluation`` are results/benchmark/PLAN.md's runs: the PID arm with
+the equal-tuning search's gains (results/pid_tune/best.json), DQN H = 20 as its K policies trained to plateau
+(results/benchmark/policies/h20, trial i runs policy i mod K, the rate ratio's bootstrap clustered by training
+seed) and its selected policy at every level, H = 5, 10, 30 at L0; the pilot on the pilot seeds (20,900 + i),
+the evaluation on the evaluation seeds (10,500 + i) with the trials per level, the confirmatory family and its
+Bonferroni level computed from the pilot's trials (``trials_plan``) and a decision per qualifying level
+(``decision``). Without --plan (``--quick`` in CI, or any --arms / --policies / --pid-gains) it is a look
+outside the plan, said so in its report: by default the shipped policies and the configured gains. Every run
+is on the batched engine (research.engine.evaluate's BatchedWorld + BatchControl, the in-process stack's
+trials exactly); PLAN.md's dated section on the evaluation engine says why the plan's trials run there.
+
+``install-policies --history H --runs DIR`` copies a plateau screen's runs (DIR/seed<k>/stage3.pt) into the
+plan's policy sets with their sha256 and validation objectives.
 
 Trials continue after a loss beyond recovery: the scenario is reset with the next restart seed
 (services.launcher.lost_target.reset_seed: the bus launcher's ``--on-lost reset``), the controllers carry
@@ -39,6 +45,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import math
 import sys
@@ -52,8 +59,9 @@ from research.studies.statistics import bootstrap_ci
 from services.dqn.config import PAPER_HISTORIES, shipped_policy
 from services.launcher.lost_target import lost_beyond_recovery_now, reset_seed
 from services.launcher.metrics import LOST_LIMIT_FRAMES, TrialMetrics
+from services.pid.core import PidConfig
 from services.runtime.config import replace
-from services.runtime.modelfile import sha256_of
+from services.runtime.modelfile import sha256_of, write_checksum
 
 ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_OUT = ROOT / "runs" / "benchmark"
@@ -79,13 +87,10 @@ BATCHED_UNSUPPORTED: dict[str, str] = {}
 """Level -> why the batched engine cannot run it (then it runs in-process). Empty: see the module docstring."""
 QUICK_LEVELS = ("L0", "L6")
 PID_ARM = "PID"
-ARMS = (PID_ARM, *(f"DQN H={h}" for h in PAPER_HISTORIES))
-ARM_FLAGS = {"PID": PID_ARM, **{f"H{h}": f"DQN H={h}" for h in PAPER_HISTORIES}}
-"""--arms values -> arm names."""
 SEED0 = 20_900
 """Trial i of every arm runs seed SEED0 + i (common random numbers): the plan's pilot class (section 6)."""
 AXES = ("yaw", "pitch")
-DEFAULT_CHUNK = 64
+DEFAULT_CHUNK = 256
 
 
 # -- levels ---------------------------------------------------------------------------------------------
@@ -153,7 +158,8 @@ def _batched_chunk(policy, history, seeds, frames, mode, pid, world, lost_limit)
     t0 = time.perf_counter()
     per_trial = isinstance(pid, (list, tuple))
     pids = list(pid) if per_trial else [pid] * len(seeds)
-    configs = [trial_config(history, s, mode, p, "random", world) for s, p in zip(seeds, pids)]
+    worlds = list(world) if isinstance(world, (list, tuple)) else [world] * len(seeds)
+    configs = [trial_config(history, s, mode, p, "random", w) for s, p, w in zip(seeds, pids, worlds)]
     configs = [dataclasses.replace(c, lost_limit_frames=lost_limit) for c in configs]
     n = len(seeds)
     twin = BatchedWorld(n, seeds, [c.world for c in configs], "random")
@@ -177,27 +183,50 @@ def _batched_chunk(policy, history, seeds, frames, mode, pid, world, lost_limit)
             for i, s in enumerate(seeds)]
 
 
+def per_seed_policies(policy, seeds: list[int], history: int):
+    """(loaded policies, each seed's index into them): ``policy`` one for all seeds or a list of one per seed
+    (checkpoint paths or objects with q_values), each distinct one loaded once."""
+    from research.engine.evaluate import load_policy
+
+    listed = list(policy) if isinstance(policy, (list, tuple)) else [policy] * len(seeds)
+    if len(listed) != len(seeds):
+        raise ValueError(f"{len(listed)} policies for {len(seeds)} seeds")
+    unique = list(dict.fromkeys(listed))
+    return [load_policy(u, history) for u in unique], [unique.index(p) for p in listed]
+
+
 def batched_continuing_trials(policy, history: int, seeds, frames: int, mode: str = "rl_only", world=None, pid=None,
                               lost_limit: int = LOST_LIMIT_FRAMES, chunk: int = DEFAULT_CHUNK) -> list[dict]:
     """One trial per seed on the batched engine, each running all ``frames`` with the scenario reset after
-    every loss beyond recovery; ``policy``: a checkpoint path or anything with q_values (None in pid_only);
-    ``pid``: the PID gains (None: configured; the seed is the trial's), or a list of one PidConfig per seed
-    differing in the yaw / pitch gains only (a gain search's candidates, side by side in one batch)."""
+    every loss beyond recovery; ``policy``: a checkpoint path or anything with q_values (None in pid_only), or
+    a list of one per seed (greedy; side by side in one batch through PolicyPerEnv); ``world``: WorldParams
+    (None: the defaults) or a list of one per seed (ladder levels side by side); ``pid``: the PID gains
+    (None: configured; the seed is the trial's), or a list of one PidConfig per seed differing in the yaw /
+    pitch gains only (a gain search's candidates, side by side in one batch)."""
     import torch
 
-    from research.engine.evaluate import check_supported, load_policy
+    from research.engine.control import PolicyPerEnv
+    from research.engine.evaluate import check_supported
 
-    check_supported(mode, world)
-    agent = load_policy(policy, history) if mode != "pid_only" else None
+    seeds = [int(s) for s in seeds]
+    worlds = list(world) if isinstance(world, (list, tuple)) else [world] * len(seeds)
+    for w in dict.fromkeys(worlds):
+        check_supported(mode, w)
+    agents, index = per_seed_policies(policy, seeds, history) if mode != "pid_only" else ([None], [0] * len(seeds))
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        seeds = [int(s) for s in seeds]
-        if isinstance(pid, (list, tuple)) and len(pid) != len(seeds):
-            raise ValueError(f"{len(pid)} PID configs for {len(seeds)} seeds")
-        return [r for i in range(0, len(seeds), chunk)
-                for r in _batched_chunk(agent, history, seeds[i:i + chunk], frames, mode,
-                                        pid[i:i + chunk] if isinstance(pid, (list, tuple)) else pid, world, lost_limit)]
+        for name, given in (("PID configs", pid), ("worlds", world)):
+            if isinstance(given, (list, tuple)) and len(given) != len(seeds):
+                raise ValueError(f"{len(given)} {name} for {len(seeds)} seeds")
+        records = []
+        for i in range(0, len(seeds), chunk):
+            rows = index[i:i + chunk]
+            agent = agents[rows[0]] if len(agents) == 1 else PolicyPerEnv(agents, rows)
+            records += _batched_chunk(agent, history, seeds[i:i + chunk], frames, mode,
+                                      pid[i:i + chunk] if isinstance(pid, (list, tuple)) else pid, worlds[i:i + chunk],
+                                      lost_limit)
+        return records
     finally:
         torch.set_num_threads(threads)
 
@@ -205,19 +234,21 @@ def batched_continuing_trials(policy, history: int, seeds, frames: int, mode: st
 def inprocess_continuing_trials(policy, history: int, seeds, frames: int, mode: str = "rl_only", world=None, pid=None,
                                 lost_limit: int = LOST_LIMIT_FRAMES) -> list[dict]:
     """The same trials on the in-process PyBullet stack (InProcessStack), one after another; after a loss
-    beyond recovery SimCore.reset with the restart seed and fresh episode metrics, as vector_train does."""
+    beyond recovery SimCore.reset with the restart seed and fresh episode metrics, as vector_train does.
+    ``policy`` as for batched_continuing_trials (one, or a list of one per seed)."""
     import torch
 
-    from research.engine.evaluate import load_policy, trial_config
+    from research.engine.evaluate import trial_config
     from research.harness.inprocess import InProcessStack
     from services.dqn.core import DqnCore
 
-    agent = load_policy(policy, history) if mode != "pid_only" else None
+    seeds = [int(s) for s in seeds]
+    agents, index = per_seed_policies(policy, seeds, history) if mode != "pid_only" else ([None], [0] * len(seeds))
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     records = []
     try:
-        for seed in (int(s) for s in seeds):
+        for seed, agent in zip(seeds, (agents[k] for k in index)):
             t0 = time.perf_counter()
             cfg = dataclasses.replace(trial_config(history, seed, mode, pid, "random", world), lost_limit_frames=lost_limit)
             stack = InProcessStack(cfg, dqn_core=DqnCore(cfg.controller, cfg.dqn, cfg.reward, agent) if agent else None)
@@ -240,35 +271,105 @@ def inprocess_continuing_trials(policy, history: int, seeds, frames: int, mode: 
     return records
 
 
-def arm_spec(arm: str) -> tuple[str, int, Path | None]:
-    """(mux mode, history, policy file) of an arm."""
-    if arm == PID_ARM:
-        return "pid_only", 20, None
-    history = int(arm.split("=")[1])
-    return "rl_only", history, shipped_policy(history)
+@dataclasses.dataclass(frozen=True)
+class Arm:
+    """One controller of the benchmark: the mux mode, the history size and, for a DQN arm, its policies (trial
+    i runs ``policies[i % K]``, PLAN.md section 6; K = 1: every trial the same policy), for the PID arm its
+    gains (None: the configured PidConfig)."""
+    name: str
+    mode: str
+    history: int
+    policies: tuple[Path, ...] = ()
+    training_seeds: tuple[int, ...] = ()
+    """The training seed of each policy (the bootstrap's clusters, PLAN.md section 5)."""
+    pid_gains: dict | None = None
+    source: str = ""
+    """Where the policies or gains come from, for the report."""
 
 
-def run_arm(out: Path, level: str, arm: str, engine: str, seeds: list[int], frames: int, chunk: int) -> tuple[list[dict], bool]:
-    """An arm's trials at a level, from OUT/<level>/<arm>/trials.json when an earlier run made the same ones."""
-    mode, history, policy = arm_spec(arm)
-    if policy is not None and not policy.is_file():
-        raise FileNotFoundError(f"no shipped policy {policy}")
-    key = {"engine": engine, "level": level, "overrides": json.loads(json.dumps(LEVELS[level])), "frames": frames,
-           "seeds": seeds, "mode": mode, "history": history, "policy_sha256": sha256_of(policy) if policy else None,
-           "pid": "configured", "lost_limit": LOST_LIMIT_FRAMES}
-    path = out / level / arm.replace(" ", "_").replace("=", "") / "trials.json"
-    if path.is_file():
-        saved = json.loads(path.read_text())
+def policy_files(folder: Path) -> tuple[tuple[Path, ...], tuple[int, ...]]:
+    """A policy set's files (``seed<k>.pt`` in ``folder``, by k) and their training seeds."""
+    files = sorted(folder.glob("seed*.pt"), key=lambda f: int(f.stem[4:]))
+    if not files:
+        raise FileNotFoundError(f"no seed<k>.pt policies in {folder}")
+    return tuple(files), tuple(int(f.stem[4:]) for f in files)
+
+
+def selected_policy(folder: Path) -> tuple[Path, int]:
+    """The policy of a set with the best validation objective (its policies.json; lexicographic, the lower
+    training seed among equals): PLAN.md section 2's selected arm."""
+    table = json.loads((folder / "policies.json").read_text())
+    best = min(sorted(table, key=lambda name: table[name]["training_seed"]), key=lambda name: table[name]["objective"])
+    return folder / best, int(table[best]["training_seed"])
+
+
+def make_arm(flag: str, policies: Path | None, pid_gains: Path | None) -> Arm:
+    """The arm of a --arms flag: PID (gains from ``pid_gains``, a JSON of the six rate gains, or configured),
+    H<h> (the policy set ``policies``/h<h>, or the shipped policy), H<h>sel (the set's selected policy)."""
+    if flag == "PID":
+        gains = json.loads(pid_gains.read_text()) if pid_gains else None
+        return Arm(PID_ARM, "pid_only", 20, pid_gains=gains, source=str(pid_gains) if pid_gains else "configured gains")
+    history = int(flag[1:].removesuffix("sel"))
+    if policies is None:
+        if flag.endswith("sel"):
+            raise SystemExit(f"benchmark: --arms {flag} needs --policies (a set to select from)")
+        return Arm(f"DQN H={history}", "rl_only", history, (shipped_policy(history),), (0,), source="shipped policy")
+    folder = policies / f"h{history}"
+    if flag.endswith("sel"):
+        path, seed = selected_policy(folder)
+        return Arm(f"DQN H={history} selected", "rl_only", history, (path,), (seed,), source=str(path))
+    files, seeds = policy_files(folder)
+    return Arm(f"DQN H={history}", "rl_only", history, files, seeds, source=f"{folder} ({len(files)} training seeds)")
+
+
+def run_arm(out: Path, arm: Arm, engines: dict, seeds: dict[str, list[int]], frames: int,
+            chunk: int) -> dict[str, tuple[list[dict], bool]]:
+    """An arm's trials at each level (``seeds``: level -> its trials' seeds): per level (records, reused),
+    read from OUT/<level>/<arm>/trials.json when an earlier run made the same ones; the others run together,
+    levels side by side in one batch per engine and transport delay (the batched plant has one). Each record
+    carries its policy's training seed (``training_seed``; the PID arm: none); trial i of a level runs policy
+    i mod K."""
+    for policy in arm.policies:
+        if not policy.is_file():
+            raise FileNotFoundError(f"no policy {policy}")
+    k = max(1, len(arm.policies))
+    pid = replace(PidConfig(), **arm.pid_gains) if arm.pid_gains else None
+    done, todo = {}, {}
+    for level, level_seeds in seeds.items():
+        key = {"engine": engines[level], "level": level, "overrides": json.loads(json.dumps(LEVELS[level])),
+               "frames": frames, "seeds": level_seeds, "mode": arm.mode, "history": arm.history,
+               "policy_sha256": [sha256_of(p) for p in arm.policies], "pid": arm.pid_gains or "configured",
+               "lost_limit": LOST_LIMIT_FRAMES}
+        path = out / level / arm.name.replace(" ", "_").replace("=", "") / "trials.json"
+        saved = json.loads(path.read_text()) if path.is_file() else {}
         if saved.get("key") == key:
-            return saved["trials"], True
-    world = level_world(level)
-    if engine == "batched":
-        records = batched_continuing_trials(policy, history, seeds, frames, mode, world, chunk=chunk)
-    else:
-        records = inprocess_continuing_trials(policy, history, seeds, frames, mode, world)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({"key": key, "trials": records}))
-    return records, False
+            done[level] = (saved["trials"], True)
+        else:
+            todo[level] = (key, path)
+    worlds = {lv: level_world(lv) for lv in todo}
+    batches = {(engines[lv], worlds[lv].swimmer.transport_delay_s): None for lv in todo}  # one delay per batch
+    for engine, delay in batches:
+        levels = [lv for lv in todo if (engines[lv], worlds[lv].swimmer.transport_delay_s) == (engine, delay)]
+        rows = [(lv, i, s) for lv in levels for i, s in enumerate(seeds[lv])]
+        policy = [arm.policies[i % k] for _, i, _ in rows] if arm.policies else None
+        run = (functools.partial(batched_continuing_trials, chunk=chunk) if engine == "batched"
+               else inprocess_continuing_trials)
+        if engine == "batched":
+            records = run(policy, arm.history, [s for *_, s in rows], frames, arm.mode, [worlds[lv] for lv, *_ in rows], pid)
+        else:  # one level at a time (the in-process stack takes one world)
+            records = []
+            for lv in levels:
+                level_policy = [p for (row_level, *_), p in zip(rows, policy) if row_level == lv] if policy else None
+                records += run(level_policy, arm.history, seeds[lv], frames, arm.mode, worlds[lv], pid)
+        for (_, i, _), record in zip(rows, records):
+            record["training_seed"] = arm.training_seeds[i % k] if arm.policies else None
+        for level in levels:
+            key, path = todo[level]
+            trials = [r for (lv, *_), r in zip(rows, records) if lv == level]
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps({"key": key, "trials": trials}))
+            done[level] = (trials, False)
+    return {lv: done[lv] for lv in seeds}
 
 
 # -- statistics -------------------------------------------------------------------------------------------
@@ -296,24 +397,40 @@ def arm_rates(records: list[dict]) -> dict:
     return out
 
 
-def _counts(records, t) -> list[tuple[int, float]]:
-    return [(r["loss_events"][str(t)]["events"], r["loss_events"][str(t)]["exposure_frames"] / le.FRAMES_PER_HOUR)
-            for r in records]
+def clusters(records: list[dict]) -> list[list[dict]]:
+    """An arm's trials grouped by the training seed of their policy (the PID arm, one gain set: one cluster)."""
+    by_seed: dict = {}
+    for r in records:
+        by_seed.setdefault(r.get("training_seed"), []).append(r)
+    return list(by_seed.values())
 
 
-def compare(dqn: list[dict], pid: list[dict], resamples: int) -> dict:
-    """DQN vs PID at one level: rate ratio per threshold (two-level bootstrap with one cluster per arm, so
-    over trials only; the cluster-robust Wald CI beside it), log-rank of time to first loss at 250 and 20,
-    the immediate reward difference per axis."""
-    out: dict = {"ratio": {}, "logrank": {}, "reward_difference": {}}
+def _counts(records, t) -> list[list[tuple[int, float]]]:
+    """Per cluster, each trial's (events, exposure [h]) at threshold t."""
+    return [[(r["loss_events"][str(t)]["events"], r["loss_events"][str(t)]["exposure_frames"] / le.FRAMES_PER_HOUR)
+             for r in c] for c in clusters(records)]
+
+
+def compare(dqn: list[dict], pid: list[dict], resamples: int, confidence: float = 0.95) -> dict:
+    """DQN vs PID at one level: rate ratio per threshold (two-level bootstrap over the DQN's training seeds,
+    then trials; the PID arm one cluster; the cluster-robust Wald CI beside it), at ``confidence`` (the
+    plan's Bonferroni level for the confirmatory family) and at 95%; log-rank of time to first loss at 250
+    and 20; the immediate reward difference per axis (clustered bootstrap)."""
+    out: dict = {"ratio": {}, "logrank": {}, "reward_difference": {}, "confidence": confidence,
+                 "training_seeds": len(clusters(dqn))}
     for t in le.THRESHOLDS:
-        test, ref = [_counts(dqn, t)], [_counts(pid, t)]
+        test, ref = _counts(dqn, t), _counts(pid, t)
         boot = le.rate_ratio_bootstrap(test, ref, resamples=resamples)
         wald = le.rate_ratio_wald(test, ref)
-        pid_events = sum(e for e, _ in ref[0])
+        pid_events = sum(e for c in ref for e, _ in c)
         out["ratio"][str(t)] = {"ratio": boot.ratio, "ci95": list(boot.ci), "p_bootstrap": boot.p_value,
                                 "undefined_resamples": boot.undefined, "wald_ci95": list(wald[1]),
-                                "pid_events": pid_events, "dqn_events": sum(e for e, _ in test[0]), "tested": pid_events >= 5}
+                                "pid_events": pid_events, "dqn_events": sum(e for c in test for e, _ in c),
+                                "tested": pid_events >= 5}
+        if confidence != 0.95:
+            adj = le.rate_ratio_bootstrap(test, ref, confidence=confidence, resamples=resamples)
+            out["ratio"][str(t)].update(ci_adjusted=list(adj.ci),
+                                        wald_ci_adjusted=list(le.rate_ratio_wald(test, ref, confidence=confidence)[1]))
     for t in (250, 20):
         times = [[r["loss_events"][str(t)]["time_to_first_loss"] for r in rs] for rs in (dqn, pid)]
         seen = [[not r["loss_events"][str(t)]["censored"] for r in rs] for rs in (dqn, pid)]
@@ -325,9 +442,23 @@ def compare(dqn: list[dict], pid: list[dict], resamples: int) -> dict:
                                   "p_value": lr.p_value}
     for axis in AXES:
         key = f"immediate_reward_{axis}"
-        diff, ci = le.clustered_mean_difference([[r[key] for r in dqn]], [[r[key] for r in pid]], resamples=resamples)
+        diff, ci = le.clustered_mean_difference([[r[key] for r in c] for c in clusters(dqn)],
+                                                [[r[key] for r in c] for c in clusters(pid)], resamples=resamples)
         out["reward_difference"][axis] = {"difference": diff, "ci95": list(ci)}
     return out
+
+
+def decision(ratio: dict) -> str:
+    """PLAN.md section 9's verdict on a qualifying level from its 250-frame ratio and adjusted CIs."""
+    if not ratio["tested"]:
+        return "not tested: the PID arm has fewer than 5 events"
+    lo, hi = ratio.get("ci_adjusted", ratio["ci95"])
+    whi = ratio.get("wald_ci_adjusted", ratio["wald_ci95"])[1]
+    if hi < 1 and not whi < 1:
+        return "negative: the bootstrap CI excludes 1, the Wald CI does not"
+    if hi < 1:
+        return "positive" if ratio["ratio"] <= 0.5 else "negative: DQN fewer losses but not half"
+    return "negative: DQN more losses" if lo > 1 else "negative: no difference shown"
 
 
 def arm_rewards(records: list[dict], resamples: int) -> dict:
@@ -338,12 +469,12 @@ def arm_rewards(records: list[dict], resamples: int) -> dict:
     return out
 
 
-def level_figures(results: dict[str, list[dict]], resamples: int) -> dict:
+def level_figures(results: dict[str, list[dict]], resamples: int, confidence: float = 0.95) -> dict:
     arms = {arm: {"trials": len(rs), "frames": sum(r["frames"] for r in rs), "resets": sum(r["resets"] for r in rs),
                   "rates": arm_rates(rs), "reward": arm_rewards(rs, resamples),
                   "tracking_length_mean": float(np.mean([r["tracking_length"] for r in rs])),
                   "tracking_censored": sum(r["tracking_censored"] for r in rs)} for arm, rs in results.items()}
-    comparisons = {arm: compare(rs, results[PID_ARM], resamples) for arm, rs in results.items()
+    comparisons = {arm: compare(rs, results[PID_ARM], resamples, confidence) for arm, rs in results.items()
                    if arm != PID_ARM and PID_ARM in results}
     return {"arms": arms, "comparisons": comparisons}
 
@@ -407,13 +538,14 @@ def plot_rates(figures: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     levels = list(figures)
-    arms = list(next(iter(figures.values()))["arms"])
+    arms = list(dict.fromkeys(arm for f in figures.values() for arm in f["arms"]))
     fig, axes = plt.subplots(1, len(le.THRESHOLDS), figsize=(5.2 * len(le.THRESHOLDS), 3.8))
     width = 0.8 / len(arms)
     for ax, t in zip(axes, le.THRESHOLDS):
         for j, arm in enumerate(arms):
-            x = np.arange(len(levels)) + (j - (len(arms) - 1) / 2) * width
-            rs = [figures[lv]["arms"][arm]["rates"][str(t)] for lv in levels]
+            at = [i for i, lv in enumerate(levels) if arm in figures[lv]["arms"]]
+            x = np.array(at) + (j - (len(arms) - 1) / 2) * width
+            rs = [figures[levels[i]]["arms"][arm]["rates"][str(t)] for i in at]
             rate = np.array([r["rate"] for r in rs])
             lo = np.array([r["ci95"][0] for r in rs])
             hi = np.array([r["ci95"][1] if r["events"] else r["upper95"] for r in rs])
@@ -435,13 +567,14 @@ def plot_rewards(figures: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     levels = list(figures)
-    arms = list(next(iter(figures.values()))["arms"])
+    arms = list(dict.fromkeys(arm for f in figures.values() for arm in f["arms"]))
     fig, axes = plt.subplots(1, len(AXES), figsize=(6 * len(AXES), 3.8))
     width = 0.8 / len(arms)
     for ax, axis in zip(axes, AXES):
         for j, arm in enumerate(arms):
-            x = np.arange(len(levels)) + (j - (len(arms) - 1) / 2) * width
-            rw = [figures[lv]["arms"][arm]["reward"][axis] for lv in levels]
+            at = [i for i, lv in enumerate(levels) if arm in figures[lv]["arms"]]
+            x = np.array(at) + (j - (len(arms) - 1) / 2) * width
+            rw = [figures[levels[i]]["arms"][arm]["reward"][axis] for i in at]
             m = np.array([r["mean"] for r in rw])
             ax.errorbar(x, m, yerr=[m - np.array([r["ci95"][0] for r in rw]), np.array([r["ci95"][1] for r in rw]) - m],
                         fmt="o", capsize=2, label=arm, color=f"C{j}")
@@ -453,41 +586,156 @@ def plot_rewards(figures: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def report(ns, figures: dict, engines: dict, wall: float, ran: int, reused: int) -> str:
-    seeds = f"{ns.seed0}-{ns.seed0 + ns.trials - 1}"
-    lines = [f"# Benchmark ladder: {'quick (CI) look' if ns.quick else 'pilot-like look'}", "",
+def report_header(ns, arms: dict, trials: dict, design: dict | None) -> list[str]:
+    """What ran: the phase, the arms with their sources, the engine, the seeds; what differs from the plan."""
+    sources = {a.name: a.source for lv in arms.values() for a in lv}
+    head = ["- arms: " + "; ".join(f"{name}: {src}" for name, src in sources.items()),
+            f"- trials per arm: {', '.join(f'{lv} {k}' for lv, k in trials.items())}; {ns.frames} frames each; trial i "
+            f"runs seed {ns.seed0} + i in every arm (common random numbers); a DQN arm of K policies runs policy i mod K",
+            "- engine: the batched engine (research.engine.evaluate; in-process where a level says so): equal per frame "
+            "to the in-process stack at every level (tests/research/studies/test_benchmark.py) and to the bus stack "
+            "in results/engine/parity-bus-h5-report.md (PLAN.md, dated section of the evaluation engine)"]
+    if ns.missing:
+        head.append("- not run (policy set not installed): " + ", ".join(ns.missing))
+    if ns.plan == "pilot":
+        return ["# Benchmark pilot (results/benchmark/PLAN.md section 9)", "", *head,
+                "- the pilot decides the qualifying levels and the trials per arm; its trials are never pooled with the "
+                "evaluation's; its CIs are unadjusted 95%", ""]
+    if ns.plan == "evaluation":
+        fam = ", ".join(design["family"]) or "none"
+        return ["# Benchmark evaluation (results/benchmark/PLAN.md, the confirmatory run)", "", *head,
+                f"- confirmatory family (pilot PID rate at 250 frames >= {QUALIFYING_RATE_PER_HOUR:g}/h): {fam}; "
+                f"Bonferroni alpha {design['alpha']:.4f} per level (the `adjusted` CIs); everything else is unadjusted "
+                "95% and exploratory", ""]
+    return [f"# Benchmark ladder: {'quick (CI) look' if ns.quick else 'a look outside the plan'}", "", *head,
+            "- **not the plan's confirmatory run** "
+            "(results/benchmark/PLAN.md: `--plan pilot` and `--plan evaluation` are); nothing is Bonferroni-adjusted, "
+            "nothing is a decision of section 9", ""]
+
+
+def design_section(design: dict) -> list[str]:
+    lines = ["## Design from the pilot (PLAN.md section 9)", "",
+             "| level | pilot PID rate at 250 [/h] | pilot DQN H=20 rate | qualifies | c_t^2 PID | c_t^2 DQN | c_s^2 DQN | "
+             "trials per arm | power reached at n_max |", "|---|---|---|---|---|---|---|---|---|"]
+    for lv, d in design["levels"].items():
+        power = f"{d['power_at_max']:.2f}" if d.get("reachable") is False else "-"
+        lines.append(f"| {lv} | {d['pid_rate_250']:.2f} | {d['dqn_rate_250']:.2f} | {'yes' if d['qualifies'] else 'no'} | "
+                     f"{d['cv2_trial_pid']:.3f} | {d['cv2_trial_dqn']:.3f} | {d['cv2_seed_dqn']:.3f} | {d['trials']} | {power} |")
+    add = [lv for lv, d in design["levels"].items() if d.get("seeds_to_add")]
+    if add:
+        lines += ["", f"Between-seed variance above half the budget at {', '.join(add)}: the plan adds training seeds "
+                      "(K up to 10) there; this run has the K it states."]
+    return lines + [""]
+
+
+def report(ns, arms: dict, figures: dict, engines: dict, trials: dict, design: dict | None, wall: float, ran: int,
+           reused: int) -> str:
+    lines = [*report_header(ns, arms, trials, design),
              f"- command: `python -m research.studies.experiments benchmark {' '.join(ns.argv)}`",
              f"- wall time: {wall:.0f} s; arm x level runs made now: {ran}, reused from an earlier run: {reused}", "",
-             "**Not the plan's confirmatory run** (results/benchmark/PLAN.md). What differs from the plan:",
-             "",
-             "- DQN arms: the *shipped* policies (services/dqn/policies, one training seed per H), greedy; not the "
-             "plan's K >= 5 policies trained to plateau (section 8);",
-             "- PID arm: the configured gains (services/pid/core.py PidConfig defaults); the plan's equal-tuning "
-             "search (section 7) is not run here;",
-             f"- engine: the batched engine (research.engine.evaluate; in-process where a level says so), not the bus "
-             f"stack; {ns.trials} trials x {ns.frames} frames per arm and level (the plan: 45,000 frames, n from the "
-             f"pilot), seeds {seeds} (the plan's pilot class, s mod 1000 in 900-999; trial i has the same seed in "
-             "every arm);",
-             "- the rate ratios' CIs: two-level bootstrap, but each DQN arm has one training seed and the PID one gain "
-             f"set, so they cover the trials only, not the training seed ({ns.resamples} resamples, seed 0); beside "
-             "RR at 250 the cluster-robust Wald CI (trials as clusters). Nothing is Bonferroni-adjusted, nothing is "
-             "a decision of section 9.",
-             "",
              "Loss events (PLAN.md section 4, research/studies/loss_events.py): a lost run longer than L frames, "
              "counted on its (L+1)-th frame; the scenario is reset when a run passes "
              f"{LOST_LIMIT_FRAMES} frames and the trial goes on. Rates: pooled events per hour of exposure with the "
-             "exact (Garwood) 95% CI; with 0 events `0 (< u)` gives the one-sided 95% upper bound. ¹: the PID arm "
+             "exact (Garwood) 95% CI; with 0 events `0 (< u)` gives the one-sided 95% upper bound. Rate ratios: "
+             f"two-level bootstrap ({ns.resamples} resamples, seed 0) over the DQN arm's training seeds, then trials "
+             "(the PID arm, one gain set, over its trials); beside RR at 250 the cluster-robust Wald CI. ¹: the PID arm "
              "has fewer than 5 events at that threshold: the plan tests no ratio there (both rates are the result). "
-             "Log-rank: time to first loss, DQN's observed / expected first losses and the two-sided p (secondary). "
-             "Immediate reward: mean per trial over its visible frames, arm mean with a 95% bootstrap CI; the "
-             "difference DQN - PID with its bootstrap CI. Resets: losses beyond recovery (= events at 250).", ""]
+             "Log-rank: time to first loss, DQN's observed / expected first losses and the two-sided p (secondary; it "
+             "ignores the seed clustering). Immediate reward: mean per trial over its visible frames, arm mean with a "
+             "95% bootstrap CI; the difference DQN - PID with its clustered bootstrap CI. Resets: losses beyond "
+             "recovery (= events at 250). Censoring: time to first loss is censored at the trial's frames; rates need "
+             "none.", ""]
+    if design:
+        lines += design_section(design)
     for level, fig in figures.items():
         lines += level_section(level, *engines[level], fig)
+    if design:
+        lines += ["## Decisions (PLAN.md section 9, RR at 250 frames, Bonferroni-adjusted CIs)", "",
+                  "| level | arm | RR | adjusted bootstrap CI | adjusted Wald CI | decision |", "|---|---|---|---|---|---|"]
+        for level in design["family"]:
+            for arm, verdict in figures.get(level, {}).get("decision", {}).items():
+                r = figures[level]["comparisons"][arm]["ratio"]["250"]
+                lines.append(f"| {level} | {arm} | {_num(r['ratio'])} | [{_num(r['ci_adjusted'][0])}, "
+                             f"{_num(r['ci_adjusted'][1])}] | [{_num(r['wald_ci_adjusted'][0])}, "
+                             f"{_num(r['wald_ci_adjusted'][1])}] | {verdict} |")
+        if not design["family"]:
+            lines.append("No level qualified in the pilot: the claim is untestable on this ladder (PLAN.md section 9).")
+        lines.append("")
     qualifying = [lv for lv, f in figures.items() if PID_ARM in f["arms"] and f["arms"][PID_ARM]["rates"]["250"]["rate"] >= 6]
-    lines += ["Levels where the PID's 250-frame rate here is at least 6 per hour (the plan's qualifying rule, which "
-              "the plan applies to its pilot with the tuned gains, not to this look): "
-              + (", ".join(qualifying) or "none") + ".", "", "![rates](rates.png)", "", "![reward](reward.png)", ""]
+    lines += [f"Levels where the PID's 250-frame rate in this run is at least {QUALIFYING_RATE_PER_HOUR:g} per hour: "
+              + (", ".join(qualifying) or "none") + " (the plan decides the family on the pilot only).", "",
+              "![rates](rates.png)", "", "![reward](reward.png)", ""]
     return "\n".join(lines)
+
+
+# -- the plan's phases ---------------------------------------------------------------------------------------
+
+PLAN_POLICIES = ROOT / "results" / "benchmark" / "policies"
+"""The plan's DQN policy sets, h<H>/seed<k>.pt (PLAN.md section 8), made by ``install-policies``."""
+PLAN_PID_GAINS = ROOT / "results" / "pid_tune" / "best.json"
+"""The plan's PID arm: the equal-tuning search's chosen gains (PLAN.md section 7)."""
+PLAN_PRIMARY_ARMS = ("PID", "H20", "H20sel")
+PLAN_SECONDARY_ARMS = {"L0": ("H5", "H10", "H30")}
+"""Level -> the secondary arms the plan adds there (section 2: H = 5, 10, 30 at L0 only)."""
+PLAN_SEED0 = {"pilot": 20_900, "evaluation": 10_500}
+"""PLAN.md section 6: trial i of every arm runs seed SEED0 + i in the pilot and in the evaluation."""
+PLAN_FRAMES = 45_000
+PILOT_TRIALS = 10
+PLAN_TRIALS_MAX = 60
+"""Section 9: trials per arm are at most this (a multiple of K = 5)."""
+QUALIFYING_RATE_PER_HOUR = 6.0
+"""Section 9: a level joins the confirmatory family when its pilot PID rate at 250 frames is at least this."""
+FAMILY_ALPHA = 0.05
+
+
+def trials_plan(pilot: Path, levels: list[str], seeds: int) -> dict:
+    """Section 9 from the pilot's trials (``pilot``: its --out folder): per level the PID's 250-frame rate,
+    whether the level qualifies, the overdispersion (c_t^2 per arm, c_s^2 of the DQN's training seeds) and
+    the trials per arm (the smallest multiple of the K training seeds reaching 80% power at the family's
+    Bonferroni alpha; a level that does not qualify runs the most the plan allows, n_max, as a description)."""
+    data = {}
+    for level in levels:
+        pid, dqn = (json.loads((pilot / level / d / "trials.json").read_text())["trials"] for d in ("PID", "DQN_H20"))
+        rate = le.pooled_rate(_counts(pid, 250))
+        c_tp, _ = le.overdispersion(_counts(pid, 250))
+        c_td, c_s = le.overdispersion(_counts(dqn, 250))
+        data[level] = {"pid_rate_250": rate, "dqn_rate_250": le.pooled_rate(_counts(dqn, 250)),
+                       "qualifies": rate >= QUALIFYING_RATE_PER_HOUR, "cv2_trial_pid": c_tp, "cv2_trial_dqn": c_td,
+                       "cv2_seed_dqn": c_s}
+    family = [lv for lv, d in data.items() if d["qualifies"]]
+    alpha = FAMILY_ALPHA / max(1, len(family))
+    for d in data.values():
+        if d["qualifies"]:
+            tp = le.trials_per_arm(d["pid_rate_250"], 0.5, PLAN_FRAMES / le.FRAMES_PER_HOUR, seeds, d["cv2_seed_dqn"],
+                                   d["cv2_trial_pid"], d["cv2_trial_dqn"], alpha=alpha, n_max=PLAN_TRIALS_MAX)
+            d.update(trials=tp.trials_per_arm, reachable=tp.reachable, trials_exact=tp.trials_exact,
+                     power_at_max=tp.power_at_max, seed_term=tp.seed_term, variance_budget=tp.variance_budget,
+                     seeds_to_add=tp.seed_term > tp.variance_budget / 2)
+        else:
+            d.update(trials=PLAN_TRIALS_MAX)
+    return {"family": family, "alpha": alpha, "levels": data}
+
+
+def install_policies(history: int, runs: Path, dest: Path = PLAN_POLICIES) -> Path:
+    """Copy each plateau run's policy (``runs``/seed<k>/stage3.pt, its best checkpoint) to dest/h<H>/seed<k>.pt
+    with its sha256 and policies.json (training seed, validation objective, the run it came from)."""
+    import shutil
+
+    folder = dest / f"h{history}"
+    folder.mkdir(parents=True, exist_ok=True)
+    table = {}
+    for run in sorted(runs.glob("seed*"), key=lambda d: int(d.name[4:])):
+        report = json.loads((run / "train.json").read_text())
+        if report["config"]["history"] != history:
+            raise SystemExit(f"benchmark: {run} trained H = {report['config']['history']}, not {history}")
+        name = f"{run.name}.pt"
+        shutil.copyfile(run / "stage3.pt", folder / name)
+        write_checksum(folder / name)
+        table[name] = {"training_seed": int(run.name[4:]), "objective": report["stage3"]["best_objective"],
+                       "checkpoint": report["stage3"]["best_checkpoint"], "stopped": report["stage3"]["stopped"],
+                       "run": str(run.relative_to(ROOT) if run.is_relative_to(ROOT) else run)}
+    (folder / "policies.json").write_text(json.dumps(table, indent=1))
+    return folder
 
 
 # -- command -----------------------------------------------------------------------------------------------
@@ -497,12 +745,23 @@ def parser() -> argparse.ArgumentParser:
                                 description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--quick", action="store_true",
                    help=f"CI size: levels {' '.join(QUICK_LEVELS)}, 3 trials of 800 frames, 2,000 resamples")
+    p.add_argument("--plan", choices=tuple(PLAN_SEED0), default=None,
+                   help="PLAN.md's runs: pilot (10 trials per arm, pilot seeds) or evaluation (trials per level from "
+                        "--pilot, evaluation seeds); arms PID (results/pid_tune/best.json), DQN H=20 (its K policies) "
+                        "and H=20 selected at every level, H=5/10/30 at L0; 45,000 frames")
+    p.add_argument("--pilot", type=Path, default=None, help="the pilot's --out folder (--plan evaluation)")
     p.add_argument("--levels", nargs="+", choices=list(LEVELS), default=None, help="ladder levels (default: all)")
-    p.add_argument("--arms", nargs="+", choices=list(ARM_FLAGS), default=None,
-                   help="arms: PID and DQN H = 5, 10, 20, 30 (default: all; PID, the reference, always runs)")
+    p.add_argument("--arms", nargs="+", default=None,
+                   help="PID, H<h> (h in 5 10 20 30), H<h>sel (the set's selected policy); default: PID and every H "
+                        "(PID, the reference, always runs)")
+    p.add_argument("--policies", type=Path, default=None,
+                   help="a folder of policy sets h<H>/seed<k>.pt (trial i runs policy i mod K); default: the shipped "
+                        "policy of each H")
+    p.add_argument("--pid-gains", type=Path, default=None,
+                   help="JSON of the six yaw/pitch gains of the PID arm (default: the configured gains)")
     p.add_argument("--trials", type=int, default=None, help="trials per arm and level (default 10, quick 3)")
     p.add_argument("--frames", type=int, default=None, help="frames per trial (default 45,000, quick 800)")
-    p.add_argument("--seed0", type=int, default=SEED0, help="trial i's seed is SEED0 + i")
+    p.add_argument("--seed0", type=int, default=None, help=f"trial i's seed is SEED0 + i (default {SEED0})")
     p.add_argument("--engine", choices=("batched", "inprocess"), default="batched",
                    help="batched (levels it cannot run go in-process) or inprocess for all")
     p.add_argument("--resamples", type=int, default=None, help="bootstrap resamples (default 10,000, quick 2,000)")
@@ -512,42 +771,98 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def arm_flags(ns, level: str) -> list[str]:
+    if ns.plan:
+        return [*PLAN_PRIMARY_ARMS, *PLAN_SECONDARY_ARMS.get(level, ())]
+    flags = ns.arms or ["PID", *(f"H{h}" for h in PAPER_HISTORIES)]
+    return flags if "PID" in flags else ["PID", *flags]
+
+
+def check_flag(flag: str) -> None:
+    if flag != "PID" and not (flag.startswith("H") and flag[1:].removesuffix("sel").isdigit()
+                              and int(flag[1:].removesuffix("sel")) in PAPER_HISTORIES):
+        raise SystemExit(f"benchmark: --arms {flag}: not PID, H<h> or H<h>sel with h in "
+                         f"{' '.join(map(str, PAPER_HISTORIES))}")
+
+
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     ns = parser().parse_args(argv)
     ns.argv = argv
+    for flag in ns.arms or ():
+        check_flag(flag)
+    if ns.plan:
+        if ns.arms or ns.quick:
+            raise SystemExit("benchmark: --plan fixes the arms and sizes (no --arms, no --quick)")
+        if ns.plan == "evaluation" and ns.pilot is None:
+            raise SystemExit("benchmark: --plan evaluation needs --pilot DIR (the pilot's --out)")
+        ns.policies, ns.pid_gains = ns.policies or PLAN_POLICIES, ns.pid_gains or PLAN_PID_GAINS
+        ns.frames = ns.frames or PLAN_FRAMES
+        ns.seed0 = PLAN_SEED0[ns.plan] if ns.seed0 is None else ns.seed0
     ns.levels = ns.levels or list(QUICK_LEVELS if ns.quick else LEVELS)
-    ns.arms = [ARM_FLAGS[a] for a in ns.arms] if ns.arms else list(ARMS)
-    if PID_ARM not in ns.arms:
-        ns.arms.insert(0, PID_ARM)
-    ns.trials = ns.trials or (3 if ns.quick else 10)
+    ns.seed0 = SEED0 if ns.seed0 is None else ns.seed0
+    ns.trials = ns.trials or (3 if ns.quick else PILOT_TRIALS)
     ns.frames = ns.frames or (800 if ns.quick else 45_000)
     ns.resamples = ns.resamples or (2_000 if ns.quick else 10_000)
     out = ns.out or (QUICK_OUT if ns.quick else DEFAULT_OUT)
+    ns.missing = [f"{f} at {lv}" for lv in ns.levels for f in PLAN_SECONDARY_ARMS.get(lv, ())
+                  if ns.plan and not (ns.policies / f"h{f[1:]}").is_dir()]
+    arms = {lv: [make_arm(f, ns.policies, ns.pid_gains) for f in arm_flags(ns, lv) if f"{f} at {lv}" not in ns.missing]
+            for lv in ns.levels}
+    design = None
+    if ns.plan == "evaluation":
+        k = len(next(a for a in arms[ns.levels[0]] if a.name == "DQN H=20").policies)
+        design = trials_plan(ns.pilot, list(LEVELS), k)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    seeds = list(range(ns.seed0, ns.seed0 + ns.trials))
     engines = {lv: engine_for_level(lv, ns.engine) for lv in ns.levels}
-    figures, ran, reused = {}, 0, 0
+    trials = {lv: design["levels"][lv]["trials"] if design else ns.trials for lv in ns.levels}
+    seeds = {lv: list(range(ns.seed0, ns.seed0 + n)) for lv, n in trials.items()}
+    by_name: dict[str, tuple[Arm, list[str]]] = {}
     for level in ns.levels:
-        results = {}
-        for arm in ns.arms:
-            t = time.perf_counter()
-            results[arm], was_reused = run_arm(out, level, arm, engines[level][0], seeds, ns.frames, ns.chunk)
+        for arm in arms[level]:
+            by_name.setdefault(arm.name, (arm, []))[1].append(level)
+    results: dict[str, dict[str, list[dict]]] = {lv: {} for lv in ns.levels}
+    ran = reused = 0
+    for name, (arm, levels) in by_name.items():
+        t = time.perf_counter()
+        got = run_arm(out, arm, {lv: engines[lv][0] for lv in levels}, {lv: seeds[lv] for lv in levels}, ns.frames,
+                      ns.chunk)
+        for level, (records, was_reused) in got.items():
+            results[level][name] = records
             ran, reused = ran + (not was_reused), reused + was_reused
-            print(f"benchmark: {level} {arm}: {'reused' if was_reused else f'{time.perf_counter() - t:.1f} s'}", flush=True)
-        figures[level] = level_figures(results, ns.resamples)
+        print(f"benchmark: {name} at {' '.join(levels)}: {time.perf_counter() - t:.1f} s "
+              f"({sum(r for _, r in got.values())} of {len(got)} levels reused)", flush=True)
+    figures = {}
+    for level in ns.levels:
+        in_family = design is not None and level in design["family"]
+        figures[level] = level_figures(results[level], ns.resamples, 1 - design["alpha"] if in_family else 0.95)
+        if in_family:
+            figures[level]["decision"] = {arm: decision(c["ratio"]["250"]) for arm, c in figures[level]["comparisons"].items()}
     wall = time.perf_counter() - t0
     (out / "benchmark.json").write_text(json.dumps(jsonable(
-        {"levels": LEVELS, "engines": {lv: {"engine": e, "reason": r} for lv, (e, r) in engines.items()},
-         "arms": ns.arms, "trials": ns.trials, "frames": ns.frames, "seeds": seeds, "resamples": ns.resamples,
+        {"plan": ns.plan, "levels": LEVELS, "engines": {lv: {"engine": e, "reason": r} for lv, (e, r) in engines.items()},
+         "arms": {lv: [dataclasses.asdict(a) | {"policies": [str(p) for p in a.policies]} for a in arms[lv]]
+                  for lv in ns.levels},
+         "trials": trials, "seeds": seeds, "frames": ns.frames, "resamples": ns.resamples, "design": design,
          "figures": figures}), indent=1, allow_nan=False))
     plot_rates(figures, out / "rates.png")
     plot_rewards(figures, out / "reward.png")
-    (out / "report.md").write_text(report(ns, figures, engines, wall, ran, reused))
+    (out / "report.md").write_text(report(ns, arms, figures, engines, trials, design, wall, ran, reused))
     print(f"benchmark: {out / 'report.md'} ({wall:.0f} s)", flush=True)
     return 0
 
 
+def install_main(argv) -> int:
+    p = argparse.ArgumentParser(prog="python -m research.studies.benchmark install-policies",
+                                description=install_policies.__doc__.split("\n")[0])
+    p.add_argument("--history", type=int, required=True)
+    p.add_argument("--runs", type=Path, required=True, help="a plateau screen's configuration folder (seed<k>/ inside)")
+    p.add_argument("--dest", type=Path, default=PLAN_POLICIES)
+    ns = p.parse_args(argv)
+    print(f"benchmark: installed {install_policies(ns.history, ns.runs, ns.dest)}")
+    return 0
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(install_main(sys.argv[2:]) if sys.argv[1:2] == ["install-policies"] else main())

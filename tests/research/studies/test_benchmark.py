@@ -15,10 +15,14 @@ from research.studies import loss_events as le
 from research.studies.benchmark import (
     BATCHED_UNSUPPORTED,
     LEVELS,
+    PLAN_POLICIES,
     batched_continuing_trials,
+    decision,
     inprocess_continuing_trials,
     level_sim_flags,
     level_world,
+    selected_policy,
+    trials_plan,
 )
 from services.dqn.config import shipped_policy
 from services.pid.core import PidConfig
@@ -95,6 +99,70 @@ def test_continuing_trials_at_L6_equal_the_in_process_stacks_with_scenario_reset
                            inprocess_continuing_trials(policy, 20, seeds[:1], 300, "rl_only", world))
 
 
+def test_trials_side_by_side_equal_each_alone():
+    """The plan's batches: two policies of an arm (trial i runs policy i mod 2, PolicyPerEnv) and two levels
+    (per-seed worlds) in one batch give each trial exactly as a batch of its own policy and level does."""
+    policies = [PLAN_POLICIES / "h20" / "seed0.pt", PLAN_POLICIES / "h20" / "seed1.pt"]
+    seeds, frames, worlds = [20901, 20902, 20903, 20904], 400, [level_world("L0"), level_world("L3")]
+    mixed = batched_continuing_trials([policies[i % 2] for i in range(4)], 20, seeds, frames, "rl_only",
+                                      [worlds[i // 2] for i in range(4)])
+    alone = [batched_continuing_trials(policies[i % 2], 20, [s], frames, "rl_only", worlds[i // 2])[0]
+             for i, s in enumerate(seeds)]
+    assert_same_trials(mixed, alone)
+    assert mixed[0]["immediate_reward_yaw"] != mixed[1]["immediate_reward_yaw"]  # the two policies do differ
+    with pytest.raises(ValueError, match="3 worlds for 4 seeds"):
+        batched_continuing_trials(policies[0], 20, seeds, 10, "rl_only", worlds + worlds[:1])
+
+
+def synthetic_pilot(folder, level: str, pid_events: list[int], dqn_events: list[int], frames: int = 45_000) -> None:
+    """A pilot folder's trials.json for one level: each trial its 250-frame events over ``frames`` of exposure."""
+    for arm, events in (("PID", pid_events), ("DQN_H20", dqn_events)):
+        trials = [{"training_seed": None if arm == "PID" else i % 5,
+                   "loss_events": {"250": {"events": e, "exposure_frames": frames}}} for i, e in enumerate(events)]
+        (folder / level / arm).mkdir(parents=True)
+        (folder / level / arm / "trials.json").write_text(json.dumps({"trials": trials}))
+
+
+def test_trials_plan_follows_section_9_by_hand(tmp_path):
+    """Pilot L0: PID 3 events in each of 10 half-hour trials (6 per hour, no overdispersion), DQN 1-2: it
+    qualifies; L1: PID 2 per trial (4 per hour): it does not, and runs the cap. The family is L0 alone
+    (alpha 0.05), so Var(log RR) = (1 / (6 x 0.5) + 1 / (3 x 0.5)) / n = 1 / n must reach
+    (ln 2)^2 / (1.95996 + 0.84162)^2 = 0.061213: n = 16.34, rounded up to a multiple of K = 5: 20."""
+    synthetic_pilot(tmp_path, "L0", [3] * 10, [1, 2] * 5)
+    synthetic_pilot(tmp_path, "L1", [2] * 10, [2] * 10)
+    plan = trials_plan(tmp_path, ["L0", "L1"], 5)
+    assert plan["family"] == ["L0"] and plan["alpha"] == pytest.approx(0.05)
+    l0, l1 = plan["levels"]["L0"], plan["levels"]["L1"]
+    assert l0["pid_rate_250"] == pytest.approx(6.0) and l0["qualifies"] and not l1["qualifies"]
+    assert l0["cv2_trial_pid"] == 0.0 and l0["cv2_seed_dqn"] == 0.0
+    assert l0["variance_budget"] == pytest.approx(np.log(2) ** 2 / (1.959964 + 0.841621) ** 2, rel=1e-5)
+    assert l0["trials_exact"] == pytest.approx(1.0 / l0["variance_budget"], rel=1e-6)
+    assert l0["trials"] == 20 and l1["trials"] == 60
+
+
+@pytest.mark.parametrize("ratio, ci, wald, verdict", [
+    (0.4, (0.2, 0.8), (0.25, 0.7), "positive"),
+    (0.4, (0.2, 0.8), (0.25, 1.1), "negative: the bootstrap CI excludes 1, the Wald CI does not"),
+    (0.7, (0.5, 0.9), (0.5, 0.95), "negative: DQN fewer losses but not half"),
+    (0.9, (0.6, 1.3), (0.6, 1.2), "negative: no difference shown"),
+    (1.8, (1.2, 2.5), (1.1, 2.6), "negative: DQN more losses"),
+])
+def test_decision_is_section_9s_rule(ratio, ci, wald, verdict):
+    r = {"ratio": ratio, "ci95": [0.0, 9.0], "wald_ci95": [0.0, 9.0], "ci_adjusted": list(ci),
+         "wald_ci_adjusted": list(wald), "tested": True}
+    assert decision(r) == verdict  # the adjusted intervals decide, not the unadjusted ones
+    assert decision({**r, "tested": False}).startswith("not tested")
+
+
+def test_selected_policy_has_the_lowest_validation_objective(tmp_path):
+    table = {"seed0.pt": {"training_seed": 0, "objective": [2, 2, 14, -0.58]},
+             "seed1.pt": {"training_seed": 1, "objective": [1, 3, 20, -0.50]},
+             "seed2.pt": {"training_seed": 2, "objective": [1, 2, 16, -0.57]},
+             "seed3.pt": {"training_seed": 3, "objective": [1, 2, 16, -0.57]}}
+    (tmp_path / "policies.json").write_text(json.dumps(table))
+    assert selected_policy(tmp_path) == (tmp_path / "seed2.pt", 2)  # lexicographic; the lower seed among equals
+
+
 def check_trial(trial: dict) -> None:
     """A trial's loss events, exposure and time to first loss from its lost runs (PLAN.md section 4)."""
     lost = np.zeros(trial["frames"], bool)
@@ -120,19 +188,19 @@ def test_quick_mode_writes_a_consistent_report(tmp_path):
                          cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-2000:]
     report = (out / "report.md").read_text()
-    for text in ("Not the plan's confirmatory run", "*shipped* policies", "configured gains", "cover the trials only",
+    for text in ("not the plan's confirmatory run", "shipped policy", "configured gains", "nothing is Bonferroni-adjusted",
                  "### L0: nominal", "### L6: all of them", "![rates](rates.png)", "![reward](reward.png)"):
         assert text in report
     assert (out / "rates.png").stat().st_size > 1000 and (out / "reward.png").stat().st_size > 1000
     data = json.loads((out / "benchmark.json").read_text())
-    assert list(data["figures"]) == ["L0", "L6"] and data["trials"] == 3 and data["frames"] == 800
+    assert list(data["figures"]) == ["L0", "L6"] and data["trials"] == {"L0": 3, "L6": 3} and data["frames"] == 800
     events_seen = 0
     for level, fig in data["figures"].items():
         assert data["engines"][level]["engine"] == "batched"
         assert fig["arms"].keys() == {"PID", "DQN H=5", "DQN H=10", "DQN H=20", "DQN H=30"}
         for arm, a in fig["arms"].items():
             trials = json.loads((out / level / arm.replace(" ", "_").replace("=", "") / "trials.json").read_text())["trials"]
-            assert [t["seed"] for t in trials] == data["seeds"] and all(t["frames"] == 800 for t in trials)
+            assert [t["seed"] for t in trials] == data["seeds"][level] and all(t["frames"] == 800 for t in trials)
             for trial in trials:
                 check_trial(trial)
             for t in le.THRESHOLDS:
