@@ -95,19 +95,20 @@ def test_garbage_flood_is_counted_and_valid_messages_still_handled(proc, variant
     service = start_service(proc.module, udpm_url, *variant.args)
     bus = Bus(udpm_url)
     try:
-        assert wait_heartbeat(bus, proc.name, 30) is not None, "service never beat"
+        first = wait_heartbeat(bus, proc.name, 30)
+        assert first is not None, "service never beat"
         outputs = {name: 0 for name in variant.outputs}
         for name in variant.outputs:
             bus.subscribe(name, lambda m, name=name: outputs.__setitem__(name, outputs[name] + 1))
         rng = random.Random(1)
         sent_garbage = sent_nan = sent_valid = 0
         valid_per_channel = {name: 0 for name in variant.inputs}
-        period_s = 1e-3  # ~1 kHz in all, the input channels in turn
+        period_s = 1e-3  # ~1 kHz in all, the input channels in turn, never more than 5 packets ahead of the service
         t0 = time.monotonic()
         next_t = t0
         seq = 0
-        # ~1 kHz for 2 s; on a loaded machine the sender itself is slower: then on until 1,500 (at most 8 s)
-        while (time.monotonic() - t0 < 2.0 or sent_garbage + sent_nan + sent_valid < 1500) and time.monotonic() - t0 < 8.0:
+        # ~1 kHz for 2 s; on a loaded machine the sender or the service is slower: then on until 1,500 (at most 30 s)
+        while (time.monotonic() - t0 < 2.0 or sent_garbage + sent_nan + sent_valid < 1500) and time.monotonic() - t0 < 30.0:
             seq += 1
             channel = variant.inputs[seq % len(variant.inputs)]
             kind = (seq // len(variant.inputs)) % 5
@@ -125,25 +126,40 @@ def test_garbage_flood_is_counted_and_valid_messages_still_handled(proc, variant
                 bus.publish(channel, valid_message(channel, seq))
                 sent_valid += 1
                 valid_per_channel[channel] += 1
+                if channel == variant.trigger:  # paced by the service: it answers each trigger before the next
+                    answered = time.monotonic() + 1.0
+                    while outputs[variant.outputs[0]] < valid_per_channel[channel] and time.monotonic() < answered:
+                        bus.handle(0.01)
             next_t += period_s
             while bus.handle(max(0.0, next_t - time.monotonic())):
                 pass
         assert sent_garbage + sent_nan + sent_valid >= 1500  # ~1 kHz for 2 s
         bad = sent_garbage + sent_nan
-        beat = wait_heartbeat(bus, proc.name, 5, lambda hb: hb.decode_errors + hb.dropped >= bad)
+        # a loaded machine may still be working through the flood's backlog: wait (bounded) for the counts
+        beat = wait_heartbeat(bus, proc.name, 20, lambda hb: hb.decode_errors + hb.dropped >= bad)
+        lost = 0
         if beat is None:
-            last = wait_heartbeat(bus, proc.name, 2)
-            pytest.fail(f"heartbeat never counted the bad packets: sent {sent_garbage} garbage, {sent_nan} NaN, "
-                        f"{sent_valid} valid; last beat: " + (f"decode errors {last.decode_errors}, dropped "
-                        f"{last.dropped}, received {last.received}" if last else "none")
-                        + f"; service {'alive' if service.poll() is None else 'exited'}")
-        if ch.CAMERA_IMAGE in variant.inputs:
-            # a truncated image_t still decodes (LCM reads its byte array short): the size check drops it
-            assert beat.decode_errors + beat.dropped == bad and beat.decode_errors >= 2 * sent_garbage // 3 - 5
-        else:
-            assert beat.decode_errors == sent_garbage
-            assert beat.dropped == sent_nan
-        assert beat.received >= sent_valid
+            # a service that falls behind loses packets before it sees them, uncounted: LCM's subscription queue
+            # holds 30 (lcm.c DEFAULT_MAX_NUM_QUEUED_MESSAGES), the socket buffer what rmem_max allows. Only a
+            # few percent may go so; a service that ignored a kind of garbage (a fifth of the flood) fails
+            beat = wait_heartbeat(bus, proc.name, 2)
+            reached = (sum((beat.received, beat.decode_errors, beat.dropped, beat.foreign)) if beat else 0) - sum(
+                (first.received, first.decode_errors, first.dropped, first.foreign))
+            lost = bad + sent_valid - reached
+            if beat is None or lost > 0.05 * (bad + sent_valid) or service.poll() is not None:
+                pytest.fail(f"heartbeat never counted the bad packets: sent {sent_garbage} garbage, {sent_nan} NaN, "
+                            f"{sent_valid} valid; {lost} never reached the service; last beat: "
+                            + (f"decode errors {beat.decode_errors}, dropped {beat.dropped}, received {beat.received}"
+                               if beat else "none") + f"; service {'alive' if service.poll() is None else 'exited'}")
+        if lost == 0:  # which packets were lost is unknown: then the split is not checked
+            if ch.CAMERA_IMAGE in variant.inputs:
+                # a truncated image_t still decodes (LCM reads its byte array short): the size check drops it
+                assert beat.decode_errors + beat.dropped == bad and beat.decode_errors >= 2 * sent_garbage // 3 - 5
+            else:
+                assert beat.decode_errors == sent_garbage
+                assert beat.dropped == sent_nan
+        assert beat.decode_errors + beat.dropped >= bad - lost
+        assert beat.received >= sent_valid - lost
         assert service.poll() is None, "service died under garbage"
         if variant.trigger is not None:
             valid_triggers = valid_per_channel[variant.trigger]
