@@ -21,6 +21,7 @@ import sys
 import time
 from pathlib import Path
 
+from research.gains import PRE_SEARCH_GAINS, pid_service_flags
 from services.dqn.config import SHIPPED_POLICIES, shipped_policy
 from services.dqn.core import ControllerConfig
 from services.runtime.cli import run_tool
@@ -53,7 +54,8 @@ def main(argv=None) -> int:
     # on a terminal each stage shows the launcher's progress line (frame k/N, rate, reward); quiet in logs
     quiet = [] if sys.stdout.isatty() else ["--quiet"]
     launch = [py, "-m", "services.launcher", *quiet, "--scenario", ns.scenario, "--history", str(ns.history),
-              "--extra", f"dqn:--learning-rate={ns.learning_rate}", *(["--tensorboard"] if ns.tensorboard else [])]
+              "--extra", f"dqn:--learning-rate={ns.learning_rate}", *pid_service_flags(PRE_SEARCH_GAINS),
+              *(["--tensorboard"] if ns.tensorboard else [])]
     t0 = time.perf_counter()
     stage1, pre, stage2, stage3 = (ns.out / n for n in ("stage1", "pretrained.pt", "stage2.pt", "stage3.pt"))
     if not (stage1 / "summary.json").is_file():

@@ -25,6 +25,7 @@ from research.engine.control import BatchControl, ControlConfig
 from research.engine.evaluate import EngineUnsupported, padded
 from research.engine.learner import LEARNERS, learner_for
 from research.engine.twin import BatchedWorld
+from research.gains import pre_search_pid
 from research.harness.inprocess import InProcessStack, StackConfig
 from services.dqn.agent import DoubleDqnAgent, DqnConfig
 from services.dqn.config import ROBOT_DQN_DEFAULTS
@@ -231,7 +232,9 @@ def run_stage(name: str, vec: VectorStacks | BatchedStacks, frames: int) -> dict
 
 
 def stage_configs(cfg: TrainerConfig, stage: int, controller: ControllerConfig, dqn: DqnConfig, mux: MuxConfig,
-                  pid: PidConfig = PidConfig()) -> list[StackConfig]:
+                  pid: PidConfig | None = None) -> list[StackConfig]:
+    """The envs of a stage; ``pid`` None: the curriculum's teacher (research/gains.py)."""
+    pid = pid or pre_search_pid()
     return [stack_config(controller, dqn, mux, pid, cfg.scenario, TRAIN_SEED_BASE * (cfg.seed + 1) + 100 * stage + i)
             for i in range(cfg.envs)]
 
@@ -260,7 +263,7 @@ def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: 
         collect = replace(dqn, replay_size=STAGE1_REPLAY_SIZE, learning_starts=STAGE1_NO_LEARNING)  # keep all, learn later
         agent = agent_for(controller, collect, None)
         vec = stacks_for(cfg.train_engine, stage_configs(cfg, 1, controller, collect, MuxConfig(mode="pid_only"),
-                                                   PidConfig(random_setpoints=True)), agent, learn=False)
+                                                   pre_search_pid(random_setpoints=True)), agent, learn=False)
         report["stage1"] = run_stage("stage1", vec, cfg.stage1_frames)
         episodes += [{"stage": 1, **e} for e in vec.episodes]
         vec.close()

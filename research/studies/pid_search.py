@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from research.gains import pre_search_pid
 from research.harness.inprocess import InProcessStack, StackConfig
 from research.jobs import BACKENDS, BackendError, open_pool
 from services.mux.core import MuxConfig
@@ -40,8 +41,8 @@ QUICK_FRAMES, QUICK_SEEDS = 100, [1000]
 
 
 def quick_grid() -> dict[str, tuple]:
-    """The CI grid: per gain the configured value and its neighbour above in GRID (16 candidates)."""
-    default = PidConfig()
+    """The CI grid: per gain the pre-search configured value and its neighbour above in GRID (16 candidates)."""
+    default = pre_search_pid()
     grid = {}
     for k, values in GRID.items():
         i = values.index(getattr(default, k))
@@ -119,7 +120,7 @@ def main(argv=None) -> int:
     ranked = rank(rows, grid)
     best = {k: ranked[0][k] for k in grid}
     (ns.out / "best.json").write_text(json.dumps(best, indent=2) + "\n")
-    default = {k: getattr(PidConfig(), k) for k in grid}
+    default = {k: getattr(pre_search_pid(), k) for k in grid}
     default_row = next(r for r in ranked if all(r[k] == default[k] for k in grid))
     cmd = (f"python -m research.studies.pid_search --frames {ns.frames} --seeds {' '.join(map(str, ns.seeds))} "
            f"--hydro {ns.hydro} --workers {ns.workers}" + (" --quick" if ns.quick else "") + f" --out {ns.out}")

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from research.dqn import plateau
+from research.gains import pre_search_pid
 from research.studies.benchmark import batched_continuing_trials, level_world
 from services.pid.core import PidConfig
 from services.runtime.cli import run_tool
@@ -44,8 +45,9 @@ FINALISTS = 10
 GAINS = tuple(f"{axis}_{g}" for axis in ("yaw", "pitch") for g in ("kp", "ki", "kd"))
 
 
-def random_candidates(n: int, seed: int, base: PidConfig = PidConfig()) -> list[dict]:
-    """n random gain sets around ``base`` (the module docstring's distributions)."""
+def random_candidates(n: int, seed: int, base: PidConfig | None = None) -> list[dict]:
+    """n random gain sets around ``base`` (None: the pre-search gains; the module docstring's distributions)."""
+    base = base or pre_search_pid()
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(n):
@@ -99,7 +101,7 @@ def screening_trials(cands: list[dict], first: int, last: int, trial_frames: int
 
 
 def search(n0: int, seed: int, trial_frames: int, final_frames_per_trial: int) -> dict:
-    base = PidConfig()
+    base = pre_search_pid()
     configured = {g: getattr(base, g) for g in GAINS}
     previous = {**configured, **json.loads(PREVIOUS_BEST.read_text())} if PREVIOUS_BEST.is_file() else None
     cands = [{"name": "configured", "gains": configured}]

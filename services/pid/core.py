@@ -103,12 +103,15 @@ def pid_update(g: PidGains, integral, filtered, has_filtered, last_t, has_t, err
 
 @dataclass(frozen=True)
 class PidConfig:
-    yaw_kp: float = param(0.6, "yaw rate per unit x_c error [rad/s]")
-    yaw_ki: float = param(0.05, "yaw integral gain [rad/s per (unit x_c * s)]")
-    yaw_kd: float = param(0.08, "yaw derivative gain [rad/s per (unit x_c / s)]")
-    pitch_kp: float = param(0.6, "pitch rate per unit y_c error [rad/s]")
-    pitch_ki: float = param(0.05, "pitch integral gain [rad/s per (unit y_c * s)]")
-    pitch_kd: float = param(0.08, "pitch derivative gain [rad/s per (unit y_c / s)]")
+    # the yaw / pitch gains: results/pid_tune/best.json, the equal-tuning search of results/benchmark/PLAN.md
+    # section 7 (12,450,000 simulated frames, ranked on the validation objective); before it 0.6 / 0.05 / 0.08
+    # on both axes (research/gains.py, which the DQN curriculum's teacher keeps)
+    yaw_kp: float = param(1.1479342617950996, "yaw rate per unit x_c error [rad/s]")
+    yaw_ki: float = param(0.33307100057910877, "yaw integral gain [rad/s per (unit x_c * s)]")
+    yaw_kd: float = param(0.1705373761364794, "yaw derivative gain [rad/s per (unit x_c / s)]")
+    pitch_kp: float = param(1.7535887410393072, "pitch rate per unit y_c error [rad/s]")
+    pitch_ki: float = param(0.4304373527444154, "pitch integral gain [rad/s per (unit y_c * s)]")
+    pitch_kd: float = param(0.4756501985585237, "pitch derivative gain [rad/s per (unit y_c / s)]")
     rate_max_rad_s: float = param(RATE_MAX_RAD_S, "saturation of yaw and pitch rate outputs [rad/s]")
     derivative_tau_s: float = param(0.2, "low-pass time constant of the error before the derivative [s]")
     area_setpoint: float = param(0.04, "target box area as a fraction of the image area to hold [-]")

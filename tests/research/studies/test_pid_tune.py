@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from research.gains import pre_search_pid
 from research.studies import pid_tune
 from research.studies.benchmark import batched_continuing_trials, level_world
 from services.pid.core import PidConfig
@@ -45,7 +46,7 @@ def test_the_halving_budget_by_hand():
 
 
 def test_random_candidates_follow_the_plans_distributions():
-    base = PidConfig()
+    base = pre_search_pid()
     cands = pid_tune.random_candidates(3000, seed=4)
     for name in pid_tune.GAINS:
         v = np.array([c[name] for c in cands])

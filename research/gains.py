@@ -1,0 +1,21 @@
+"""The yaw / pitch PID gains configured before the equal-tuning search (results/benchmark/PLAN.md section 7,
+results/pid_tune): the centre of that search and its candidate 0, and the teacher that drives stages 1 and 2
+of the DQN curriculum (random-setpoint data, shared control) for every committed policy. The robot's PID runs
+the searched gains (services/pid/core.py PidConfig); these stay so that the search and the training reproduce."""
+from __future__ import annotations
+
+from services.pid.core import PidConfig
+from services.runtime.config import replace
+
+PRE_SEARCH_GAINS = {"yaw_kp": 0.6, "yaw_ki": 0.05, "yaw_kd": 0.08, "pitch_kp": 0.6, "pitch_ki": 0.05, "pitch_kd": 0.08}
+"""PidConfig's yaw / pitch gains until 2026-12-17 (hand-set; the earlier grid search ranked them 100th of 384)."""
+
+
+def pre_search_pid(**fields) -> PidConfig:
+    """PidConfig with the pre-search gains (and ``fields``)."""
+    return replace(PidConfig(), **PRE_SEARCH_GAINS, **fields)
+
+
+def pid_service_flags(gains: dict) -> list[str]:
+    """The launcher's ``--extra pid:--name=value`` arguments that make the PID service run ``gains``."""
+    return [part for name, value in gains.items() for part in ("--extra", f"pid:--{name.replace('_', '-')}={value}")]
