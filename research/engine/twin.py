@@ -59,10 +59,23 @@ class WorldState:
     view: TargetViews                 # the oracle's noise-free geometry
 
 
+SHARED_GROUPS = ("sim", "camera", "diver", "oracle")
+"""WorldParams groups one BatchedWorld holds once for all its worlds (the sim's seed aside)."""
+
+
+def shared_groups_differ(worlds) -> list[str]:
+    """The SHARED_GROUPS in which these WorldParams differ (empty: they can share one BatchedWorld)."""
+    def group(w: WorldParams, name: str):
+        return dataclasses.replace(w.sim, seed=0) if name == "sim" else getattr(w, name)
+
+    return [g for g in SHARED_GROUPS if any(group(w, g) != group(worlds[0], g) for w in worlds)]
+
+
 class BatchedWorld:
     """N worlds of one scenario, the coupled model; params: one WorldParams for all or one per world (their
-    swimmer parameters may differ, e.g. failed flippers; water, camera, diver and sim settings are the first's
-    except the swimmer's). seeds: one per world."""
+    swimmer and water parameters may differ, e.g. failed flippers or a current; camera, diver, oracle and sim
+    settings, the sim's seed aside, must be equal: ``shared_groups_differ`` says which differ and the
+    constructor refuses them). seeds: one per world."""
 
     def __init__(self, n: int, seeds, params: WorldParams | list[WorldParams] = WorldParams(), scenario: str | None = None):
         worlds = list(params) if isinstance(params, (list, tuple)) else [params] * n
@@ -70,6 +83,9 @@ class BatchedWorld:
             raise ValueError(f"{n} worlds need {n} WorldParams, got {len(worlds)}")
         if any(w.swimmer.hydro != "coupled" for w in worlds):
             raise ValueError("BatchedWorld runs the coupled model only")
+        differ = shared_groups_differ(worlds)
+        if differ:
+            raise ValueError(f"BatchedWorld: the worlds' {', '.join(differ)} parameters differ; one batch shares them")
         warm_up()
         self.n = n
         self.worlds = worlds

@@ -322,11 +322,28 @@ def make_arm(flag: str, policies: Path | None, pid_gains: Path | None) -> Arm:
     return Arm(f"DQN H={history}", "rl_only", history, files, seeds, source=f"{folder} ({len(files)} training seeds)")
 
 
+def level_batches(levels, engines: dict, worlds: dict) -> list[list[str]]:
+    """The levels grouped into batches that one BatchedWorld can hold: the same engine, transport delay (the
+    batched plant has one) and shared groups (research/engine/twin.py SHARED_GROUPS); in order of first level."""
+    from research.engine.twin import shared_groups_differ
+
+    batches: list[list[str]] = []
+    for lv in levels:
+        home = next((b for b in batches if engines[b[0]] == engines[lv]
+                     and worlds[b[0]].swimmer.transport_delay_s == worlds[lv].swimmer.transport_delay_s
+                     and not shared_groups_differ([worlds[b[0]], worlds[lv]])), None)
+        if home is None:
+            batches.append([lv])
+        else:
+            home.append(lv)
+    return batches
+
+
 def run_arm(out: Path, arm: Arm, engines: dict, seeds: dict[str, list[int]], frames: int,
             chunk: int) -> dict[str, tuple[list[dict], bool]]:
     """An arm's trials at each level (``seeds``: level -> its trials' seeds): per level (records, reused),
     read from OUT/<level>/<arm>/trials.json when an earlier run made the same ones; the others run together,
-    levels side by side in one batch per engine and transport delay (the batched plant has one). Each record
+    levels side by side where one batch can hold them (``level_batches``). Each record
     carries its policy's training seed (``training_seed``; the PID arm: none); trial i of a level runs policy
     i mod K."""
     for policy in arm.policies:
@@ -347,9 +364,8 @@ def run_arm(out: Path, arm: Arm, engines: dict, seeds: dict[str, list[int]], fra
         else:
             todo[level] = (key, path)
     worlds = {lv: level_world(lv) for lv in todo}
-    batches = {(engines[lv], worlds[lv].swimmer.transport_delay_s): None for lv in todo}  # one delay per batch
-    for engine, delay in batches:
-        levels = [lv for lv in todo if (engines[lv], worlds[lv].swimmer.transport_delay_s) == (engine, delay)]
+    for levels in level_batches(todo, engines, worlds):
+        engine = engines[levels[0]]
         rows = [(lv, i, s) for lv in levels for i, s in enumerate(seeds[lv])]
         policy = [arm.policies[i % k] for _, i, _ in rows] if arm.policies else None
         run = (functools.partial(batched_continuing_trials, chunk=chunk) if engine == "batched"

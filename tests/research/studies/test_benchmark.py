@@ -19,6 +19,7 @@ from research.studies.benchmark import (
     batched_continuing_trials,
     decision,
     inprocess_continuing_trials,
+    level_batches,
     level_sim_flags,
     level_world,
     selected_policy,
@@ -112,6 +113,21 @@ def test_trials_side_by_side_equal_each_alone():
     assert mixed[0]["immediate_reward_yaw"] != mixed[1]["immediate_reward_yaw"]  # the two policies do differ
     with pytest.raises(ValueError, match="3 worlds for 4 seeds"):
         batched_continuing_trials(policies[0], 20, seeds, 10, "rl_only", worlds + worlds[:1])
+
+
+def test_a_batch_refuses_worlds_it_cannot_hold_and_levels_batch_where_they_can():
+    """One BatchedWorld holds one diver, camera and oracle: mixing L0 with L1 (the diver's speeds) is refused,
+    not run on L0's diver. The ladder then batches by PLAN.md section 3's table: L2 (water) and L3 (buoyancy,
+    the same 0.35 s delay) with L0; L1 (diver), L4 (camera, oracle), L5 (0.5 s delay) and L6 alone."""
+    from research.engine.twin import BatchedWorld
+
+    with pytest.raises(ValueError, match="diver parameters differ"):
+        BatchedWorld(2, [1, 2], [level_world("L0"), level_world("L1")])
+    with pytest.raises(ValueError, match="camera, oracle parameters differ"):
+        BatchedWorld(2, [1, 2], [level_world("L0"), level_world("L4")])
+    worlds = {lv: level_world(lv) for lv in LEVELS}
+    assert level_batches(list(LEVELS), dict.fromkeys(LEVELS, "batched"), worlds) == [
+        ["L0", "L2", "L3"], ["L1"], ["L4"], ["L5"], ["L6"]]
 
 
 def synthetic_pilot(folder, level: str, pid_events: list[int], dqn_events: list[int], frames: int = 45_000) -> None:
