@@ -153,6 +153,7 @@ def test_closed_loop_twin_and_batched_control_equal_the_in_process_pybullet_stac
     import torch
 
     from research.engine.control import BatchControl, ControlConfig
+    from research.gains import pre_search_pid
     from research.harness.inprocess import InProcessStack, StackConfig
     from services.dqn.agent import DoubleDqnAgent
     from services.dqn.core import ControllerConfig, DqnCore
@@ -166,7 +167,9 @@ def test_closed_loop_twin_and_batched_control_equal_the_in_process_pybullet_stac
         seeds, frames = [0, 1, 2], 2000
         worlds = worlds_for(seeds, FAULTS)
         # a short lost limit, so that envs are lost beyond recovery and restart within the 2,000 frames
-        cfg = StackConfig(controller=ControllerConfig(training=False), mux=MuxConfig(mode="shared"), lost_limit_frames=20)
+        # and the pre-search PID gains, which lose the target more often than the shipped ones
+        cfg = StackConfig(controller=ControllerConfig(training=False), mux=MuxConfig(mode="shared"), pid=pre_search_pid(),
+                          lost_limit_frames=20)
         torch.manual_seed(0)
         agent = DoubleDqnAgent(cfg.controller.history * 6, (cfg.controller.n_yaw_levels, cfg.controller.n_pitch_levels),
                                cfg.dqn)
