@@ -485,10 +485,25 @@ def arm_rewards(records: list[dict], resamples: int) -> dict:
     return out
 
 
+def seed_level(records: list[dict], resamples: int) -> dict:
+    """An arm's rates per threshold and immediate reward per axis with CIs clustered by training seed
+    (the spread over seeds as well as over trials: how the history sizes order)."""
+    out = {"training_seeds": len(clusters(records))}
+    for t in le.THRESHOLDS:
+        rate, ci = le.clustered_ratio_ci(_counts(records, t), resamples=resamples)
+        out[f"rate_{t}"] = {"rate": rate, "ci95": list(ci)}
+    for axis in AXES:
+        mean, ci = le.clustered_ratio_ci([[(r[f"immediate_reward_{axis}"], 1.0) for r in c] for c in clusters(records)],
+                                         resamples=resamples)
+        out[f"reward_{axis}"] = {"mean": mean, "ci95": list(ci)}
+    return out
+
+
 def level_figures(results: dict[str, list[dict]], resamples: int, confidence: float = 0.95) -> dict:
     arms = {arm: {"trials": len(rs), "frames": sum(r["frames"] for r in rs), "resets": sum(r["resets"] for r in rs),
                   "rates": arm_rates(rs), "reward": arm_rewards(rs, resamples),
                   "tracking_length_mean": float(np.mean([r["tracking_length"] for r in rs])),
+                  "seed_level": seed_level(rs, resamples),
                   "tracking_censored": sum(r["tracking_censored"] for r in rs)} for arm, rs in results.items()}
     comparisons = {arm: compare(rs, results[PID_ARM], resamples, confidence) for arm, rs in results.items()
                    if arm != PID_ARM and PID_ARM in results}
@@ -544,6 +559,18 @@ def level_section(level: str, engine: str, reason: str | None, fig: dict) -> lis
                 d = c["reward_difference"][axis]
                 cells.append(f"{d['difference']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]")
             lines.append(f"| {arm} | " + " | ".join(cells) + " |")
+    seeded = {arm: a["seed_level"] for arm, a in fig["arms"].items() if a["seed_level"]["training_seeds"] > 1}
+    if seeded:
+        lines += ["", "Clustered by training seed (two-level bootstrap over seeds, then trials: the spread between "
+                  "training seeds included):", "",
+                  "| arm | training seeds | events/h at 20 | at 100 | at 250 | yaw immediate | pitch immediate |",
+                  "|---|---|---|---|---|---|---|"]
+        for arm, sl in seeded.items():
+            lines.append(f"| {arm} | {sl['training_seeds']} | " + " | ".join(
+                f"{sl[f'rate_{t}']['rate']:.2f} [{sl[f'rate_{t}']['ci95'][0]:.2f}, {sl[f'rate_{t}']['ci95'][1]:.2f}]"
+                for t in le.THRESHOLDS) + " | " + " | ".join(
+                f"{sl[f'reward_{x}']['mean']:.3f} [{sl[f'reward_{x}']['ci95'][0]:.3f}, {sl[f'reward_{x}']['ci95'][1]:.3f}]"
+                for x in AXES) + " |")
     return lines + [""]
 
 

@@ -254,6 +254,21 @@ def clustered_mean_difference(test_arm, ref_arm, confidence: float = 0.95, resam
     return point, (float(lo), float(hi))
 
 
+def clustered_ratio_ci(arm, confidence: float = 0.95, resamples: int = 10_000,
+                       seed: int = 0) -> tuple[float, tuple[float, float]]:
+    """An arm's pooled ratio sum(a) / sum(b) over its trials' (a, b) pairs (events and exposure: the rate; a
+    value and 1: the mean) with its two-level percentile bootstrap CI (clusters, e.g. training seeds, then
+    trials), so that the interval covers the spread between clusters as well as within them."""
+    rows = [np.asarray(c, dtype=float).reshape(-1, 2) for c in arm]
+    sums = _resampled_sums(rows, np.random.default_rng(seed), resamples)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        values = sums[:, 0] / sums[:, 1]
+    a = (1.0 - confidence) / 2
+    lo, hi = np.quantile(values[~np.isnan(values)], [a, 1 - a])
+    data = np.concatenate(rows)
+    return float(data[:, 0].sum() / data[:, 1].sum()), (float(lo), float(hi))
+
+
 # -- log-rank -----------------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
