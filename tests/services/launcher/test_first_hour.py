@@ -8,6 +8,7 @@ import time
 
 import pytest
 
+from services.pid.core import PidConfig
 from tests.conftest import ROOT
 
 
@@ -232,7 +233,7 @@ def test_summary_carries_the_resolved_config(sim_logs):
                 "| clock | lockstep |"):
         assert row in head
     # every service log keeps its resolved config line
-    assert '"yaw_kp": 0.6' in (sim_logs["oracle"].parent / "pid.log").read_text()
+    assert f'"yaw_kp": {json.dumps(PidConfig().yaw_kp)}' in (sim_logs["oracle"].parent / "pid.log").read_text()
 
 
 def test_hz_warns_about_a_channel_far_above_its_rate():
