@@ -109,7 +109,8 @@ def test_quick_modes_write_under_runs_and_leave_results_alone(tmp_path):
     assert git(copy, "status", "--porcelain") == ""  # nor any other tracked file (policies, sim/ tables)
     for repo in (copy, ROOT):
         assert results_rules(repo) <= ALLOWED_ROOT_IGNORES, results_rules(repo) - ALLOWED_ROOT_IGNORES
-        assert ignore_rules(repo / "results" / ".gitignore") <= ALLOWED_RESULTS_IGNORES
+        hiding = {r for r in ignore_rules(repo / "results" / ".gitignore") if not r.startswith("!")}  # "!" re-includes
+        assert hiding <= ALLOWED_RESULTS_IGNORES, hiding - ALLOWED_RESULTS_IGNORES
         nested = [p for p in (repo / "results").rglob(".gitignore") if p != repo / "results" / ".gitignore"]
         assert nested == [], nested
 
