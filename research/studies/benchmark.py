@@ -55,6 +55,7 @@ from pathlib import Path
 import numpy as np
 
 from research.studies import loss_events as le
+from research.studies.experiments import rel
 from research.studies.statistics import bootstrap_ci
 from services.dqn.config import PAPER_HISTORIES, shipped_policy
 from services.launcher.lost_target import lost_beyond_recovery_now, reset_seed
@@ -308,7 +309,7 @@ def make_arm(flag: str, policies: Path | None, pid_gains: Path | None) -> Arm:
     H<h> (the policy set ``policies``/h<h>, or the shipped policy), H<h>sel (the set's selected policy)."""
     if flag == "PID":
         gains = json.loads(pid_gains.read_text()) if pid_gains else None
-        return Arm(PID_ARM, "pid_only", 20, pid_gains=gains, source=str(pid_gains) if pid_gains else "configured gains")
+        return Arm(PID_ARM, "pid_only", 20, pid_gains=gains, source=rel(pid_gains) if pid_gains else "configured gains")
     history = int(flag[1:].removesuffix("sel"))
     if policies is None:
         if flag.endswith("sel"):
@@ -317,9 +318,9 @@ def make_arm(flag: str, policies: Path | None, pid_gains: Path | None) -> Arm:
     folder = policies / f"h{history}"
     if flag.endswith("sel"):
         path, seed = selected_policy(folder)
-        return Arm(f"DQN H={history} selected", "rl_only", history, (path,), (seed,), source=str(path))
+        return Arm(f"DQN H={history} selected", "rl_only", history, (path,), (seed,), source=rel(path))
     files, seeds = policy_files(folder)
-    return Arm(f"DQN H={history}", "rl_only", history, files, seeds, source=f"{folder} ({len(files)} training seeds)")
+    return Arm(f"DQN H={history}", "rl_only", history, files, seeds, source=f"{rel(folder)} ({len(files)} training seeds)")
 
 
 def level_batches(levels, engines: dict, worlds: dict) -> list[list[str]]:
@@ -776,7 +777,7 @@ def install_policies(history: int, runs: Path, dest: Path = PLAN_POLICIES) -> Pa
         write_checksum(folder / name)
         table[name] = {"training_seed": int(run.name[4:]), "objective": report["stage3"]["best_objective"],
                        "checkpoint": report["stage3"]["best_checkpoint"], "stopped": report["stage3"]["stopped"],
-                       "run": str(run.relative_to(ROOT) if run.is_relative_to(ROOT) else run)}
+                       "run": rel(run)}
     (folder / "policies.json").write_text(json.dumps(table, indent=1))
     return folder
 
@@ -885,7 +886,7 @@ def main(argv=None) -> int:
     wall = time.perf_counter() - t0
     (out / "benchmark.json").write_text(json.dumps(jsonable(
         {"plan": ns.plan, "levels": LEVELS, "engines": {lv: {"engine": e, "reason": r} for lv, (e, r) in engines.items()},
-         "arms": {lv: [dataclasses.asdict(a) | {"policies": [str(p) for p in a.policies]} for a in arms[lv]]
+         "arms": {lv: [dataclasses.asdict(a) | {"policies": [rel(p) for p in a.policies]} for a in arms[lv]]
                   for lv in ns.levels},
          "trials": trials, "seeds": seeds, "frames": ns.frames, "resamples": ns.resamples, "design": design,
          "figures": figures}), indent=1, allow_nan=False))
