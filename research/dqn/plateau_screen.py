@@ -42,7 +42,8 @@ def run_one(job: tuple[TrainerConfig, str]) -> dict:
     t0 = time.perf_counter()
     report = train(cfg, Path(out))
     s3 = report["stage3"]
-    frames = report["stage1"]["frames"] + report["stage2"]["frames"] + s3["frames"] + s3["validation_frames"]
+    stages = [report.get(f"stage{k}", {}).get("frames") for k in (1, 2)]  # a run resumed before 2026-12-17's
+    frames = None if None in stages else sum(stages) + s3["frames"] + s3["validation_frames"]  # fix lacks them
     return {"history": cfg.history, "gamma": cfg.gamma, "replay_size": cfg.replay_size, "seed": cfg.seed, "out": out,
             "best_checkpoint": s3["best_checkpoint"], "best_objective": s3["best_objective"], "stopped": s3["stopped"],
             "curve": [[b["frames"], b["objective"]] for b in s3["blocks"]], "frames_simulated": frames,
@@ -69,11 +70,15 @@ def report_text(runs: list[dict], choice: dict, cmd: str) -> str:
     for r in runs:
         o = r["best_objective"]
         lines.append(f"| {r['gamma']:g} | {r['replay_size']} | {r['seed']} | {r['stopped']} | {r['best_checkpoint']} | "
-                     f"{o[0]}, {o[1]}, {o[2]}, {o[3]:.4f} | {r['frames_simulated']:,} | {r['wall_s']:.0f} |")
+                     f"{o[0]}, {o[1]}, {o[2]}, {o[3]:.4f} | "
+                     + ("not recorded" if r["frames_simulated"] is None else f"{r['frames_simulated']:,}")
+                     + f" | {r['wall_s']:.0f} |")
     lines += ["", "Worse seed per configuration: " + "; ".join(
         f"{k}: {v[0]}, {v[1]}, {v[2]}, {v[3]:.4f}" for k, v in choice["worse_seed_objective"].items()),
               "", f"**Chosen: {choice['chosen']}.** Frames simulated by the screen (B_DQN so far): "
-              f"{sum(r['frames_simulated'] for r in runs):,}.", ""]
+              f"{sum(r['frames_simulated'] or 0 for r in runs):,}"
+              + (" (runs resumed without their stage 1-2 records not counted)" if any(r["frames_simulated"] is None for r in runs)
+                 else "") + ".", ""]
     return "\n".join(lines)
 
 

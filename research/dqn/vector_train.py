@@ -277,6 +277,7 @@ def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: 
         report["pretrain"] = {"steps": cfg.pretrain_steps, "transitions": agent.memory.size,
                               "loss": agent.last_loss, "wall_s": round(time.perf_counter() - t0, 1)}
         agent.save(pre, meta=DqnCore(controller, dqn, StackConfig().reward, agent).meta)
+        report_path.write_text(json.dumps(report, indent=2))  # each stage's record survives an interruption
     for stage, checkpoint, previous, mux, frames in (
             (2, stage2, pre, MuxConfig(mode="shared", outer_margin_decay_frames=cfg.stage2_frames // cfg.envs),
              cfg.stage2_frames),
@@ -296,6 +297,7 @@ def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: 
             agent.save(checkpoint, meta=policy_meta(controller))
         episodes += [{"stage": stage, **e} for e in vec.episodes]
         vec.close()
+        report_path.write_text(json.dumps(report, indent=2))
     if episodes:
         with open(out / "episodes.csv", "a", newline="") as f:
             writer = csv.writer(f)
