@@ -48,6 +48,18 @@ def attenuation_map(p: CameraParams) -> np.ndarray:
     return cols
 
 
+def degrade_fog_region(image: np.ndarray, p: CameraParams, rng: np.random.Generator) -> np.ndarray:
+    """The fog region's columns of ``image`` (H, W, 3) float32 blurred (forward scatter) and noised (a
+    sensor at high gain): the blur is taken over the whole image so the region's edge has no seam."""
+    lo, hi = (int(round(f * p.width_px)) for f in FOG_REGIONS[p.fog_region])
+    out = image.copy()
+    if p.fog_blur_sigma_px > 0:
+        out[:, lo:hi] = cv2.GaussianBlur(image, (0, 0), p.fog_blur_sigma_px)[:, lo:hi]
+    if p.fog_noise_std_dn > 0:
+        out[:, lo:hi] += rng.normal(0.0, p.fog_noise_std_dn, out[:, lo:hi].shape).astype(np.float32)
+    return out
+
+
 @dataclass
 class TargetViews:
     """TargetView of N cameras as arrays; box rows are meaningful where has_box."""
@@ -220,4 +232,6 @@ class Camera:
         if p.turbidity > 0:
             out = cv2.GaussianBlur(out, (0, 0), 0.6 + 1.5 * p.turbidity)
             out += rng.normal(0.0, 10.0 * p.turbidity, out.shape).astype(np.float32)
+        if p.fog_region != "none" and (p.fog_blur_sigma_px > 0 or p.fog_noise_std_dn > 0):
+            out = degrade_fog_region(out, p, rng)
         return np.clip(out, 0, 255).astype(np.uint8), mask
