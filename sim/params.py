@@ -131,9 +131,9 @@ class CameraParams:
                              choices=tuple(FOG_REGIONS))
     fog_attenuation_per_m: float = param(0.5, "attenuation inside the fog region [1/m]")
     fog_blur_sigma_px: float = param(0.0, "forward-scatter blur inside the fog region: Gaussian point-spread "
-                                     "standard deviation (0: none; results/study3/PLAN.md, 2026-12-18) [px]")
+                                     "standard deviation (0: none; results/study3/PLAN.md, its blur-and-noise section) [px]")
     fog_noise_std_dn: float = param(0.0, "sensor noise inside the fog region: additive Gaussian standard deviation "
-                                    "(0: none; results/study3/PLAN.md, 2026-12-18) [8-bit levels]")
+                                    "(0: none; results/study3/PLAN.md, its blur-and-noise section) [8-bit levels]")
     water_rgb: tuple[int, ...] = param((20, 85, 110), "colour of deep water [0..255]")
     light_decay_per_m: float = param(0.04, "sunlight falls as exp(-k depth) [1/m]")
     min_visibility: float = param(0.06, "below this visibility the target is invisible: no box [-]")

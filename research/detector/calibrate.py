@@ -14,11 +14,12 @@ runs/perception_calibration.json unless --out says otherwise: the oracle's commi
 
     python -m research.detector.calibrate --weakness left_half --out runs/weakness-left_half.json
 
-instead measures study 3's weakness ladder (results/study3/PLAN.md section 2): for each fog attenuation of
---attenuations over the region, the CNN's recall (with its 95% Wilson interval) and mean confidence (95%
+instead measures study 3's weakness ladder (results/study3/PLAN.md section 2 and its blur-and-noise section): for
+each rung over the region (--ladder blur_noise: blur and sensor noise, --blur-noise; --ladder attenuation: the
+first ladder's fog attenuations, --attenuations), the CNN's recall (with its 95% Wilson interval) and mean confidence (95%
 bootstrap interval) with the diver's box centre in the weak half and in the clear half, at 2.5-3.5, 3.5-4.5 and
 4.5-5.0 m, --frames-per-cell frames with the diver in view per cell (default 500 in this mode), seeds
-35,900 + j; and the plan's choice: the smallest attenuation at which every cell's weak-half miss rate is at
+35,900 + j; and the plan's choice: the smallest rung at which every cell's weak-half miss rate is at
 least 30% and its mean confidence at most 0.6 x the clear half's.
 """
 from __future__ import annotations
@@ -46,6 +47,9 @@ DISTANCE_EDGES_M = (1.6, 3.0, 5.0, 7.0, 9.0, 12.0)
 TURBIDITIES = (0.0, 0.3, 0.6)
 WEAKNESS_ATTENUATIONS_PER_M = (0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0)
 """Study 3's ladder of fog attenuation [1/m] (results/study3/PLAN.md section 2: coastal to turbid harbour water)."""
+WEAKNESS_BLUR_NOISE = ((1.0, 8.0), (2.0, 16.0), (3.0, 24.0), (4.0, 32.0), (6.0, 48.0), (8.0, 64.0), (10.0, 80.0))
+"""Study 3's second ladder (results/study3/PLAN.md, its blur-and-noise section): (blur sigma [px], noise std [8-bit levels])
+over the weak half, its fog attenuation at the camera's default."""
 WEAKNESS_CELLS_M = ((2.5, 3.5), (3.5, 4.5), (4.5, 5.0))
 WEAKNESS_SEED0 = 35_900
 WEAKNESS_MIN_MISS_RATE, WEAKNESS_MAX_CONFIDENCE_RATIO = 0.30, 0.6
@@ -145,13 +149,13 @@ def wilson_ci(successes: int, n: int) -> list[float]:
     return [float(ci.low), float(ci.high)]
 
 
-def measure_half(detector, region: str, bearing: str, attenuation: float, cell: tuple[float, float], frames: int,
+def measure_half(detector, region: str, bearing: str, base: CameraParams, cell: tuple[float, float], frames: int,
                  seed: int) -> dict:
-    """Recall and confidence of the CNN over ``frames`` rendered frames with the diver in view at ``bearing``."""
+    """Recall and confidence of the CNN over ``frames`` rendered frames (water ``base``) with the diver in view at
+    ``bearing``."""
     from research.studies.statistics import bootstrap_ci
 
     shown, hits, confs = 0, 0, []
-    base = CameraParams(fog_attenuation_per_m=attenuation)
     for sample in render_samples(4 * frames, seed, vary_water=False, fog=region, bearing=bearing, negatives=0.0,
                                  min_distance_m=cell[0], max_distance_m=cell[1], base=base):
         if sample.box is None:  # out of sight: not the detector's miss
@@ -171,26 +175,46 @@ def measure_half(detector, region: str, bearing: str, attenuation: float, cell: 
             "confidence_ci95": list(bootstrap_ci(confs)) if len(confs) > 1 else None}
 
 
-def measure_weakness(detector, region: str, attenuations, frames: int) -> dict:
-    """Study 3's ladder over ``region`` (module docstring); returns the cells and the chosen attenuation."""
+def attenuation_rungs(attenuations) -> list[dict]:
+    """The first ladder's rungs as CameraParams fields: the fog attenuation [1/m]."""
+    return [{"fog_attenuation_per_m": float(c)} for c in attenuations]
+
+
+def blur_noise_rungs(pairs) -> list[dict]:
+    """The second ladder's rungs as CameraParams fields: (blur sigma [px], noise std) at the default attenuation."""
+    return [{"fog_blur_sigma_px": float(b), "fog_noise_std_dn": float(n)} for b, n in pairs]
+
+
+def meets_rule(weak: dict, clear: dict) -> bool:
+    """The plan's rule for one cell: the weak half's miss rate >= 30% and its mean confidence <= 0.6 x the
+    clear half's (a weak half with no detection at all has no confidence, and meets the confidence part)."""
+    if weak["recall"] is None or 1 - weak["recall"] < WEAKNESS_MIN_MISS_RATE:
+        return False
+    if weak["mean_confidence"] is None:
+        return True
+    return clear["mean_confidence"] is not None and (
+        weak["mean_confidence"] <= WEAKNESS_MAX_CONFIDENCE_RATIO * clear["mean_confidence"])
+
+
+def measure_weakness(detector, region: str, rungs: list[dict], frames: int) -> dict:
+    """Study 3's ladder over ``region`` (module docstring): each rung (CameraParams fields) measured in every cell,
+    the weak and the clear half each on its own seed 35,900 + j; returns the cells and the chosen rung (or None)."""
     weak_bearing, clear_bearing = WEAK_SIDE[region]
-    rungs, j = [], 0 if region == "left_half" else len(attenuations) * len(WEAKNESS_CELLS_M) * 2
-    for c in attenuations:
-        cells = []
-        for cell in WEAKNESS_CELLS_M:
-            weak = measure_half(detector, region, weak_bearing, c, cell, frames, WEAKNESS_SEED0 + j)
-            clear = measure_half(detector, region, clear_bearing, c, cell, frames, WEAKNESS_SEED0 + j + 1)
-            j += 2
-            ok = (weak["recall"] is not None and 1 - weak["recall"] >= WEAKNESS_MIN_MISS_RATE
-                  and (weak["mean_confidence"] is None or (clear["mean_confidence"] is not None and weak["mean_confidence"]
-                                                           <= WEAKNESS_MAX_CONFIDENCE_RATIO * clear["mean_confidence"])))
-            cells.append({"distance_m": list(cell), "weak": weak, "clear": clear, "meets_rule": bool(ok)})
-        rungs.append({"fog_attenuation_per_m": c, "cells": cells, "meets_rule": all(x["meets_rule"] for x in cells)})
-        print(json.dumps({"region": region, "fog_attenuation_per_m": c, "meets_rule": rungs[-1]["meets_rule"],
+    out, j0 = [], 0 if region == "left_half" else len(rungs) * len(WEAKNESS_CELLS_M) * 2
+    for k, rung in enumerate(rungs):
+        base, cells = CameraParams(**rung), []
+        for i, cell in enumerate(WEAKNESS_CELLS_M):
+            j = WEAKNESS_SEED0 + j0 + 2 * (k * len(WEAKNESS_CELLS_M) + i)
+            weak = measure_half(detector, region, weak_bearing, base, cell, frames, j)
+            clear = measure_half(detector, region, clear_bearing, base, cell, frames, j + 1)
+            cells.append({"distance_m": list(cell), "weak": weak, "clear": clear, "meets_rule": meets_rule(weak, clear)})
+        out.append({"camera": rung, "cells": cells, "meets_rule": all(x["meets_rule"] for x in cells)})
+        print(json.dumps({"region": region, "camera": rung, "meets_rule": out[-1]["meets_rule"],
                           "weak_recall": [x["weak"]["recall"] for x in cells],
-                          "clear_recall": [x["clear"]["recall"] for x in cells]}), flush=True)
-    chosen = next((r["fog_attenuation_per_m"] for r in rungs if r["meets_rule"]), None)
-    return {"region": region, "rungs": rungs, "chosen_fog_attenuation_per_m": chosen}
+                          "weak_confidence": [x["weak"]["mean_confidence"] for x in cells],
+                          "clear_confidence": [x["clear"]["mean_confidence"] for x in cells]}), flush=True)
+    chosen = next((r["camera"] for r in out if r["meets_rule"]), None)
+    return {"region": region, "rungs": out, "chosen_camera": chosen}
 
 
 def main(argv=None) -> int:
@@ -200,8 +224,13 @@ def main(argv=None) -> int:
                         help="rendered frames per cell (default 60; with --weakness 500 with the diver in view)")
     parser.add_argument("--weakness", choices=tuple(WEAK_SIDE), default=None,
                         help="measure study 3's weakness ladder over this fog region instead (module docstring)")
+    parser.add_argument("--ladder", choices=("attenuation", "blur_noise"), default="blur_noise",
+                        help="--weakness: the rung type (results/study3/PLAN.md: the first ladder, attenuation, met the "
+                             "rule nowhere; the blur-and-noise section)")
     parser.add_argument("--attenuations", type=float, nargs="+", default=list(WEAKNESS_ATTENUATIONS_PER_M),
-                        help="--weakness: the fog attenuations [1/m] of the ladder")
+                        help="--ladder attenuation: the fog attenuations [1/m]")
+    parser.add_argument("--blur-noise", type=float, nargs="+", default=[x for pair in WEAKNESS_BLUR_NOISE for x in pair],
+                        help="--ladder blur_noise: blur sigma [px] and noise std [8-bit levels] of each rung, in pairs")
     parser.add_argument("--burst-frames", type=int, default=150, help="consecutive frames per simulated run")
     parser.add_argument("--seed", type=int, default=4242, help="render seed (not a training seed)")
     parser.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="CNN weights")
@@ -212,15 +241,22 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     if ns.weakness is not None:
         frames = ns.frames_per_cell or 500
+        if ns.ladder == "attenuation":
+            rungs, values = attenuation_rungs(ns.attenuations), f"--attenuations {' '.join(f'{a:g}' for a in ns.attenuations)}"
+        elif len(ns.blur_noise) % 2:
+            parser.error("--blur-noise takes pairs: blur sigma and noise std per rung")
+        else:
+            pairs = list(zip(ns.blur_noise[::2], ns.blur_noise[1::2]))
+            rungs, values = blur_noise_rungs(pairs), f"--blur-noise {' '.join(f'{a:g}' for a in ns.blur_noise)}"
         table = {"command": f"python -m research.detector.calibrate --weakness {ns.weakness} --frames-per-cell {frames} "
-                            f"--attenuations {' '.join(f'{a:g}' for a in ns.attenuations)}",
+                            f"--ladder {ns.ladder} {values}",
                  "detector": "cnn (services/detector/weights)",
-                 **measure_weakness(detector, ns.weakness, ns.attenuations, frames),
+                 **measure_weakness(detector, ns.weakness, rungs, frames),
                  "wall_s": round(time.perf_counter() - t0, 1)}
         out = ns.out if ns.out != Path("runs/perception_calibration.json") else Path(f"runs/weakness-{ns.weakness}.json")
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(table, indent=1) + "\n")
-        print(json.dumps({"out": str(out), "chosen_fog_attenuation_per_m": table["chosen_fog_attenuation_per_m"]}))
+        print(json.dumps({"out": str(out), "chosen_camera": table["chosen_camera"]}))
         return 0
     ns.frames_per_cell = ns.frames_per_cell or 60
     cells, box = measure_cells(detector, ns.frames_per_cell, ns.seed)

@@ -41,13 +41,17 @@ def validate(policy, history: int, frames: int = VALIDATION_FRAMES) -> dict:
     return {"objective": list(objective(records)), "per_level": per_level, "validation_frames": frames * len(records)}
 
 
-def validate_pids(pids: list, frames: int = VALIDATION_FRAMES) -> list[dict]:
+def validate_pids(pids: list, frames: int = VALIDATION_FRAMES, model_change: str | None = None) -> list[dict]:
     """``validate`` for PID gains (PidConfigs differing in the yaw / pitch gains), every candidate's trials of a
-    level side by side in one batch."""
+    level side by side in one batch; ``model_change``: study 2's changed robot (research/studies/model_changes.py)
+    at every level."""
+    from research.studies.model_changes import changed_world
+
     out = [{"records": [], "per_level": {}} for _ in pids]
     for level, seeds in VALIDATION_SETS:
         records = batched_continuing_trials(None, 20, [s for _ in pids for s in seeds], frames, mode="pid_only",
-                                            world=level_world(level), pid=[p for p in pids for _ in seeds])
+                                            world=changed_world(level_world(level), model_change),
+                                            pid=[p for p in pids for _ in seeds])
         for k, o in enumerate(out):
             mine = records[k * len(seeds):(k + 1) * len(seeds)]
             o["per_level"][level] = list(objective(mine))

@@ -175,11 +175,14 @@ class BatchedStacks:
         """Env frames so far, all stacks together."""
         self.steps = 0
         """Vector steps so far (frames of each stack)."""
+        self.last_lost = np.zeros(self.n, bool)
+        """Per env: the target lost in the last step's frame (loss events of a run, research/studies/study2.py)."""
 
     def step(self) -> None:
         world, control = self.world, self.control
         obs = world.observe()
         out = control.step(padded(world.detect(obs.view)), world.utime, -obs.position_m[:, 2])
+        self.last_lost = out.target_lost.copy()
         world.step(np.column_stack([out.speed, np.zeros(self.n), out.pitch, out.yaw, out.heave]))
         if out.lost_now.any():
             lost = np.flatnonzero(out.lost_now)

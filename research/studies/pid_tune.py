@@ -30,6 +30,7 @@ import numpy as np
 from research.dqn import plateau
 from research.gains import pre_search_pid
 from research.studies.benchmark import batched_continuing_trials, level_world
+from research.studies.model_changes import MODEL_CHANGES, changed_world
 from services.pid.core import PidConfig
 from services.runtime.cli import run_tool
 from services.runtime.config import replace
@@ -84,8 +85,10 @@ def candidates_for_budget(budget_frames: int, final_frames: int, trial_frames: i
     return int(lo)
 
 
-def screening_trials(cands: list[dict], first: int, last: int, trial_frames: int) -> list[list[dict]]:
-    """Trials first..last-1 of every candidate, per candidate a list of trial records."""
+def screening_trials(cands: list[dict], first: int, last: int, trial_frames: int,
+                     model_change: str | None = None) -> list[list[dict]]:
+    """Trials first..last-1 of every candidate, per candidate a list of trial records (``model_change``: study 2's
+    changed robot at both levels)."""
     out: list[list[dict]] = [[] for _ in cands]
     for parity, level in ((0, "L0"), (1, "L6")):
         js = [j for j in range(first, last) if j % 2 == parity]
@@ -93,14 +96,14 @@ def screening_trials(cands: list[dict], first: int, last: int, trial_frames: int
             continue
         pids = [replace(PidConfig(), **c) for c in cands for _ in js]
         seeds = [SCREEN_SEED0 + j for _ in cands for j in js]
-        records = batched_continuing_trials(None, 20, seeds, trial_frames, mode="pid_only", world=level_world(level),
-                                            pid=pids, chunk=4096)
+        records = batched_continuing_trials(None, 20, seeds, trial_frames, mode="pid_only",
+                                            world=changed_world(level_world(level), model_change), pid=pids, chunk=4096)
         for k in range(len(cands)):
             out[k] += records[k * len(js):(k + 1) * len(js)]
     return out
 
 
-def search(n0: int, seed: int, trial_frames: int, final_frames_per_trial: int) -> dict:
+def search(n0: int, seed: int, trial_frames: int, final_frames_per_trial: int, model_change: str | None = None) -> dict:
     base = pre_search_pid()
     configured = {g: getattr(base, g) for g in GAINS}
     previous = {**configured, **json.loads(PREVIOUS_BEST.read_text())} if PREVIOUS_BEST.is_file() else None
@@ -113,7 +116,7 @@ def search(n0: int, seed: int, trial_frames: int, final_frames_per_trial: int) -
     alive, done, frames, t0 = list(range(len(cands))), 0, 0, time.perf_counter()
     for r in range(RUNGS):
         need = rung_trials(r)
-        new = screening_trials([cands[i]["gains"] for i in alive], done, need, trial_frames)
+        new = screening_trials([cands[i]["gains"] for i in alive], done, need, trial_frames, model_change)
         for i, recs in zip(alive, new):
             cands[i]["records"] += recs
             cands[i]["rungs"].append(list(plateau.objective(cands[i]["records"])))
@@ -123,7 +126,8 @@ def search(n0: int, seed: int, trial_frames: int, final_frames_per_trial: int) -
         if r < RUNGS - 1:
             alive = alive[:math.ceil(len(alive) / ETA)]
     finalists = alive[:FINALISTS]
-    finals = plateau.validate_pids([replace(PidConfig(), **cands[i]["gains"]) for i in finalists], final_frames_per_trial)
+    finals = plateau.validate_pids([replace(PidConfig(), **cands[i]["gains"]) for i in finalists], final_frames_per_trial,
+                                   model_change)
     for i, v in zip(finalists, finals):
         cands[i]["validation"] = v
     ranking = sorted(finalists, key=lambda i: tuple(cands[i]["validation"]["objective"]))
@@ -135,7 +139,7 @@ def search(n0: int, seed: int, trial_frames: int, final_frames_per_trial: int) -
             "wall_s": time.perf_counter() - t0, "last_rung_rank": screen_rank}
 
 
-def report_text(result: dict, budget: int, budget_source: str, cmd: str) -> str:
+def report_text(result: dict, budget: int, budget_source: str, cmd: str, model_change: str | None = None) -> str:
     cands = result["candidates"]
     used = result["screen_frames"] + result["final_frames"]
 
@@ -147,7 +151,9 @@ def report_text(result: dict, budget: int, budget_source: str, cmd: str) -> str:
              f"{result['screen_frames']:,}, final ranking {result['final_frames']:,}), {result['wall_s']:.0f} s wall",
              f"- {len(cands)} candidates, successive halving (eta {ETA}, {RUNGS} rungs of {rung_trials(0)}, "
              f"{rung_trials(1)}, {rung_trials(2)} screening trials), the last rung's best {FINALISTS} on the "
-             "validation set", "",
+             "validation set",
+             f"- robot: {model_change} ({MODEL_CHANGES[model_change]}) at every level of every trial" if model_change
+             else "- robot: nominal", "",
              "| final rank | candidate | " + " | ".join(GAINS) + " | validation objective |",
              "|---|---|" + "---|" * len(GAINS) + "---|"]
     for k, i in enumerate(result["ranking"], 1):
@@ -175,6 +181,8 @@ def main(argv=None) -> int:
                                                          "B_PID = the frames its runs simulated")
     p.add_argument("--seed", type=int, default=0, help="seed of the random candidates")
     p.add_argument("--quick", action="store_true", help="toy sizes: 9 candidates, 300-frame trials")
+    p.add_argument("--model-change", choices=tuple(MODEL_CHANGES), default=None,
+                   help="search on study 2's changed robot (results/study2/PLAN.md: the re-tuned PID reference)")
     ns = p.parse_args(argv)
     if ns.quick:
         trial_frames, final_frames, budget, source = 300, 300, None, "--quick"
@@ -199,15 +207,16 @@ def main(argv=None) -> int:
               file=sys.stderr)
         return 2
     out = ns.out or ROOT / "runs" / ("pid_tune-quick" if ns.quick else "pid_tune")
-    result = search(n0, ns.seed, trial_frames, final_frames)
+    result = search(n0, ns.seed, trial_frames, final_frames, ns.model_change)
     if ns.quick:  # no budget to match: report what was used
         budget = result["screen_frames"] + result["final_frames"]
     out.mkdir(parents=True, exist_ok=True)
-    (out / "search.json").write_text(json.dumps({"budget_frames": budget, "budget_source": source, **{
+    (out / "search.json").write_text(json.dumps({"budget_frames": budget, "budget_source": source,
+                                              "model_change": ns.model_change, **{
         k: v for k, v in result.items() if k != "last_rung_rank"}}, indent=1))
     (out / "best.json").write_text(json.dumps(result["best"]["gains"], indent=2) + "\n")
     cmd = "python -m research.studies.pid_tune " + " ".join(sys.argv[1:] if argv is None else argv)
-    (out / "report.md").write_text(report_text(result, budget, source, cmd))
+    (out / "report.md").write_text(report_text(result, budget, source, cmd, ns.model_change))
     print(f"pid_tune: chosen {result['best']['name']}: {json.dumps(result['best']['gains'])}; report {out / 'report.md'}")
     return 0
 

@@ -52,3 +52,15 @@ def column(values, censored=None) -> Column:
     data = np.asarray(values, dtype=float)
     flags = np.zeros(len(data), bool) if censored is None else np.asarray(censored, bool)
     return Column(len(data), float(data.mean()), float(data.std()), bootstrap_ci(data), int(flags.sum()))
+
+
+def t_interval(values, confidence: float = 0.95) -> tuple[float, float, float]:
+    """Mean and Student-t interval of the mean (df n - 1, scipy's one-sample t); for n < 2 the mean itself."""
+    from scipy.stats import ttest_1samp
+
+    v = np.asarray(values, dtype=float)
+    mean = float(v.mean())
+    if len(v) < 2 or np.all(v == v[0]):  # no spread: the interval is the mean itself
+        return mean, mean, mean
+    ci = ttest_1samp(v, 0.0).confidence_interval(confidence)
+    return mean, float(ci.low), float(ci.high)

@@ -41,9 +41,45 @@ class BlindDetector:
         return np.zeros((0, 5))
 
 
-def test_a_detector_that_sees_nothing_meets_the_rule_on_the_first_rung():
-    result = calibrate.measure_weakness(BlindDetector(), "right_half", [0.5, 1.0], frames=2)
+@pytest.mark.parametrize("rungs", [calibrate.attenuation_rungs([0.5, 1.0]), calibrate.blur_noise_rungs([(1, 8), (4, 32)])])
+def test_a_detector_that_sees_nothing_meets_the_rule_on_the_first_rung(rungs):
+    result = calibrate.measure_weakness(BlindDetector(), "right_half", rungs, frames=2)
     first = result["rungs"][0]
-    assert result["chosen_fog_attenuation_per_m"] == 0.5 and first["meets_rule"]
+    assert result["chosen_camera"] == rungs[0] and first["meets_rule"]
     assert all(c["weak"]["recall"] == 0.0 and c["weak"]["frames_with_diver"] == 2 for c in first["cells"])
     assert [c["distance_m"] for c in first["cells"]] == [list(c) for c in calibrate.WEAKNESS_CELLS_M]
+
+
+def half(recall, confidence):
+    return {"recall": recall, "mean_confidence": confidence}
+
+
+@pytest.mark.parametrize("weak, clear, ok", [
+    (half(0.70, 0.54), half(1.0, 0.90), True),     # 30% misses, 0.6 x the clear confidence: both at the bound
+    (half(0.71, 0.50), half(1.0, 0.90), False),    # 29% misses
+    (half(0.50, 0.55), half(1.0, 0.90), False),    # confidence 0.61 x
+    (half(0.0, None), half(1.0, 0.90), True),      # nothing detected: no confidence to compare
+    (half(None, None), half(None, None), False),   # no frame with the diver in view
+])
+def test_the_choice_rule_per_cell(weak, clear, ok):
+    assert calibrate.meets_rule(weak, clear) is ok
+
+
+def test_blur_and_noise_touch_only_the_fog_region():
+    """A vertical step edge inside the left half blurs to the Gaussian's CDF (sigma 3 px); the noise's standard
+    deviation is the parameter's; the right half is left exactly as it was."""
+    from scipy.stats import norm
+
+    from sim.camera import degrade_fog_region
+
+    p = CameraParams(fog_region="left_half", fog_blur_sigma_px=3.0)
+    image = np.zeros((p.height_px, p.width_px, 3), np.float32)
+    image[:, 80:] = 100.0  # the step at column 80, well inside the left half (0..160)
+    out = degrade_fog_region(image, p, np.random.default_rng(0))
+    cols = np.arange(70, 91)
+    expected = 100.0 * norm.cdf((cols + 0.5 - 80) / 3.0)  # pixel centres at i + 0.5
+    assert out[120, cols, 0] == pytest.approx(expected, abs=0.02 * 100.0)
+    assert np.array_equal(out[:, 160:], image[:, 160:])
+    noisy = degrade_fog_region(image, CameraParams(fog_region="right_half", fog_noise_std_dn=20.0), np.random.default_rng(1))
+    assert np.array_equal(noisy[:, :160], image[:, :160])
+    assert np.std(noisy[:, 160:] - image[:, 160:]) == pytest.approx(20.0, rel=0.02)

@@ -53,16 +53,21 @@ def run(stacks_class, configs, controller, dqn, steps: int):
     return agent, vec
 
 
-@pytest.mark.parametrize("mode", ["shared", "rl_only"])
-def test_batched_trainer_stores_and_learns_what_the_in_process_trainer_does(mode):
+@pytest.mark.parametrize("mode, change", [("shared", None), ("rl_only", None),
+                                          ("rl_only", "damping_x3_negative_buoyancy"), ("rl_only", "right_rear_flipper_failed")])
+def test_batched_trainer_stores_and_learns_what_the_in_process_trainer_does(mode, change):
     """4 envs x 300 frames, learning from frame 200 at the paper's schedule (one step of batch 50 per
     frame), epsilon from the robot schedule (0.2 ->), a 20-frame lost limit so that envs are lost beyond
-    recovery and restart: transitions (done ones included) and the final current and target weights agree."""
+    recovery and restart: transitions (done ones included) and the final current and target weights agree;
+    also on study 2's changed robots (research/studies/model_changes.py), where its chains learn."""
+    from research.studies.model_changes import changed_world
+
     controller = ControllerConfig(history=5, training=True, stage=2 if mode == "shared" else 3)
     dqn = DqnConfig(**{**ROBOT_DQN_DEFAULTS, "learning_rate": 1e-3, "seed": 3})
     mux = MuxConfig(mode=mode, outer_margin_decay_frames=300 if mode == "shared" else 0)
     cfg = TrainerConfig(envs=4, seed=2)
-    configs = [dataclasses.replace(c, lost_limit_frames=20) for c in stage_configs(cfg, 2, controller, dqn, mux)]
+    configs = [dataclasses.replace(c, lost_limit_frames=20, world=changed_world(c.world, change))
+               for c in stage_configs(cfg, 2, controller, dqn, mux)]
     start = weights(agent_for(controller, dqn, None))
     batched, batched_vec = run(BatchedStacks, configs, controller, dqn, 300)
     inprocess, inprocess_vec = run(VectorStacks, configs, controller, dqn, 300)
