@@ -1,7 +1,7 @@
 """The paper's experiments, each one command, writing a Markdown report with tables and PNG plots.
 
     deploy/isolated-bus.sh .venv/bin/python -m research.studies.experiments table  --trials 3 --frames 45000 --workers 2
-    ... experiments study2 --trials 4 --frames 4500
+    .venv/bin/python -m research.studies.experiments study2 --quick   # study 2 (research/studies/study2.py)
     ... experiments study3 --trials 2 --frames 4500
     ... experiments models --trials 5 --frames 9000
     ... experiments all --quick        # every experiment, small: what CI runs
@@ -133,9 +133,7 @@ def pid_args(gains: dict) -> list[str]:
 
 ENGINES = ("batched", "inprocess", "bus")
 """research.engine.evaluate.ENGINES: the batched engine, the in-process stack, the bus stack."""
-BUS_ONLY = {"study2": "study 2 learns online (the DQN carries its weights from trial to trial), which the batched "
-                      "engine does not (greedy only)",
-            "study3": "study 3 trains online in shared control with a fogged detector, which the batched engine does "
+BUS_ONLY = {"study3": "study 3 trains online in shared control with a fogged detector, which the batched engine does "
                       "not (greedy, no fog)",
             "models": "models runs the simple hydrodynamic model too, and the batched engine runs the coupled model only"}
 """Why the experiments other than the table run on the bus only."""
@@ -266,46 +264,6 @@ def sequential(out: Path, base: list[str], trials: int, frames: int, dqn_args: l
         summaries.append(run_trial(trial_dir, [*base, *args, "--frames", str(frames), "--seed", str(200 + t)]))
         policy = trial_dir / "policy.pt"
     return summaries
-
-
-def study2(ns, out: Path, pool) -> str:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    conditions = {"damping_x3_negative_buoyancy": ["--angular-damping-scale", "3.0", "--buoyancy-coef", "0.97"],
-                  "right_rear_flipper_failed": ["--faulty-flipper", "right_rear"]}
-    # equal-length trials: after a loss the spiral search re-acquires, metrics over the whole trial
-    jobs = {(c, ctl): pool.submit(sequential, out / c / ctl, [*base, "--hydro", ns.hydro, "--on-lost", "continue"],
-                                  ns.trials, ns.frames,
-                                  ["--mode", "rl_only"] if ctl == "dqn" else None)
-            for c, base in conditions.items() for ctl in ("dqn", "pid")}
-    text = ["## Study 2: model changes (sequential trials, the DQN learning online)", "",
-            f"{ns.trials} sequential trials of {ns.frames} frames each, all of equal length: after a loss the spiral "
-            "search re-acquires and the trial goes on (the paper averages over the whole trial); the DQN learns "
-            "online from the shipped H = 20 policy, carrying its weights from trial to trial; the PIDs as "
-            f"configured. Tracking length: frames until the first loss beyond recovery ({LOST_LIMIT_FRAMES} frames lost).", ""]
-    fig, axes = plt.subplots(len(conditions), 2, figsize=(10, 3.2 * len(conditions)), squeeze=False)
-    for row, c in enumerate(conditions):
-        text += [f"### {c}", "", "| trial | " + " | ".join(f"{ctl} yaw | {ctl} pitch | {ctl} tracking length"
-                                                         for ctl in ("dqn", "pid")) + " |", "|---" * 7 + "|"]
-        per = {ctl: jobs[(c, ctl)].result() for ctl in ("dqn", "pid")}
-        for t in range(ns.trials):
-            text.append(f"| {t + 1} | " + " | ".join(
-                f"{per[ctl][t]['metrics']['immediate_reward_yaw']:.3f} | {per[ctl][t]['metrics']['immediate_reward_pitch']:.3f}"
-                f" | {per[ctl][t]['metrics']['tracking_length']}" for ctl in ("dqn", "pid")) + " |")
-        for col, axis in enumerate(("yaw", "pitch")):
-            for ctl in ("dqn", "pid"):
-                axes[row][col].plot(range(1, ns.trials + 1), [s["metrics"][f"immediate_reward_{axis}"] for s in per[ctl]],
-                                    marker="o", label=ctl)
-            axes[row][col].set(title=f"{c}: {axis}", xlabel="trial", ylabel="immediate reward average")
-            axes[row][col].legend()
-        text.append("")
-    fig.tight_layout()
-    fig.savefig(out / "study2.png", dpi=100)
-    plt.close(fig)
-    return "\n".join(text) + "\n![study 2](study2.png)\n"
 
 
 STUDY3_FOG = "left_half"
@@ -453,7 +411,7 @@ def models(ns, out: Path, pool) -> str:
             + rows + "\n\n![models](models.png)\n")
 
 
-EXPERIMENTS = {"table": table, "study2": study2, "study3": study3, "models": models}
+EXPERIMENTS = {"table": table, "study3": study3, "models": models}
 
 
 class ProgressPool:
@@ -514,7 +472,7 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m research.studies.experiments", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("experiment", choices=(*EXPERIMENTS, "all"))
-    p.add_argument("--trials", type=int, default=3, help="trials per configuration (study2: sequential trials)")
+    p.add_argument("--trials", type=int, default=3, help="trials per configuration (study3: sequential trials)")
     p.add_argument("--frames", type=int, default=45000, help="frame limit per trial (the paper: 45,000)")
     p.add_argument("--workers", type=int, default=2, help="trials run side by side, each on its own bus")
     p.add_argument("--hydro", default=SwimmerParams.hydro, choices=HYDRO_MODELS, help="simulator hydrodynamics")
@@ -538,6 +496,10 @@ def main(argv=None) -> int:
         from research.studies.benchmark import main as benchmark
 
         return benchmark(argv[1:])
+    if argv[:1] == ["study2"]:  # study 2 as an experiment, options of its own: research/studies/study2.py
+        from research.studies.study2 import main as study2
+
+        return study2(argv[1:])
     ns = parser().parse_args(argv)
     if ns.quick:
         ns.trials, ns.frames = 1, 300
@@ -559,7 +521,7 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()
             out = ns.out / name
             out.mkdir(parents=True, exist_ok=True)
-            trials = max(2, ns.trials) if (name in ("study2", "study3") and ns.quick) else ns.trials
+            trials = max(2, ns.trials) if (name == "study3" and ns.quick) else ns.trials
             jobs = ProgressPool(pool, name)
             try:
                 body = EXPERIMENTS[name](argparse.Namespace(**{**vars(ns), "trials": trials, "engine": engines[name]}),

@@ -76,7 +76,7 @@ def run(*args):
 
 
 @pytest.mark.parametrize("args, says", [
-    (("research.studies.experiments", "study2", "--engine", "batched"), "learns online"),
+    (("research.studies.experiments", "study3", "--engine", "batched"), "fogged detector"),
     (("research.studies.experiments", "models", "--engine", "batched"), "simple"),
     (("research.studies.experiments", "table", "--engine", "batched", "--hydro", "simple"), "coupled model only"),
     (("research.studies.experiments", "table", "--engine", "warp"), "invalid choice"),
@@ -101,4 +101,4 @@ def test_engine_flags_parse():
     assert train_policies.parser().parse_args([]).engine == "batched"
     assert sweep.parser().parse_args(["--out", "x"]).engine == "batched"
     assert experiments.parser().parse_args(["table"]).engine is None  # per experiment: batched for the table, else bus
-    assert experiments.engine_for("table", None) == "batched" and experiments.engine_for("study2", None) == "bus"
+    assert experiments.engine_for("table", None) == "batched" and experiments.engine_for("study3", None) == "bus"

@@ -52,10 +52,6 @@ def test_all_experiments_quick(tmp_path):
     results = json.loads((tmp_path / "table" / "table.json").read_text())
     assert results["PID tuned"]["tracking_length"]["mean"] > 0 and results["PID tuned"]["tracking_length"]["n"] == 1
     assert "greedily (no learning, epsilon 0)" in table and "95% bootstrap CI" in table
-    study2 = (tmp_path / "study2" / "report.md").read_text()
-    assert "right_rear_flipper_failed" in study2 and (tmp_path / "study2" / "study2.png").stat().st_size > 5000
-    # study 2's DQN carries its weights from trial to trial
-    assert (tmp_path / "study2" / "right_rear_flipper_failed" / "dqn" / "trial0" / "policy.pt").is_file()
     study3 = (tmp_path / "study3" / "report.md").read_text()
     assert "| with confidence |" in study3 and "| without confidence |" in study3 and "left half" in study3
     # study 3 learns in shared control, each trial from the previous one's weights
@@ -66,13 +62,9 @@ def test_all_experiments_quick(tmp_path):
     evaluation = json.loads((tmp_path / "study3" / "with_confidence" / "evaluation" / "trial0" / "summary.json").read_text())
     assert "with_confidence/training/trial1/policy.pt" in evaluation["command"]
     assert "--training false" in evaluation["command"] and "--mode rl_only" in evaluation["command"]
-    # study 2's trials run their whole length after a loss
-    assert "--on-lost continue" in json.loads((tmp_path / "study2" / "right_rear_flipper_failed" / "pid" / "trial0" /
-                                               "summary.json").read_text())["command"]
-    assert "--mode shared" in trial1["command"]
+    assert "--mode shared" in trial1["command"] and "--on-lost reset" in trial1["command"]
     # every study trial was a whole supervised stack that ran its frames
-    summary = json.loads((tmp_path / "study2" / "right_rear_flipper_failed" / "pid" / "trial0" / "summary.json").read_text())
-    assert summary["metrics"]["frames"] >= 1 and set(summary["restarts"]) >= {"sim", "detector", "pid", "mux"}
+    assert trial1["metrics"]["frames"] >= 1 and set(trial1["restarts"]) >= {"sim", "detector", "dqn", "pid", "mux"}
 
 
 def test_trial_stops_when_the_target_is_lost_beyond_recovery(udpm_url, tmp_path):
