@@ -72,7 +72,8 @@ def sha256(path: Path) -> str:
 
 def chain_trial(start: Path, out: Path, change: str, chain: int, t: int, cfg: Study2Config) -> dict:
     """One chain trial: the DQN alone learning online from ``start`` on the changed robot; saves out/policy.pt and
-    returns its record (on-policy losses and rewards, epsilon, updates)."""
+    returns its record (on-policy losses and rewards, epsilon, this trial's updates). A record on disk is reused
+    when it was made from the same start (sha256) with the same settings; otherwise the trial runs again."""
     import torch
 
     from research.dqn.vector_train import BatchedStacks, agent_for, stack_config
@@ -85,8 +86,11 @@ def chain_trial(start: Path, out: Path, change: str, chain: int, t: int, cfg: St
     from sim.diver import DEFAULT_SCENARIO
 
     record_path = out / "trial.json"
+    key = {"start_sha256": sha256(start), "learning": learning_settings(cfg)}
     if record_path.is_file() and (out / "policy.pt").is_file():
-        return json.loads(record_path.read_text())
+        record = json.loads(record_path.read_text())
+        if {k: record.get(k) for k in key} == key:  # reused only from the same start and settings
+            return record
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
     controller = ControllerConfig(history=HISTORY, training=True, stage=3)
@@ -96,19 +100,19 @@ def chain_trial(start: Path, out: Path, change: str, chain: int, t: int, cfg: St
     sync = learner_for(agent, "fused")
     config = stack_config(controller, dqn, MuxConfig(mode="rl_only"), PidConfig(), DEFAULT_SCENARIO, CHAIN_SEED0 + t)
     config = dataclasses.replace(config, world=changed_world(config.world, change))
-    epsilon0 = agent.epsilon()
+    epsilon0, updates0 = agent.epsilon(), agent.updates
     vec = BatchedStacks([config], agent)
     lost = np.zeros(cfg.trial_frames, bool)
     t0 = time.perf_counter()
     while vec.frames < cfg.trial_frames:
         vec.step()
         lost[vec.frames - 1] = vec.last_lost[0]
-    stage = {"frames": vec.frames, "wall_s": round(time.perf_counter() - t0, 1), "updates": agent.updates}
+    stage = {"frames": vec.frames, "wall_s": round(time.perf_counter() - t0, 1), "updates": agent.updates - updates0}
     sync()
     agent.save(out / "policy.pt", meta=policy_meta(controller))
     episodes = vec.episodes + [{"stack": 0, **vec.control.metrics.summary(0)}]
     visible = sum(e["visible_frames"] for e in episodes)
-    record = {"change": change, "chain": chain, "trial": t, "seed": CHAIN_SEED0 + t, "start": rel(start),
+    record = {"change": change, "chain": chain, "trial": t, "seed": CHAIN_SEED0 + t, "start": rel(start), **key,
               "epsilon_start": epsilon0, "epsilon_end": agent.epsilon(), **stage,
               "resets": len(vec.episodes),
               "loss_events": {str(k): e.events for k, e in le.loss_events_by_threshold(lost, le.THRESHOLDS).items()},
@@ -116,6 +120,11 @@ def chain_trial(start: Path, out: Path, change: str, chain: int, t: int, cfg: St
                                            / visible if visible else 0.0) for a in ("yaw", "pitch")}}
     record_path.write_text(json.dumps(record, indent=1))
     return record
+
+
+def learning_settings(cfg: Study2Config) -> dict:
+    """The fields of ``cfg`` a chain trial depends on."""
+    return {k: getattr(cfg, k) for k in ("trial_frames", "learning_rate", "gamma", "replay_size")}
 
 
 def held_out_seeds(cfg: Study2Config) -> list[int]:
@@ -146,11 +155,16 @@ def pid_records(gains: list[dict | None], change: str, cfg: Study2Config) -> lis
 
 
 def retuned_gains(change: str, out: Path, cfg: Study2Config) -> dict:
-    """research.studies.pid_tune on the changed robot (its report in out/), run once; the chosen gains."""
+    """research.studies.pid_tune on the changed robot (its report in out/), run unless out/ holds a search on the
+    same robot and budget; the chosen gains."""
     from research.studies import pid_tune
 
-    best = out / "best.json"
-    if not best.is_file():
+    best, search = out / "best.json", out / "search.json"
+    made = json.loads(search.read_text()) if search.is_file() and best.is_file() else {}
+    same = made.get("model_change") == change and (
+        made.get("budget_source") == "--quick" if cfg.retune_budget_frames == 0
+        else made.get("budget_frames") == cfg.retune_budget_frames)
+    if not same:
         budget = ["--quick"] if cfg.retune_budget_frames == 0 else ["--budget-frames", str(cfg.retune_budget_frames)]
         if pid_tune.main([*budget, "--model-change", change, "--out", str(out)]) != 0:
             raise RuntimeError(f"the PID re-tuning on {change} failed")
@@ -201,13 +215,15 @@ def run_condition(change: str, start: Path, out: Path, cfg: Study2Config) -> dic
     snapshots = [start] + [out / f"chain{c}" / f"trial{t}" / "policy.pt" for c in range(cfg.chains)
                            for t in range(cfg.trials)]
     cache = out / "held_out.json"
-    held = json.loads(cache.read_text()) if cache.is_file() else None
-    if held is None:
+    retuned = retuned_gains(change, out / "pid_retune", cfg)
+    key = {"snapshots_sha256": [sha256(p) for p in snapshots], "held_out_seeds": held_out_seeds(cfg),
+           "held_out_frames": cfg.held_out_frames, "pid_retuned_gains": retuned}
+    held = json.loads(cache.read_text()) if cache.is_file() else {}
+    if held.get("key") != key:  # evaluated anew whenever a policy, the trials or the re-tuned gains changed
         t0 = time.perf_counter()
         records = snapshot_records(snapshots, change, cfg)
-        retuned = retuned_gains(change, out / "pid_retune", cfg)
         tuned, re = pid_records([None, retuned], change, cfg)
-        held = {"frozen": records[0], "snapshots": [records[1 + c * cfg.trials:1 + (c + 1) * cfg.trials]
+        held = {"key": key, "frozen": records[0], "snapshots": [records[1 + c * cfg.trials:1 + (c + 1) * cfg.trials]
                                                     for c in range(cfg.chains)],
                 "pid_tuned": tuned, "pid_retuned": re, "pid_retuned_gains": retuned,
                 "wall_s": round(time.perf_counter() - t0, 1)}
