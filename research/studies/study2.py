@@ -70,20 +70,33 @@ def sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def chain_stack(change: str, chain: int, t: int, cfg: Study2Config):
+    """(ControllerConfig, StackConfig) of chain trial t: the DQN alone, learning with learning seed ``chain``, on
+    scenario seed CHAIN_SEED0 + t and the changed robot."""
+    from research.dqn.vector_train import stack_config
+    from services.dqn.agent import DqnConfig
+    from services.dqn.config import ROBOT_DQN_DEFAULTS
+    from services.dqn.core import ControllerConfig
+    from services.mux.core import MuxConfig
+    from services.pid.core import PidConfig
+    from sim.diver import DEFAULT_SCENARIO
+
+    controller = ControllerConfig(history=HISTORY, training=True, stage=3)
+    dqn = DqnConfig(**{**ROBOT_DQN_DEFAULTS, "learning_rate": cfg.learning_rate, "gamma": cfg.gamma,
+                       "replay_size": cfg.replay_size, "seed": chain})
+    config = stack_config(controller, dqn, MuxConfig(mode="rl_only"), PidConfig(), DEFAULT_SCENARIO, CHAIN_SEED0 + t)
+    return controller, dataclasses.replace(config, world=changed_world(config.world, change))
+
+
 def chain_trial(start: Path, out: Path, change: str, chain: int, t: int, cfg: Study2Config) -> dict:
     """One chain trial: the DQN alone learning online from ``start`` on the changed robot; saves out/policy.pt and
     returns its record (on-policy losses and rewards, epsilon, this trial's updates). A record on disk is reused
     when it was made from the same start (sha256) with the same settings; otherwise the trial runs again."""
     import torch
 
-    from research.dqn.vector_train import BatchedStacks, agent_for, stack_config
+    from research.dqn.vector_train import BatchedStacks, agent_for
     from research.engine.learner import learner_for
-    from services.dqn.agent import DqnConfig
-    from services.dqn.config import ROBOT_DQN_DEFAULTS
-    from services.dqn.core import ControllerConfig, policy_meta
-    from services.mux.core import MuxConfig
-    from services.pid.core import PidConfig
-    from sim.diver import DEFAULT_SCENARIO
+    from services.dqn.core import policy_meta
 
     record_path = out / "trial.json"
     key = {"start_sha256": sha256(start), "learning": learning_settings(cfg)}
@@ -93,13 +106,9 @@ def chain_trial(start: Path, out: Path, change: str, chain: int, t: int, cfg: St
             return record
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
-    controller = ControllerConfig(history=HISTORY, training=True, stage=3)
-    dqn = DqnConfig(**{**ROBOT_DQN_DEFAULTS, "learning_rate": cfg.learning_rate, "gamma": cfg.gamma,
-                       "replay_size": cfg.replay_size, "seed": chain})
-    agent = agent_for(controller, dqn, start)
+    controller, config = chain_stack(change, chain, t, cfg)
+    agent = agent_for(controller, config.dqn, start)
     sync = learner_for(agent, "fused")
-    config = stack_config(controller, dqn, MuxConfig(mode="rl_only"), PidConfig(), DEFAULT_SCENARIO, CHAIN_SEED0 + t)
-    config = dataclasses.replace(config, world=changed_world(config.world, change))
     epsilon0, updates0 = agent.epsilon(), agent.updates
     vec = BatchedStacks([config], agent)
     lost = np.zeros(cfg.trial_frames, bool)
@@ -261,12 +270,14 @@ def report(results: dict, cfg: Study2Config, start: Path, cmd: str, wall_s: floa
              "engine, the changed robot",
              "- primary endpoint: (yaw + pitch) / 2 immediate reward over a trial's visible frames, the mean over the "
              "held-out trials; adaptation = the chains' mean minus the frozen policy's, 95% t interval over chains",
+             "- the tuned PID (the PID service's default gains, tuned on the nominal robot) and the re-tuned PID run on "
+             "the changed robot, as every arm here",
+             "- not run: the two bus repetitions of chain trials (PLAN.md section 7); the engine's equality under both "
+             "changed robots is tests/research/engine/test_train.py. A trial that fails stops the command; run again, "
+             "it resumes from the trials on disk and reruns that one on the same seed (section 8)",
              ""]
     for change, r in results.items():
-        eps = sorted({round(x["epsilon_start"], 4) for chain in r["chains"] for x in chain})
         lines += [f"## {change} ({r['overrides']})", "",
-                  f"Epsilon of the learning chains: {', '.join(map(str, eps))} at each trial's start (the agent's "
-                  "schedule at the loaded policy's step count).", "",
                   "| snapshot t | learning DQN reward (mean of chains) | minus frozen [95% t CI] | 250-frame losses/h "
                   "(mean of chains) | minus frozen [95% t CI] |", "|---|---|---|---|---|"]
         for t, (a, b) in enumerate(zip(r["adaptation"], r["adaptation_loss_250_per_hour"])):
@@ -283,11 +294,14 @@ def report(results: dict, cfg: Study2Config, start: Path, cmd: str, wall_s: floa
                          f"{e['loss_100']['per_hour']:.2f} | {e['loss_20']['per_hour']:.2f} |")
         lines += ["", f"Re-tuned gains: {r['pid_retuned_gains']} (report in pid_retune/).", "",
                   "Chain trials themselves (on-policy, exploring; mean over chains):", "",
-                  "| trial | reward | resets | 250-frame losses | wall s |", "|---|---|---|---|---|"]
+                  "| trial | reward | resets | 250-frame losses | epsilon (start-end, all chains) | updates | wall s |",
+                  "|---|---|---|---|---|---|---|"]
         for t in range(cfg.trials):
             xs = [chain[t] for chain in r["chains"]]
+            eps = sorted({f"{x['epsilon_start']:.3f}-{x['epsilon_end']:.3f}" for x in xs})
             lines.append(f"| {t + 1} | {np.mean([reward(x) for x in xs]):.4f} | {np.mean([x['resets'] for x in xs]):.1f} | "
-                         f"{np.mean([x['loss_events']['250'] for x in xs]):.1f} | {np.mean([x['wall_s'] for x in xs]):.0f} |")
+                         f"{np.mean([x['loss_events']['250'] for x in xs]):.1f} | {', '.join(eps)} | "
+                         f"{np.mean([x['updates'] for x in xs]):,.0f} | {np.mean([x['wall_s'] for x in xs]):.0f} |")
         verdict = ("**Adaptation shown**: the last snapshot's interval lies above 0" if r["shown"] else
                    "**Adaptation not shown**: the last snapshot's interval does not lie above 0")
         fast = (f"; every snapshot from t = {r['first_t_above_zero']} on lies above 0" if r["first_t_above_zero"]

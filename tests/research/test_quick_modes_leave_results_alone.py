@@ -117,7 +117,8 @@ def test_quick_modes_write_under_runs_and_leave_results_alone(tmp_path):
 
 @pytest.mark.parametrize("module", ["research.studies.experiments", "research.studies.pid_search",
                                     "research.studies.sb3_baseline", "research.dqn.train_policies",
-                                    "research.detector.calibrate", "research.detector.train_cnn"])
+                                    "research.detector.calibrate", "research.detector.train_cnn",
+                                    "research.studies.study2", "research.studies.pid_tune"])
 def test_default_output_is_under_runs(module):
     """Every research tool that has a default output folder names one under runs/ in its --help."""
     out = subprocess.run([sys.executable, "-m", module, "--help"], cwd=ROOT, capture_output=True, text=True,
