@@ -75,3 +75,21 @@ def test_the_quick_search_writes_a_finalist_as_best(tmp_path):
 def test_a_search_without_a_budget_is_refused_in_one_line(capsys):
     assert pid_tune.main(["--out", "/nonexistent"]) == 2
     assert capsys.readouterr().err.count("\n") == 1
+
+
+def test_screening_and_validation_run_on_the_changed_robot():
+    """--model-change: every screening trial (both levels) and validation trial runs the changed swimmer, the
+    same as trials asked for on that robot directly."""
+    from research.dqn import plateau
+    from research.studies.model_changes import changed_world
+
+    gains = {g: getattr(PidConfig(), g) for g in pid_tune.GAINS}
+    nominal = pid_tune.screening_trials([gains], 0, 2, 300)[0]
+    failed = pid_tune.screening_trials([gains], 0, 2, 300, "right_rear_flipper_failed")[0]
+    direct = batched_continuing_trials(None, 20, [pid_tune.SCREEN_SEED0 + 1], 300, mode="pid_only",
+                                       world=changed_world(level_world("L6"), "right_rear_flipper_failed"),
+                                       pid=[PidConfig()])
+    assert failed[1]["immediate_reward_yaw"] == pytest.approx(direct[0]["immediate_reward_yaw"], rel=1e-12)
+    assert [r["immediate_reward_yaw"] for r in failed] != [r["immediate_reward_yaw"] for r in nominal]
+    a, b = (plateau.validate_pids([PidConfig()], 300, change)[0] for change in (None, "damping_x3_negative_buoyancy"))
+    assert a["validation_frames"] == b["validation_frames"] and a["objective"] != b["objective"]
