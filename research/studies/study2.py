@@ -304,6 +304,10 @@ def report(results: dict, cfg: Study2Config, start: Path, cmd: str, wall_s: floa
                          f"{np.mean([x['updates'] for x in xs]):,.0f} | {np.mean([x['wall_s'] for x in xs]):.0f} |")
         verdict = ("**Adaptation shown**: the last snapshot's interval lies above 0" if r["shown"] else
                    "**Adaptation not shown**: the last snapshot's interval does not lie above 0")
+        below = [c["t"] for c in r["adaptation"][1:] if c["ci95"][1] < 0]
+        if below:
+            verdict += (f"; the learning DQN is **worse** than the frozen policy where the interval lies below 0 "
+                        f"(t = {', '.join(map(str, below))})")
         fast = (f"; every snapshot from t = {r['first_t_above_zero']} on lies above 0" if r["first_t_above_zero"]
                 else "")
         lines += ["", verdict + fast + ".", ""]
@@ -324,9 +328,12 @@ def plot(results: dict, path: Path) -> None:
         lo, hi = (np.array([c["ci95"][k] for c in r["adaptation"]]) for k in (0, 1))
         ax.plot(ts, d, marker="o", label="learning DQN - frozen")
         ax.fill_between(ts, lo, hi, alpha=0.25)
-        for name, style in (("pid_tuned", "--"), ("pid_retuned", ":")):
-            ax.axhline(r[name]["reward"] - r["frozen"]["reward"], ls=style, color="grey", label=name.replace("_", " ") +
-                       " - frozen")
+        refs = {name: r[name]["reward"] - r["frozen"]["reward"] for name in ("pid_tuned", "pid_retuned")}
+        for (name, ref), style in zip(refs.items(), ("--", ":")):
+            ax.axhline(ref, ls=style, color="grey", label=name.replace("_", " ") + " - frozen")
+        span = [min(lo.min(), *refs.values()), max(hi.max(), *refs.values())]
+        pad = 0.05 * (span[1] - span[0] or 1.0)
+        ax.set_ylim(span[0] - pad, span[1] + pad)  # the references' lines inside the axes too
         ax.axhline(0.0, color="black", lw=0.8)
         ax.set(title=change, xlabel="snapshot t (trials learned)", ylabel="held-out reward difference")
         ax.legend(fontsize=7)
