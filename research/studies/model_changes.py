@@ -22,3 +22,15 @@ def changed_world(world: WorldParams, change: str | None) -> WorldParams:
     if change not in MODEL_CHANGES:
         raise ValueError(f"unknown model change {change!r}; valid: {', '.join(MODEL_CHANGES)}")
     return dataclasses.replace(world, swimmer=dataclasses.replace(world.swimmer, **MODEL_CHANGES[change]))
+
+
+def launcher_flags(change: str) -> list[str]:
+    """The condition as services.launcher flags (the bus runs of study 2's engine check)."""
+    fields = MODEL_CHANGES[change]
+    flags: list[str] = []
+    for name, value in fields.items():
+        if name == "flipper_faulty":
+            flags += [x for f, bad in zip(FLIPPERS, value) if bad for x in ("--faulty-flipper", f)]
+        else:
+            flags += ["--" + name.replace("_", "-"), str(value)]
+    return flags

@@ -136,6 +136,38 @@ def learning_settings(cfg: Study2Config) -> dict:
     return {k: getattr(cfg, k) for k in ("trial_frames", "learning_rate", "gamma", "replay_size")}
 
 
+BUS_CHECK = ((0, 0), (0, 1))
+"""(chain, trial) of each condition repeated on the bus (PLAN.md section 7), each from the engine trial's start."""
+
+
+def bus_check(change: str, out: Path, cfg: Study2Config) -> list[dict]:
+    """BUS_CHECK's chain trials as whole stacks on the bus (services.launcher in a private network namespace, the
+    DQN service learning online with the chain's settings), each from the same start as its engine trial; per
+    trial the bus's and the engine's on-policy figures side by side."""
+    from research.studies.experiments import run_trial
+    from research.studies.model_changes import launcher_flags
+
+    rows = []
+    for chain, t in BUS_CHECK:
+        engine = out / f"chain{chain}" / f"trial{t}"
+        record = json.loads((engine / "trial.json").read_text())
+        start = ROOT / record["start"]
+        dqn = {"--learning-rate": cfg.learning_rate, "--gamma": cfg.gamma, "--replay-size": cfg.replay_size,
+               "--seed": chain}
+        trial_dir = out / "bus_check" / f"chain{chain}-trial{t}"
+        args = ["--mode", "rl_only", "--history", str(HISTORY), "--policy", rel(start), "--training", "true",
+                "--save-policy", rel(trial_dir / "policy.pt"), "--frames", str(cfg.trial_frames),
+                "--seed", str(CHAIN_SEED0 + t), "--on-lost", "reset", *launcher_flags(change),
+                *[x for k, v in dqn.items() for x in ("--extra", f"dqn:{k}", "--extra", f"dqn:{v}")]]
+        summary = run_trial(trial_dir, args)
+        m = summary["metrics"]
+        rows.append({"chain": chain, "trial": t, "start_sha256": sha256(start),
+                     "bus": {"frames": m["frames"], "resets": len(summary["scenario_resets_at_frames"]),
+                             "reward": (m["immediate_reward_yaw"] + m["immediate_reward_pitch"]) / 2},
+                     "engine": {"frames": record["frames"], "resets": record["resets"], "reward": reward(record)}})
+    return rows
+
+
 def held_out_seeds(cfg: Study2Config) -> list[int]:
     return [HELD_OUT_SEED0 + j for j in range(cfg.held_out_trials)]
 
@@ -272,8 +304,11 @@ def report(results: dict, cfg: Study2Config, start: Path, cmd: str, wall_s: floa
              "held-out trials; adaptation = the chains' mean minus the frozen policy's, 95% t interval over chains",
              "- the tuned PID (the PID service's default gains, tuned on the nominal robot) and the re-tuned PID run on "
              "the changed robot, as every arm here",
-             "- not run: the two bus repetitions of chain trials (PLAN.md section 7); the engine's equality under both "
-             "changed robots is tests/research/engine/test_train.py. A trial that fails stops the command; run again, "
+             ("- the bus repetitions of chain trials (PLAN.md section 7): in each condition's section" if any(
+                 "bus_check" in r for r in results.values()) else
+              "- not run: the bus repetitions of chain trials (PLAN.md section 7; `--bus-check`)")
+             + "; the engine's equality under both changed robots is tests/research/engine/test_train.py and "
+             "tests/research/studies/test_study2.py. A trial that fails stops the command; run again, "
              "it resumes from the trials on disk and reruns that one on the same seed (section 8)",
              ""]
     for change, r in results.items():
@@ -302,6 +337,12 @@ def report(results: dict, cfg: Study2Config, start: Path, cmd: str, wall_s: floa
             lines.append(f"| {t + 1} | {np.mean([reward(x) for x in xs]):.4f} | {np.mean([x['resets'] for x in xs]):.1f} | "
                          f"{np.mean([x['loss_events']['250'] for x in xs]):.1f} | {', '.join(eps)} | "
                          f"{np.mean([x['updates'] for x in xs]):,.0f} | {np.mean([x['wall_s'] for x in xs]):.0f} |")
+        if "bus_check" in r:
+            lines += ["", "The same chain trials on the bus (whole stacks, the DQN service learning online; PLAN.md "
+                          "section 7), each from its engine trial's start:", "",
+                      "| chain | trial | bus reward | engine reward | bus resets | engine resets |", "|---|---|---|---|---|---|"]
+            lines += [f"| {b['chain']} | {b['trial'] + 1} | {b['bus']['reward']:.4f} | {b['engine']['reward']:.4f} | "
+                      f"{b['bus']['resets']} | {b['engine']['resets']} |" for b in r["bus_check"]]
         verdict = ("**Adaptation shown**: the last snapshot's interval lies above 0" if r["shown"] else
                    "**Adaptation not shown**: the last snapshot's interval does not lie above 0")
         below = [c["t"] for c in r["adaptation"][1:] if c["ci95"][1] < 0]
@@ -347,6 +388,9 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=None, help="default runs/study2 (with --quick runs/study2-quick)")
     p.add_argument("--conditions", nargs="+", choices=tuple(MODEL_CHANGES), default=list(MODEL_CHANGES))
     p.add_argument("--quick", action="store_true", help="toy sizes (QUICK), for CI")
+    p.add_argument("--bus-check", action="store_true",
+                   help="also repeat BUS_CHECK's chain trials on the bus (PLAN.md section 7; whole stacks, each in a "
+                        "private network namespace) and report them beside the engine's")
     ns = p.parse_args(argv)
     cfg = QUICK if ns.quick else Study2Config()
     out = ns.out or ROOT / "runs" / ("study2-quick" if ns.quick else "study2")
@@ -357,6 +401,8 @@ def main(argv=None) -> int:
         return 2
     t0 = time.perf_counter()
     results = {change: run_condition(change, start, out / change, cfg) for change in ns.conditions}
+    for change in ns.conditions if ns.bus_check else ():
+        results[change]["bus_check"] = bus_check(change, out / change, cfg)
     cmd = "python -m research.studies.study2 " + " ".join(sys.argv[1:] if argv is None else argv)
     out.mkdir(parents=True, exist_ok=True)
     (out / "study2.json").write_text(json.dumps({"config": dataclasses.asdict(cfg), "start": rel(start),

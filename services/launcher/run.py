@@ -33,6 +33,22 @@ DRAIN_S = 2.0
 """Longest wait for messages still on their way once the simulator has finished [s]."""
 
 
+CHECKOUT = Path(__file__).resolve().parents[2]
+"""The repository the launcher runs from: paths inside it are written relative to it in the run's summary."""
+
+
+def checkout_relative(value):
+    """``value`` (a service's resolved config: dicts, lists, strings) with every absolute path inside the checkout
+    made relative to it, so that a committed summary holds no machine's paths (e.g. the CNN's default weights)."""
+    if isinstance(value, dict):
+        return {k: checkout_relative(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [checkout_relative(v) for v in value]
+    if isinstance(value, str) and value.startswith(str(CHECKOUT) + "/"):
+        return value[len(str(CHECKOUT)) + 1:]
+    return value
+
+
 def logger_command(url: str, path: Path) -> list[str]:
     """lcm-logger itself, not the wheel's Python wrapper around it: its CPU is then the logger's, and the
     stop signal reaches the process that writes the log."""
@@ -161,7 +177,7 @@ class StackRun:
     def summary(self) -> dict:
         children, supervisor, bus = self.children, self.supervisor, self.bus
         return {"command": " ".join(["python -m services.launcher", *self.argv]), "config": self.config,
-                "services": self.checked.resolved, "wall_s": time.monotonic() - self.t0,
+                "services": checkout_relative(self.checked.resolved), "wall_s": time.monotonic() - self.t0,
                 "restarts": {c.proc.name: c.restarts for c in children}, "events": supervisor.events,
                 "watchdog_restarts": {c.proc.name: c.watchdog_kills for c in children if c.watchdog_kills},
                 "stopped_early": f"by {self.signals[0]}" if self.signals else None,

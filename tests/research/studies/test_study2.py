@@ -156,3 +156,19 @@ def test_a_chain_trial_learns_on_the_batched_trainer_what_it_learns_in_process(c
     assert_float32_close(a.memory.rewards[:n], b.memory.rewards[:n])
     for p, q in zip(a.q_current.parameters(), b.q_current.parameters()):
         assert_float32_close(p.detach().numpy(), q.detach().numpy(), ulps=256)
+
+
+def test_bus_check_repeats_a_chain_trial_on_the_whole_stack(tmp_path):
+    """PLAN.md section 7: a chain trial repeated on the bus (every service its own process, the DQN service learning
+    online with the chain's settings on the changed robot) from the same start as the engine's trial gives the same
+    on-policy reward, to float32 rounding, at this length."""
+    cfg = study2.QUICK
+    change = "right_rear_flipper_failed"
+    study2.run_condition(change, study2.selected_policy(study2.POLICY_SET)[0], tmp_path / change, cfg)
+    rows = study2.bus_check(change, tmp_path / change, cfg)
+    assert [(r["chain"], r["trial"]) for r in rows] == list(study2.BUS_CHECK)
+    for r in rows:
+        assert r["bus"]["frames"] == r["engine"]["frames"] == cfg.trial_frames
+        assert r["bus"]["reward"] == pytest.approx(r["engine"]["reward"], rel=1e-5)
+    summary = json.loads((tmp_path / change / "bus_check" / "chain0-trial1" / "summary.json").read_text())
+    assert "--faulty-flipper right_rear" in summary["command"] and "dqn:--replay-size --extra dqn:2000" in summary["command"]

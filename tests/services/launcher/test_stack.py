@@ -18,3 +18,17 @@ def test_policy_steps_is_what_the_checkpoint_holds(tmp_path):
     policy = shipped_policy(20)
     assert policy_steps(policy) == torch.load(policy, map_location="cpu", weights_only=True)["steps"] > 20000
     assert policy_steps(None) == 0 and policy_steps(tmp_path / "x.onnx") == 0
+
+
+def test_summary_paths_inside_the_checkout_are_written_relative():
+    """The run's summary keeps each service's resolved config; a default such as the CNN's weights is an absolute
+    path in this checkout, which a committed summary must not hold (tests/research/test_results_files.py)."""
+    from services.detector.cnn import DEFAULT_WEIGHTS
+    from services.launcher.run import CHECKOUT, checkout_relative
+
+    resolved = {"detector": {"weights": str(DEFAULT_WEIGHTS), "threshold": 0.5, "lcm_url": None},
+                "sim": {"extra": [str(CHECKOUT / "sim" / "x.json"), "/elsewhere/file", "plain"]}}
+    out = checkout_relative(resolved)
+    assert out["detector"] == {"weights": "services/detector/weights/diver_cnn.pt", "threshold": 0.5, "lcm_url": None}
+    assert out["sim"]["extra"] == ["sim/x.json", "/elsewhere/file", "plain"]
+    assert (CHECKOUT / out["detector"]["weights"]).resolve() == DEFAULT_WEIGHTS.resolve()
