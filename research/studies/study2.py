@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import hashlib
 import json
 import sys
 import time
@@ -37,6 +36,7 @@ from research.studies.model_changes import MODEL_CHANGES, changed_world
 from research.studies.statistics import t_interval
 from services.runtime.cli import run_tool
 from services.runtime.config import param
+from services.runtime.modelfile import sha256_of
 
 ROOT = Path(__file__).resolve().parents[2]
 POLICY_SET = ROOT / "results" / "benchmark" / "policies" / "h20"
@@ -64,10 +64,6 @@ class Study2Config:
 
 QUICK = Study2Config(chains=2, trials=2, trial_frames=300, held_out_trials=2, held_out_frames=300, retune_budget_frames=0)
 """--quick: every arm at toy size (the re-tuning as pid_tune --quick)."""
-
-
-def sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def chain_stack(change: str, chain: int, t: int, cfg: Study2Config):
@@ -99,7 +95,7 @@ def chain_trial(start: Path, out: Path, change: str, chain: int, t: int, cfg: St
     from services.dqn.core import policy_meta
 
     record_path = out / "trial.json"
-    key = {"start_sha256": sha256(start), "learning": learning_settings(cfg)}
+    key = {"start_sha256": sha256_of(start), "learning": learning_settings(cfg)}
     if record_path.is_file() and (out / "policy.pt").is_file():
         record = json.loads(record_path.read_text())
         if {k: record.get(k) for k in key} == key:  # reused only from the same start and settings
@@ -161,7 +157,7 @@ def bus_check(change: str, out: Path, cfg: Study2Config) -> list[dict]:
                 *[x for k, v in dqn.items() for x in ("--extra", f"dqn:{k}", "--extra", f"dqn:{v}")]]
         summary = run_trial(trial_dir, args)
         m = summary["metrics"]
-        rows.append({"chain": chain, "trial": t, "start_sha256": sha256(start),
+        rows.append({"chain": chain, "trial": t, "start_sha256": sha256_of(start),
                      "bus": {"frames": m["frames"], "resets": len(summary["scenario_resets_at_frames"]),
                              "reward": (m["immediate_reward_yaw"] + m["immediate_reward_pitch"]) / 2},
                      "engine": {"frames": record["frames"], "resets": record["resets"], "reward": reward(record)}})
@@ -257,7 +253,7 @@ def run_condition(change: str, start: Path, out: Path, cfg: Study2Config) -> dic
                            for t in range(cfg.trials)]
     cache = out / "held_out.json"
     retuned = retuned_gains(change, out / "pid_retune", cfg)
-    key = {"snapshots_sha256": [sha256(p) for p in snapshots], "held_out_seeds": held_out_seeds(cfg),
+    key = {"snapshots_sha256": [sha256_of(p) for p in snapshots], "held_out_seeds": held_out_seeds(cfg),
            "held_out_frames": cfg.held_out_frames, "pid_retuned_gains": retuned}
     held = json.loads(cache.read_text()) if cache.is_file() else {}
     if held.get("key") != key:  # evaluated anew whenever a policy, the trials or the re-tuned gains changed
@@ -291,7 +287,7 @@ def fmt_ci(x: float, ci, digits: int = 3) -> str:
 def report(results: dict, cfg: Study2Config, start: Path, cmd: str, wall_s: float) -> str:
     lines = ["# Study 2: does the DQN adapt online to a changed robot? (results/study2/PLAN.md)", "",
              f"- command: `{cmd}`; {wall_s:.0f} s wall",
-             f"- starting policy (the frozen control): `{rel(start)}` (sha256 {sha256(start)[:16]}...), the benchmark's "
+             f"- starting policy (the frozen control): `{rel(start)}` (sha256 {sha256_of(start)[:16]}...), the benchmark's "
              "selected DQN H = 20 policy",
              f"- {cfg.chains} learning chains per condition x {cfg.trials} trials of {cfg.trial_frames:,} frames, RL "
              f"alone, learning online (lr {cfg.learning_rate:g}, gamma {cfg.gamma}, replay {cfg.replay_size:,}, "
@@ -406,7 +402,7 @@ def main(argv=None) -> int:
     cmd = "python -m research.studies.study2 " + " ".join(sys.argv[1:] if argv is None else argv)
     out.mkdir(parents=True, exist_ok=True)
     (out / "study2.json").write_text(json.dumps({"config": dataclasses.asdict(cfg), "start": rel(start),
-                                                 "start_sha256": sha256(start), "results": results}, indent=1))
+                                                 "start_sha256": sha256_of(start), "results": results}, indent=1))
     plot(results, out / "study2.png")
     (out / "report.md").write_text(report(results, cfg, start, cmd, time.perf_counter() - t0))
     print(f"study2: report {rel(out / 'report.md')}")

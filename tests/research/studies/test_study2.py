@@ -12,6 +12,7 @@ import pytest
 from research.studies import study2
 from research.studies.model_changes import MODEL_CHANGES, changed_world
 from research.studies.statistics import t_interval
+from services.runtime.modelfile import sha256_of
 from sim.core import WorldParams
 
 
@@ -65,8 +66,8 @@ def test_quick_mode_end_to_end(tmp_path):
         assert [[t["seed"] for t in c] for c in r["chains"]] == [[study2.CHAIN_SEED0 + t for t in range(cfg.trials)]] * 2
         assert [c[0]["chain"] for c in r["chains"]] == list(range(cfg.chains))
         assert all(t["frames"] == cfg.trial_frames and 0 < t["updates"] <= cfg.trial_frames for c in r["chains"] for t in c)
-        assert r["chains"][1][0]["start_sha256"] == study2.sha256(study2.selected_policy(study2.POLICY_SET)[0])
-        assert r["chains"][0][1]["start_sha256"] == study2.sha256(tmp_path / change / "chain0" / "trial0" / "policy.pt")
+        assert r["chains"][1][0]["start_sha256"] == sha256_of(study2.selected_policy(study2.POLICY_SET)[0])
+        assert r["chains"][0][1]["start_sha256"] == sha256_of(tmp_path / change / "chain0" / "trial0" / "policy.pt")
         assert r["adaptation"][0]["difference"] == 0.0 and len(r["adaptation"]) == cfg.trials + 1
         held = json.loads((tmp_path / change / "held_out.json").read_text())
         seeds = [study2.HELD_OUT_SEED0 + j for j in range(cfg.held_out_trials)]
@@ -99,7 +100,7 @@ def test_quick_mode_end_to_end(tmp_path):
         tmp_path / change / "chain1" / "trial1" / "trial.json"]
     # and the held-out evaluation is redone for the changed snapshots
     held = json.loads((tmp_path / change / "held_out.json").read_text())
-    assert held["key"]["snapshots_sha256"][1] == study2.sha256(tmp_path / change / "chain0" / "trial0" / "policy.pt")
+    assert held["key"]["snapshots_sha256"][1] == sha256_of(tmp_path / change / "chain0" / "trial0" / "policy.pt")
 
 
 def test_snapshots_run_their_own_policy_on_the_changed_robot():
