@@ -81,17 +81,24 @@ class LogScan:
 
 
 def events_after(data: bytes, start: int) -> Counter:
-    """Channels of the well-formed event headers found after ``start`` by their sync words."""
+    """Channels of the well-formed events found from ``start`` on by their sync words: a header whose event ends
+    before the next sync word (or at the end of the file). The event at ``start`` itself counts when well formed:
+    LCM's reader also refuses an intact event whose next header is garbled ("Invalid header after log data"), so
+    where it stops may be a whole event, then lost. A garbled length that would reach past the next sync word
+    is not followed (unless another event starts right where it ends), so it cannot hide the events behind it."""
     counts: Counter = Counter()
-    pos = data.find(LOG_SYNC, start + 1)
+    pos = data.find(LOG_SYNC, start)
     while pos >= 0 and pos + LOG_HEADER.size <= len(data):
         _, _, _, chan_len, data_len = LOG_HEADER.unpack_from(data, pos)
-        end = pos + LOG_HEADER.size + chan_len
-        if 0 < chan_len < 256 and end + data_len <= len(data):
-            counts[data[pos + LOG_HEADER.size:end].decode("ascii", "replace")] += 1
-            pos = data.find(LOG_SYNC, end + data_len)
+        end = pos + LOG_HEADER.size + chan_len + data_len
+        following = data.find(LOG_SYNC, pos + 1)
+        fits = end <= (len(data) if following < 0 else following)
+        chained = end == len(data) or data.startswith(LOG_SYNC, end)  # a sync word inside its data: still whole
+        if 0 < chan_len < 256 and end <= len(data) and (fits or chained):
+            counts[data[pos + LOG_HEADER.size:pos + LOG_HEADER.size + chan_len].decode("ascii", "replace")] += 1
+            pos = data.find(LOG_SYNC, end)
         else:
-            pos = data.find(LOG_SYNC, pos + 1)
+            pos = following
     return counts
 
 
