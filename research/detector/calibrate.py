@@ -35,9 +35,11 @@ import numpy as np
 import aquatrack
 from research.detector.dataset import render_samples
 from research.detector.evaluate import match_frame
+from services.detector.backends import CnnConfig
 from services.detector.cnn import DEFAULT_WEIGHTS, CnnDetector
 from services.runtime import channels as ch
 from services.runtime.cli import run_tool
+from services.runtime.config import add_config_args, config_from_args, config_to_json
 from services.runtime.messages import decode_image
 from sim.core import SimConfig, SimCore, WorldParams
 from sim.diver import STRAIGHT_SPEED_M_S
@@ -236,8 +238,12 @@ def main(argv=None) -> int:
     parser.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="CNN weights")
     parser.add_argument("--out", type=Path, default=Path("runs/perception_calibration.json"),
                         help="output table (the oracle's model: --out sim/perception_calibration.json)")
+    add_config_args(parser, CnnConfig)
     ns = parser.parse_args(argv)
-    detector = CnnDetector(ns.weights)
+    cnn = config_from_args(CnnConfig, ns)
+    detector = CnnDetector(ns.weights, cnn)
+    cnn_flags = "".join(f" --{k.replace('_', '-')} {v:g}" for k, v in dataclasses.asdict(cnn).items()
+                        if v != getattr(CnnConfig(), k))
     t0 = time.perf_counter()
     if ns.weakness is not None:
         frames = ns.frames_per_cell or 500
@@ -249,8 +255,8 @@ def main(argv=None) -> int:
             pairs = list(zip(ns.blur_noise[::2], ns.blur_noise[1::2]))
             rungs, values = blur_noise_rungs(pairs), f"--blur-noise {' '.join(f'{a:g}' for a in ns.blur_noise)}"
         table = {"command": f"python -m research.detector.calibrate --weakness {ns.weakness} --frames-per-cell {frames} "
-                            f"--ladder {ns.ladder} {values}",
-                 "detector": "cnn (services/detector/weights)",
+                            f"--ladder {ns.ladder} {values}{cnn_flags}",
+                 "detector": "cnn (services/detector/weights)", "cnn": json.loads(config_to_json(cnn)),
                  **measure_weakness(detector, ns.weakness, rungs, frames),
                  "wall_s": round(time.perf_counter() - t0, 1)}
         out = ns.out if ns.out != Path("runs/perception_calibration.json") else Path(f"runs/weakness-{ns.weakness}.json")
@@ -262,8 +268,9 @@ def main(argv=None) -> int:
     cells, box = measure_cells(detector, ns.frames_per_cell, ns.seed)
     bursts = measure_bursts(detector, ns.burst_frames, ns.seed + 50_000)
     table = {"command": f"python -m research.detector.calibrate --frames-per-cell {ns.frames_per_cell} "
-                        f"--burst-frames {ns.burst_frames} --seed {ns.seed}",
-             "detector": "cnn (services/detector/weights)", "distance_edges_m": list(DISTANCE_EDGES_M),
+                        f"--burst-frames {ns.burst_frames} --seed {ns.seed}{cnn_flags}",
+             "detector": "cnn (services/detector/weights)", "cnn": json.loads(config_to_json(cnn)),
+             "distance_edges_m": list(DISTANCE_EDGES_M),
              "turbidities": list(TURBIDITIES), "cells": cells, "box_noise": box, "bursts": bursts,
              "wall_s": round(time.perf_counter() - t0, 1)}
     ns.out.parent.mkdir(parents=True, exist_ok=True)

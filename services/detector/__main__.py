@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 from services.detector import DEFAULT_WEIGHTS
-from services.detector.backends import ColorConfig, ColorDetector, OnnxYoloDetector, YoloConfig
+from services.detector.backends import CnnConfig, ColorConfig, ColorDetector, OnnxYoloDetector, YoloConfig
 from services.detector.core import DetectorConfig, DetectorCore
 from services.detector.sort import SortConfig
 from services.runtime import channels as ch
@@ -23,13 +23,13 @@ NAME = "detector"
 log = logging.getLogger("aquatrack.detector")
 
 
-def make_detector(config: DetectorConfig, color: ColorConfig, yolo: YoloConfig, weights: Path):
+def make_detector(config: DetectorConfig, color: ColorConfig, cnn: CnnConfig, yolo: YoloConfig, weights: Path):
     if config.backend == "color":
         return ColorDetector(color)
     if config.backend == "cnn":
         from services.detector.cnn import CnnDetector  # torch: only in a detector that runs the CNN
 
-        return CnnDetector(weights)
+        return CnnDetector(weights, cnn)
     if config.backend == "yolo":
         return OnnxYoloDetector(yolo)
     return None
@@ -56,7 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     """Every flag of the service: what its create() parses, and what the launcher checks its arguments
     against before it starts anything."""
     parser = service_parser(NAME, "Detector (oracle, colour, CNN or ONNX YOLO) + SORT to one target box.",
-                            (DetectorConfig, SortConfig, ColorConfig, YoloConfig))
+                            (DetectorConfig, SortConfig, ColorConfig, CnnConfig, YoloConfig))
     parser.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="CNN weights (cnn backend)")
     parser.add_argument("--max-frame-lag-s", type=float, default=0.0,
                         help="drop frames arriving later than this beyond the quickest (realtime); 0: order only [s]")
@@ -65,8 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def create(argv=None) -> ServiceRunner:
     parser = build_parser()
-    ns, (config, sort, color, yolo) = parse_config(parser, (DetectorConfig, SortConfig, ColorConfig, YoloConfig), argv)
-    core = DetectorCore(config, sort, make_detector(config, color, yolo, ns.weights))  # bad weights: clear error here
+    ns, (config, sort, color, cnn, yolo) = parse_config(parser, (DetectorConfig, SortConfig, ColorConfig, CnnConfig,
+                                                                  YoloConfig), argv)
+    core = DetectorCore(config, sort, make_detector(config, color, cnn, yolo, ns.weights))  # bad weights: clear error here
     runner = build(bus_from_args(ns), core, ns.max_frame_lag_s)
     runner.apply_args(ns)
     return runner

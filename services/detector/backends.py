@@ -2,7 +2,8 @@
 
 - ColorDetector: the OpenCV baseline: the diver's suit is orange-red, the water blue-green, so the
   score map is R - max(G, B); blobs above a threshold become boxes, scored by their mean contrast.
-- CnnDetector: the project's own small CNN (services.detector.cnn), trained on simulator frames.
+- CnnDetector: the project's own small CNN (services.detector.cnn), trained on simulator frames; its
+  settings (CnnConfig) live here, torch-free, beside the other backends'.
 - OnnxYoloDetector: a user-supplied YOLO ONNX model through OpenCV's dnn module, for the real robot.
 """
 from __future__ import annotations
@@ -22,6 +23,15 @@ class ColorConfig:
     color_threshold: float = param(25.0, "smallest R - max(G, B) of a suit pixel [0..255]")
     color_min_area_px: int = param(12, "smallest blob kept [px]")
     color_full_contrast: float = param(120.0, "mean R - max(G, B) that scores confidence 1 [0..255]")
+
+
+@dataclass(frozen=True)
+class CnnConfig:
+    cnn_threshold: float = param(0.5, "probability at or above which a pixel of the CNN's map belongs to a box [0..1]; "
+                                      "a box's confidence is the mean probability inside it, so it never falls below "
+                                      "this (study 3 lowers it to DetectorConfig.min_confidence, results/study3/PLAN.md)",
+                                 minimum=0.0)
+    cnn_min_area_px: int = param(12, "smallest box kept [px]", minimum=1)
 
 
 class ColorDetector:

@@ -17,6 +17,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from services.detector import DEFAULT_WEIGHTS
+from services.detector.backends import CnnConfig
 from services.runtime.modelfile import ModelFileError, check_finite, verify_file, write_checksum
 
 WEIGHTS_FORMAT = "aquatrack-diver-cnn-v1"
@@ -64,10 +65,9 @@ def boxes_from_probability(prob: np.ndarray, threshold: float, min_area_px: int)
 
 
 class CnnDetector:
-    def __init__(self, weights: str | Path = DEFAULT_WEIGHTS, threshold: float = 0.5, min_area_px: int = 12,
-                 threads: int = 1):
+    def __init__(self, weights: str | Path = DEFAULT_WEIGHTS, config: CnnConfig = CnnConfig(), threads: int = 1):
         self.model = load_weights(weights)
-        self.threshold, self.min_area_px = threshold, min_area_px
+        self.config = config
         torch.set_num_threads(threads)
 
     @torch.inference_mode()
@@ -77,7 +77,7 @@ class CnnDetector:
         return cv2.resize(prob, (rgb.shape[1], rgb.shape[0]), interpolation=cv2.INTER_LINEAR)
 
     def detect(self, rgb: np.ndarray) -> np.ndarray:
-        return boxes_from_probability(self.probability(rgb), self.threshold, self.min_area_px)
+        return boxes_from_probability(self.probability(rgb), self.config.cnn_threshold, self.config.cnn_min_area_px)
 
 
 def save_weights(model: DiverNet, path: Path, meta: dict) -> None:

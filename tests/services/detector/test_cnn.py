@@ -28,3 +28,29 @@ def test_missing_or_corrupt_cnn_weights_are_clear_errors(tmp_path):
     bad.write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="corrupt or incompatible CNN weights"):
         load_weights(bad)
+
+
+def test_the_box_threshold_decides_which_faint_boxes_are_reported_and_bounds_their_confidence():
+    """A hand-made map: a strong blob (0.9) and a faint one (0.4). At 0.5 only the strong one is a box; at
+    the tracker's 0.3 (the study's CnnConfig) the faint one too, with confidence its mean 0.4."""
+    import numpy as np
+
+    from services.detector.backends import CnnConfig
+    from services.detector.cnn import boxes_from_probability
+
+    prob = np.zeros((40, 60))
+    prob[5:15, 5:20] = 0.9
+    prob[20:30, 30:50] = 0.4
+    strict = boxes_from_probability(prob, CnnConfig().cnn_threshold, CnnConfig().cnn_min_area_px)
+    assert strict.tolist() == pytest.approx([[5, 5, 20, 15, 0.9]], rel=1e-6)
+    loose = boxes_from_probability(prob, 0.3, CnnConfig().cnn_min_area_px)
+    assert sorted(loose[:, 4].tolist()) == pytest.approx([0.4, 0.9], rel=1e-6)
+    assert loose[np.argmin(loose[:, 4]), :4].tolist() == [30, 20, 50, 30]
+
+
+def test_the_detector_service_takes_the_cnn_threshold_flag():
+    from services.detector.__main__ import build_parser
+
+    assert build_parser().parse_args(["--cnn-threshold", "0.3"]).cnn_threshold == 0.3
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["--cnn-threshold", "-1"])
