@@ -42,7 +42,7 @@ def test_the_box_threshold_decides_which_faint_boxes_are_reported_and_bounds_the
     prob[5:15, 5:20] = 0.9
     prob[20:30, 30:50] = 0.4
     strict = boxes_from_probability(prob, CnnConfig().cnn_threshold, CnnConfig().cnn_min_area_px)
-    assert strict.tolist() == pytest.approx([[5, 5, 20, 15, 0.9]], rel=1e-6)
+    assert len(strict) == 1 and strict[0].tolist() == pytest.approx([5, 5, 20, 15, 0.9], rel=1e-6)
     loose = boxes_from_probability(prob, 0.3, CnnConfig().cnn_min_area_px)
     assert sorted(loose[:, 4].tolist()) == pytest.approx([0.4, 0.9], rel=1e-6)
     assert loose[np.argmin(loose[:, 4]), :4].tolist() == [30, 20, 50, 30]
