@@ -56,6 +56,9 @@ class OracleParams:
                                         "mean length of a run of consecutive misses (measured) [frames]")
     miss_rate_scale: float = param(1.0, "multiplier on the measured miss rates (1: as measured) [-]")
     confidence_noise: float = param(0.04, "standard deviation of the confidence noise [-]")
+    calibration_file: str = param("", "the measured miss and confidence table (research.detector.calibrate's format); "
+                                      "empty: the committed sim/perception_calibration.json (study 3 gives its "
+                                      "weakness's table, results/study3/)")
     latency_frames: int = param(latency_frames_for(CNN_LATENCY_S),
                                 "frames between a frame and its detections: the detector's processing delay "
                                 "rounded to whole frames; default the CNN's measured 8.4 ms -> 0 (a Jetson "
@@ -146,14 +149,26 @@ def detect_one(p: OracleParams, rng: np.random.Generator, missing: bool, box, p_
     return out, missing
 
 
-_DEFAULT_TABLE: list = []
+_TABLES: dict[str, MissTable] = {}
 
 
-def default_table() -> MissTable:
-    """The measured table (CALIBRATION) as a MissTable, built once per process."""
-    if not _DEFAULT_TABLE:
-        _DEFAULT_TABLE.append(MissTable(CALIBRATION))
-    return _DEFAULT_TABLE[0]
+class CalibrationFileError(ValueError):
+    """A calibration table that cannot be read (the message says why, in one line)."""
+
+
+def table_for(params: OracleParams) -> MissTable:
+    """The MissTable of ``params.calibration_file`` (empty: CALIBRATION), built once per process and path;
+    CalibrationFileError (one line) for a missing or malformed file."""
+    key = params.calibration_file
+    if key not in _TABLES:
+        if not key:
+            _TABLES[key] = MissTable(CALIBRATION)
+        else:
+            try:
+                _TABLES[key] = MissTable(json.loads(Path(key).read_text()))
+            except (OSError, ValueError, KeyError, TypeError, IndexError) as exc:
+                raise CalibrationFileError(f"{key}: not a readable calibration table ({type(exc).__name__}: {exc})") from None
+    return _TABLES[key]
 
 
 class OracleDetector:
@@ -163,7 +178,7 @@ class OracleDetector:
         self.width_px, self.height_px = width_px, height_px
         self.turbidity = turbidity
         self.rng = np.random.default_rng(seed)
-        self.table = default_table() if table is None else table
+        self.table = table_for(params) if table is None else table
         self.missing = False
         self.pending: deque = deque()
 
@@ -198,7 +213,7 @@ class OracleBatch:
         self.params = params
         self.width_px, self.height_px = width_px, height_px
         self.turbidity = turbidity
-        self.table = default_table() if table is None else table
+        self.table = table_for(params) if table is None else table
         self.rngs = [np.random.default_rng(int(s)) for s in np.atleast_1d(seeds)]
         self.missing = np.zeros(len(self.rngs), dtype=bool)
         self.pending: list[deque] = [deque() for _ in self.rngs]

@@ -14,7 +14,9 @@ policy: the PID columns). ``inprocess_trials`` is the same trial on the in-proce
 (tests/research/engine/test_evaluate.py; the long campaign: research/engine/parity.py).
 
 Not covered (a caller must use the in-process or bus engine): the simple hydrodynamic model, the CNN
-detector, online learning, epsilon exploration, faults, fog, TrialMetrics' x_c histogram and block means.
+detector, faults, TrialMetrics' x_c histogram and block means. Online learning with epsilon exploration is
+research.dqn.vector_train's BatchedStacks, equal to the in-process trainer also with a fogged half, a weakness
+table (OracleParams.calibration_file) and the confidence term (tests/research/engine/test_train.py).
 """
 from __future__ import annotations
 

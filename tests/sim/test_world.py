@@ -174,6 +174,37 @@ def test_oracle_table_interpolates_between_measured_cells_and_latency_delays():
     assert out[2][0][0] == pytest.approx(100.0, abs=8.0) and out[4][0][0] == pytest.approx(120.0, abs=8.0)
 
 
+def test_oracle_reads_another_calibration_table_and_refuses_a_bad_one_in_one_line(tmp_path):
+    """OracleParams.calibration_file (study 3's weakness table): a hand-made table, fogged views missed 60% of
+    the time and seen at confidence 0.3, clear ones never missed at 0.5, is what the oracle draws from; a
+    missing or malformed file is a CalibrationFileError naming the file."""
+    import json
+
+    from services.runtime.config import replace
+    from sim.camera import TargetView
+    from sim.oracle import CalibrationFileError, OracleDetector, OracleParams
+
+    cells = [{"fog": fog, "turbidity": 0.0, "distance_m": [lo, hi], "miss_rate": 0.6 if fog else 0.0,
+              "mean_confidence": 0.3 if fog else 0.5} for fog in (False, True) for lo, hi in ((2.5, 3.5), (3.5, 5.0))]
+    path = tmp_path / "weak.json"
+    path.write_text(json.dumps({"distance_edges_m": [2.5, 3.5, 5.0], "turbidities": [0.0], "cells": cells}))
+    params = replace(OracleParams(), calibration_file=str(path), false_positive_rate=0.0, confidence_noise=0.0)
+    det = OracleDetector(params, 320, 240, seed=1)
+    box = (100.0, 100.0, 140.0, 140.0)
+    assert det.miss_probability(TargetView(box, 3.0, 0.7, True)) == pytest.approx(0.6)
+    assert det.miss_probability(TargetView(box, 3.0, 0.7, False)) == 0.0
+    clear = [det.detect(TargetView(box, 4.0, 0.7, False)) for _ in range(200)]
+    assert all(len(d) == 1 and d[0][4] == pytest.approx(0.5) for d in clear)
+    fog = [det.detect(TargetView(box, 4.0, 0.7, True)) for _ in range(4000)]
+    assert np.mean([not d for d in fog]) == pytest.approx(0.6, abs=0.05)  # bursts: a loose tolerance
+    assert {round(d[0][4], 6) for d in fog if d} == {0.3}
+    (tmp_path / "bad.json").write_text("{not json")
+    for bad in (tmp_path / "none.json", tmp_path / "bad.json"):
+        with pytest.raises(CalibrationFileError, match=str(bad.name)) as err:
+            OracleDetector(replace(OracleParams(), calibration_file=str(bad)), 320, 240, seed=1)
+        assert "\n" not in str(err.value)
+
+
 def test_oracle_latency_is_the_detectors_processing_delay_in_whole_frames():
     from sim.oracle import CNN_LATENCY_S, OracleParams, latency_frames_for
 

@@ -68,6 +68,37 @@ def test_batched_trainer_stores_and_learns_what_the_in_process_trainer_does(mode
     cfg = TrainerConfig(envs=4, seed=2)
     configs = [dataclasses.replace(c, lost_limit_frames=20, world=changed_world(c.world, change))
                for c in stage_configs(cfg, 2, controller, dqn, mux)]
+    assert_same_training(mode, configs, controller, dqn)
+
+
+def test_batched_trainer_equals_the_in_process_one_with_a_weak_half_and_the_confidence_term(tmp_path):
+    """Study 3's condition (results/study3/PLAN.md): the left half fogged, the oracle drawing from a weakness
+    table (fogged views missed 45% of the time at confidence 0.35), the confidence term in the reward: the
+    same transitions and weights on both engines."""
+    import json
+
+    from services.dqn.reward import RewardConfig
+    from services.runtime.config import replace
+
+    cells = [{"fog": fog, "turbidity": 0.0, "distance_m": [lo, hi], "miss_rate": 0.45 if fog else 0.01,
+              "mean_confidence": 0.35 if fog else 0.9} for fog in (False, True) for lo, hi in ((1.6, 3.5), (3.5, 8.0))]
+    table = tmp_path / "weak.json"
+    table.write_text(json.dumps({"distance_edges_m": [1.6, 3.5, 8.0], "turbidities": [0.0], "cells": cells}))
+    controller = ControllerConfig(history=5, training=True, stage=3)
+    dqn = DqnConfig(**{**ROBOT_DQN_DEFAULTS, "learning_rate": 1e-3, "seed": 3})
+    configs = [dataclasses.replace(c, lost_limit_frames=20, reward=RewardConfig(confidence_weight=1.0),
+                                   world=dataclasses.replace(c.world,
+                                                             camera=replace(c.world.camera, fog_region="left_half"),
+                                                             oracle=replace(c.world.oracle, calibration_file=str(table))))
+               for c in stage_configs(TrainerConfig(envs=4, seed=2), 3, controller, dqn, MuxConfig(mode="rl_only"))]
+    agent, vec = assert_same_training("rl_only", configs, controller, dqn)
+    rewards = memory(agent)["rewards"]
+    assert rewards.max() > 1.0 + 0.5 * 0.35  # the confidence term was paid (centring alone gives at most 1 per axis)
+
+
+def assert_same_training(mode: str, configs, controller, dqn):
+    """Runs both engines 300 frames from the same start; asserts equal transitions, episodes and weights;
+    returns the in-process agent and stacks."""
     start = weights(agent_for(controller, dqn, None))
     batched, batched_vec = run(BatchedStacks, configs, controller, dqn, 300)
     inprocess, inprocess_vec = run(VectorStacks, configs, controller, dqn, 300)
@@ -95,6 +126,7 @@ def test_batched_trainer_stores_and_learns_what_the_in_process_trainer_does(mode
     print(f"largest weight gap {max(gaps):.3g} of the tensor's largest |weight|; weights moved up to {moved:.3g}")
     for w, v in zip(weights(batched), weights(inprocess)):
         assert_float32_close(w, v, ulps=256)
+    return inprocess, inprocess_vec
 
 
 def test_the_curriculum_on_either_engine_gives_the_same_checkpoints(tmp_path):
