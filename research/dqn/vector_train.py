@@ -30,6 +30,7 @@ from research.harness.inprocess import InProcessStack, StackConfig
 from services.dqn.agent import DoubleDqnAgent, DqnConfig
 from services.dqn.config import ROBOT_DQN_DEFAULTS
 from services.dqn.core import ControllerConfig, DqnCore, policy_meta
+from services.dqn.reward import RewardConfig
 from services.dqn.tensorboard import LearningLog, TensorBoardMissing
 from services.launcher.lost_target import lost_beyond_recovery_now, reset_seed
 from services.launcher.metrics import TrialMetrics
@@ -39,7 +40,7 @@ from services.runtime.cli import run_tool
 from services.runtime.config import HelpFormatter, add_config_args, config_from_args, config_to_json, param, replace
 from services.runtime.modelfile import write_checksum
 from services.runtime.progress import progress_bar
-from sim.core import SimConfig, WorldParams
+from sim.core import WorldParams
 from sim.diver import DEFAULT_SCENARIO
 
 STAGE1_REPLAY_SIZE = 200_000
@@ -49,6 +50,9 @@ STAGE1_NO_LEARNING = 10**12
 TRAIN_SEED_BASE = 100_000
 """Training scenario seeds: TRAIN_SEED_BASE (seed + 1) + 100 stage + stack."""
 
+
+Condition = tuple[WorldParams, RewardConfig]
+"""A study's condition of the learning stages: the world besides scenario and seed, and the reward."""
 
 TRAIN_ENGINES = ("batched", "inprocess")
 """Where the trainer's stacks run (TrainerConfig.train_engine): ``BatchedStacks`` or ``VectorStacks``."""
@@ -92,9 +96,11 @@ class TrainerConfig:
 
 
 def stack_config(controller: ControllerConfig, dqn: DqnConfig, mux: MuxConfig, pid: PidConfig,
-                 scenario: str, seed: int) -> StackConfig:
-    return StackConfig(world=WorldParams(sim=SimConfig(scenario=scenario, seed=seed)), controller=controller,
-                       dqn=dqn, mux=replace(mux, seed=seed), pid=replace(pid, seed=seed))
+                 scenario: str, seed: int, condition: Condition | None = None) -> StackConfig:
+    world, reward = condition or (WorldParams(), RewardConfig())
+    return StackConfig(world=dataclasses.replace(world, sim=replace(world.sim, scenario=scenario, seed=seed)),
+                       controller=controller, dqn=dqn, reward=reward, mux=replace(mux, seed=seed),
+                       pid=replace(pid, seed=seed))
 
 
 class VectorStacks:
@@ -235,17 +241,20 @@ def run_stage(name: str, vec: VectorStacks | BatchedStacks, frames: int) -> dict
 
 
 def stage_configs(cfg: TrainerConfig, stage: int, controller: ControllerConfig, dqn: DqnConfig, mux: MuxConfig,
-                  pid: PidConfig | None = None) -> list[StackConfig]:
-    """The envs of a stage; ``pid`` None: the curriculum's teacher (research/gains.py)."""
+                  pid: PidConfig | None = None, condition: Condition | None = None) -> list[StackConfig]:
+    """The envs of a stage; ``pid`` None: the curriculum's teacher (research/gains.py); ``condition`` None: the
+    default world and reward."""
     pid = pid or pre_search_pid()
-    return [stack_config(controller, dqn, mux, pid, cfg.scenario, TRAIN_SEED_BASE * (cfg.seed + 1) + 100 * stage + i)
-            for i in range(cfg.envs)]
+    return [stack_config(controller, dqn, mux, pid, cfg.scenario, TRAIN_SEED_BASE * (cfg.seed + 1) + 100 * stage + i,
+                         condition) for i in range(cfg.envs)]
 
 
-def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: int = 3) -> dict:
-    """Runs the stages not yet done under ``out``, up to ``last_stage`` (2: stop after shared control);
-    returns the report (also written to out/train.json). ``tensorboard``: event files of stages 2 and 3
-    under out/tensorboard/."""
+def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: int = 3,
+          condition: Condition | None = None) -> dict:
+    """Runs the stages not yet done under ``out``, up to ``last_stage`` (1: stage 1 and pre-training only, 2:
+    stop after shared control); returns the report (also written to out/train.json). ``tensorboard``: event
+    files of stages 2 and 3 under out/tensorboard/. ``condition``: the world and reward of stages 2 and 3 (a
+    study's arm; stage 1, the teacher's data, stays in the default world, so that arms can share it)."""
     if tensorboard and cfg.train_engine != "inprocess":
         raise EngineUnsupported("--tensorboard needs --train-engine inprocess: the batched engine keeps no per-frame "
                                 "learner statistics")
@@ -259,6 +268,8 @@ def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: 
     report = json.loads(report_path.read_text()) if report_path.is_file() else {}
     report["config"] = dataclasses.asdict(cfg)
     report["dqn"] = json.loads(config_to_json(dqn))
+    if condition is not None:
+        report["condition"] = {"world": dataclasses.asdict(condition[0]), "reward": dataclasses.asdict(condition[1])}
     pre, stage2, stage3 = out / "pretrained.pt", out / "stage2.pt", out / "stage3.pt"
     episodes: list[dict] = []
     if not pre.is_file():
@@ -290,7 +301,7 @@ def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: 
         controller = ControllerConfig(history=cfg.history, training=True, stage=stage)
         agent = agent_for(controller, dqn, previous)
         sync = learner_for(agent, cfg.learner)
-        vec = stacks_for(cfg.train_engine, stage_configs(cfg, stage, controller, dqn, mux), agent,
+        vec = stacks_for(cfg.train_engine, stage_configs(cfg, stage, controller, dqn, mux, condition=condition), agent,
                          log=LearningLog(out / "tensorboard" / f"stage{stage}") if tensorboard else None)
         if stage == 3 and cfg.stage3_block_frames > 0:
             report["stage3"] = train_to_plateau(cfg, vec, sync, controller, out)

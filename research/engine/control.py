@@ -47,7 +47,7 @@ from services.dqn.core import ControllerConfig, levels, nearest_level
 from services.dqn.reward import RewardConfig, reward_term_arrays
 from services.dqn.state import FEATURES, state_scales, step_features
 from services.launcher.lost_target import lost_beyond_recovery_now, reset_seed
-from services.launcher.metrics import LOST_LIMIT_FRAMES, SENSITIVITY_LOST_LIMITS
+from services.launcher.metrics import HIST_BINS, HIST_EDGES, LOST_LIMIT_FRAMES, SENSITIVITY_LOST_LIMITS
 from services.mux.core import MuxConfig, S, in_outer_region, limit_command, outer_margin
 from services.pid.core import PidConfig, PidGains, pid_update, speed_command
 from services.spiral.core import SpiralConfig, longest_k, remembered_sign, search_rates, segment_at
@@ -630,11 +630,12 @@ class BatchMetrics:
             self.tracking_length = np.full(n, -1, np.int64)
             self.strict_lengths = np.full((n, len(SENSITIVITY_LOST_LIMITS)), -1, np.int64)
             self.cumulative, self.visible_reward = np.zeros((n, 2)), np.zeros((n, 2))
-            self.confidence_sum = np.zeros(n)
+            self.confidence_sum, self.target_x_sum = np.zeros(n), np.zeros(n)
+            self.target_x_hist = np.zeros((n, HIST_BINS), np.int64)
             self.sources = np.zeros((n, N_SOURCES), np.int64)
             return
         for a in (self.frames, self.visible_frames, self.lost_run, self.cumulative, self.visible_reward,
-                  self.confidence_sum, self.sources):
+                  self.confidence_sum, self.target_x_sum, self.target_x_hist, self.sources):
             a[mask] = 0
         self.tracking_length[mask] = -1
         self.strict_lengths[mask] = -1
@@ -653,6 +654,11 @@ class BatchMetrics:
         self.visible_frames += visible
         self.visible_reward += np.where(visible[:, None], np.column_stack([ry, rp]), 0.0)
         self.confidence_sum += np.where(visible, target_state[:, 4], 0.0)
+        xc = target_state[:, 0]
+        self.target_x_sum += np.where(visible, xc, 0.0)
+        binned = visible & (xc >= -1.0) & (xc <= 1.0)  # TrialMetrics' bins: np.histogram's over [-1, 1]
+        bins = np.minimum(HIST_BINS - 1, np.searchsorted(HIST_EDGES, np.where(binned, xc, 0.0), side="right") - 1)
+        np.add.at(self.target_x_hist, (np.flatnonzero(binned), bins[binned]), 1)
         self.sources[np.arange(self.n), source] += 1
 
     def summary(self, i: int) -> dict:
@@ -665,6 +671,8 @@ class BatchMetrics:
                 "immediate_reward_yaw": float(self.visible_reward[i, 0] / n_vis),
                 "immediate_reward_pitch": float(self.visible_reward[i, 1] / n_vis),
                 "confidence_mean": float(self.confidence_sum[i] / self.visible_frames[i]) if self.visible_frames[i] else 0.0,
+                "target_x_mean": float(self.target_x_sum[i] / self.visible_frames[i]) if self.visible_frames[i] else 0.0,
+                "target_x_hist": self.target_x_hist[i].tolist(),
                 "sources": self.sources[i].tolist()}
 
 

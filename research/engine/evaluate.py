@@ -14,7 +14,7 @@ policy: the PID columns). ``inprocess_trials`` is the same trial on the in-proce
 (tests/research/engine/test_evaluate.py; the long campaign: research/engine/parity.py).
 
 Not covered (a caller must use the in-process or bus engine): the simple hydrodynamic model, the CNN
-detector, faults, TrialMetrics' x_c histogram and block means. Online learning with epsilon exploration is
+detector, faults, TrialMetrics' block means. Online learning with epsilon exploration is
 research.dqn.vector_train's BatchedStacks, equal to the in-process trainer also with a fogged half, a weakness
 table (OracleParams.calibration_file) and the confidence term (tests/research/engine/test_train.py).
 """
@@ -223,8 +223,7 @@ def _inprocess_trial(agent, history, seed, frames, mode, pid, scenario, world, b
         summary = stack.metrics.summary()
     finally:
         stack.close()
-    for key in ("target_x_hist", "stale_tracks_stops"):
-        summary.pop(key, None)
+    summary.pop("stale_tracks_stops", None)  # the bus's: none in process
     summary["loss_events"] = {str(t): int(events[j]) for j, t in enumerate(LOSS_THRESHOLDS)}
     summary["engine"] = "inprocess"
     summary["wall_s"] = time.perf_counter() - t0

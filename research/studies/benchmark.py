@@ -126,13 +126,16 @@ def engine_for_level(level: str, engine: str) -> tuple[str, str | None]:
 
 def _episode_totals(episodes: list[dict]) -> dict:
     """A trial's reward figures from its episodes' summaries (TrialMetrics.summary / BatchMetrics.summary):
-    immediate reward = the visible frames' mean over the whole trial, cumulative = the sum."""
+    immediate reward and mean x_c = the visible frames' mean over the whole trial, cumulative and the x_c
+    histogram = the sum."""
     visible = sum(int(e["visible_frames"]) for e in episodes)
     out = {"visible_frames": visible}
     for axis in AXES:
         out[f"immediate_reward_{axis}"] = (sum(e[f"immediate_reward_{axis}"] * e["visible_frames"] for e in episodes)
                                            / visible if visible else 0.0)
         out[f"cumulative_reward_{axis}"] = float(sum(e[f"cumulative_reward_{axis}"] for e in episodes))
+    out["target_x_mean"] = sum(e["target_x_mean"] * e["visible_frames"] for e in episodes) / visible if visible else 0.0
+    out["target_x_hist"] = np.sum([e["target_x_hist"] for e in episodes], axis=0).astype(int).tolist()
     return out
 
 

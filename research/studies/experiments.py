@@ -2,7 +2,7 @@
 
     deploy/isolated-bus.sh .venv/bin/python -m research.studies.experiments table  --trials 3 --frames 45000 --workers 2
     .venv/bin/python -m research.studies.experiments study2 --quick   # study 2 (research/studies/study2.py)
-    ... experiments study3 --trials 2 --frames 4500
+    .venv/bin/python -m research.studies.experiments study3 --quick   # study 3 (research/studies/study3.py)
     ... experiments models --trials 5 --frames 9000
     ... experiments all --quick        # every experiment, small: what CI runs
     ... experiments table --trials 10 --frames 45000 --workers 2 --out results   # the recorded table
@@ -35,12 +35,11 @@ import numpy as np
 from research.jobs import BACKENDS, BackendError, open_pool
 from research.studies.statistics import column
 from services.dqn.config import PAPER_HISTORIES, shipped_policy
-from services.launcher.metrics import HIST_BINS, LOST_LIMIT_FRAMES, SENSITIVITY_LOST_LIMITS
-from services.mux.core import MuxConfig
+from services.launcher.metrics import LOST_LIMIT_FRAMES, SENSITIVITY_LOST_LIMITS
 from services.runtime.cli import run_tool
 from services.runtime.modelfile import sha256_of
 from services.runtime.progress import progress_bar
-from sim.params import FOG_REGIONS, HYDRO_MODELS, SwimmerParams
+from sim.params import HYDRO_MODELS, SwimmerParams
 
 ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_OUT = ROOT / "runs" / "experiments"
@@ -133,9 +132,7 @@ def pid_args(gains: dict) -> list[str]:
 
 ENGINES = ("batched", "inprocess", "bus")
 """research.engine.evaluate.ENGINES: the batched engine, the in-process stack, the bus stack."""
-BUS_ONLY = {"study3": "study 3 trains online in shared control with a fogged detector, which the batched engine does "
-                      "not (greedy, no fog)",
-            "models": "models runs the simple hydrodynamic model too, and the batched engine runs the coupled model only"}
+BUS_ONLY = {"models": "models runs the simple hydrodynamic model too, and the batched engine runs the coupled model only"}
 """Why the experiments other than the table run on the bus only."""
 
 
@@ -250,98 +247,6 @@ def table(ns, out: Path, pool) -> str:
             + rows + "\n" + "\n".join(strict) + "\n" + note + "\n![table](table.png)\n")
 
 
-def sequential(out: Path, base: list[str], trials: int, frames: int, dqn_args: list[str] | None) -> list[dict]:
-    """Trials one after another. With ``dqn_args`` (the DQN's mode and options) the DQN, starting from
-    the shipped H = 20 policy, carries its weights from each trial to the next; None: the PIDs alone."""
-    summaries, policy = [], shipped_policy(STUDY_HISTORY)
-    for t in range(trials):
-        trial_dir = out / f"trial{t}"
-        if dqn_args is not None:
-            args = [*dqn_args, "--history", str(STUDY_HISTORY), "--policy", rel(policy) if policy.is_file() else "none",
-                    "--save-policy", rel(trial_dir / "policy.pt")]
-        else:
-            args = ["--mode", "pid_only", "--policy", "none"]
-        summaries.append(run_trial(trial_dir, [*base, *args, "--frames", str(frames), "--seed", str(200 + t)]))
-        policy = trial_dir / "policy.pt"
-    return summaries
-
-
-STUDY3_FOG = "left_half"
-FOG_X_C = 2 * FOG_REGIONS[STUDY3_FOG][1] - 1
-"""Study 3 weakens the detector over the left half of the image (x_c < 0), as the paper does on the
-left side of the image plane: holding the target at the centre then costs confidence."""
-STUDY3_SHIELD = ["--mode", "shared", "--outer-margin-start", str(MuxConfig.outer_margin_start), "--on-lost", "reset"]
-"""Study 3 trains in shared control: the PID keeps the target in view from the outer 20% of the image,
-and a lost target resets the scenario, so every training trial gives the agent its whole length."""
-STUDY3_EVAL_SEED0 = 600
-STUDY3_EVAL_TRIALS = 5
-
-
-def fog_share(hist: np.ndarray, centres: np.ndarray) -> float:
-    return float(hist[centres < FOG_X_C].sum() / max(1, hist.sum()))
-
-
-def study3(ns, out: Path, pool) -> str:
-    """Two policies trained from the shipped H = 20 one over sequential online trials in the fog, one
-    with the confidence term in its reward and one without; then each evaluated greedily (RL alone,
-    no learning) on evaluation seeds: mean x_c with its CI and the x histograms."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    base = ["--fog-region", STUDY3_FOG, "--backend", ns.study3_backend, "--hydro", ns.hydro]
-    configs = {"with_confidence": ["--confidence-weight", "1.0"], "without_confidence": ["--confidence-weight", "0.0"]}
-    training = {name: pool.submit(sequential, out / name / "training", [*base, *args], ns.trials, ns.frames,
-                                  STUDY3_SHIELD) for name, args in configs.items()}
-    for job in training.values():
-        job.result()
-    eval_trials = 1 if ns.quick else STUDY3_EVAL_TRIALS
-    evals = {(name, t): pool.submit(run_trial, out / name / "evaluation" / f"trial{t}",
-                                    [*base, *args, "--mode", "rl_only", "--history", str(STUDY_HISTORY), *GREEDY,
-                                     "--policy", rel(out / name / "training" / f"trial{ns.trials - 1}" / "policy.pt"),
-                                     "--frames", str(ns.frames), "--seed", str(STUDY3_EVAL_SEED0 + t)])
-             for name, args in configs.items() for t in range(eval_trials)}
-    fig, ax_hist = plt.subplots(1, 1, figsize=(7, 3.8))
-    edges = np.linspace(-1, 1, HIST_BINS + 1)  # the bins of TrialMetrics.target_x_hist
-    centres = (edges[:-1] + edges[1:]) / 2
-    text = ["## Study 3: detection confidence in the reward, detector weakened over the left half", "",
-            f"Training: from the shipped H = 20 policy, {ns.trials} sequential online trials of {ns.frames} frames "
-            "in shared control (PID in the outer 20%, lost target: scenario reset), with the fog (weaker "
-            "detections) over the left half of the image (x_c < 0). Evaluation: each arm's final policy greedy "
-            f"(RL alone, no learning, epsilon 0), {eval_trials} trials of {ns.frames} frames, seeds "
-            f"{STUDY3_EVAL_SEED0}-{STUDY3_EVAL_SEED0 + eval_trials - 1}. Mean x_c per trial from the visible "
-            "frames; the arm's mean ± std [95% bootstrap CI] over trials.", "",
-            "| reward | mean x_c | share in fog (x_c < 0) | confidence mean | tracking length | yaw immediate | "
-            "pitch immediate |", "|---|---|---|---|---|---|---|"]
-    data = {}
-    for name in configs:
-        summaries = [evals[(name, t)].result() for t in range(eval_trials)]
-        hists = [np.asarray(s["metrics"]["target_x_hist"], dtype=float) for s in summaries]
-        means = [float((h * centres).sum() / max(1, h.sum())) for h in hists]
-        cols = {"mean_x_c": column(means), "share_in_fog": column([fog_share(h, centres) for h in hists]),
-                "confidence_mean": column([s["metrics"]["confidence_mean"] for s in summaries]),
-                "tracking_length": column([s["metrics"]["tracking_length"] for s in summaries],
-                                          [not s["metrics"]["lost_beyond_recovery"] for s in summaries]),
-                "immediate_reward_yaw": column([s["metrics"]["immediate_reward_yaw"] for s in summaries]),
-                "immediate_reward_pitch": column([s["metrics"]["immediate_reward_pitch"] for s in summaries])}
-        data[name] = {k: c.as_dict() for k, c in cols.items()}
-        text.append(f"| {name.replace('_', ' ')} | {cols['mean_x_c'].text(3)} | {cols['share_in_fog'].text(3)} | "
-                    f"{cols['confidence_mean'].text(3)} | {cols['tracking_length'].text()} | "
-                    f"{cols['immediate_reward_yaw'].text(3)} | {cols['immediate_reward_pitch'].text(3)} |")
-        total = np.sum(hists, axis=0)
-        ax_hist.step(centres, total / max(1, total.sum()), where="mid", label=name.replace("_", " "))
-    (out / "study3.json").write_text(json.dumps(data, indent=2))
-    ax_hist.axvspan(-1, FOG_X_C, color="grey", alpha=0.2, label="weakened detector")
-    ax_hist.set(xlabel="target x_c", ylabel="share of visible frames",
-                title="target x position, greedy evaluation of each arm's policy")
-    ax_hist.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / "study3.png", dpi=100)
-    plt.close(fig)
-    return "\n".join(text) + "\n\n![study 3](study3.png)\n"
-
-
 GREEDY = ["--training", "false"]
 """Fixed weights: no learning, epsilon 0 (the DQN service explores only while training)."""
 
@@ -411,7 +316,7 @@ def models(ns, out: Path, pool) -> str:
             + rows + "\n\n![models](models.png)\n")
 
 
-EXPERIMENTS = {"table": table, "study3": study3, "models": models}
+EXPERIMENTS = {"table": table, "models": models}
 
 
 class ProgressPool:
@@ -472,11 +377,10 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m research.studies.experiments", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("experiment", choices=(*EXPERIMENTS, "all"))
-    p.add_argument("--trials", type=int, default=3, help="trials per configuration (study3: sequential trials)")
+    p.add_argument("--trials", type=int, default=3, help="trials per configuration")
     p.add_argument("--frames", type=int, default=45000, help="frame limit per trial (the paper: 45,000)")
     p.add_argument("--workers", type=int, default=2, help="trials run side by side, each on its own bus")
     p.add_argument("--hydro", default=SwimmerParams.hydro, choices=HYDRO_MODELS, help="simulator hydrodynamics")
-    p.add_argument("--study3-backend", default="oracle", choices=("oracle", "cnn"), help="detector of study 3")
     p.add_argument("--quick", action="store_true", help="CI size: 1 trial (studies 2 and 3: 2 in sequence) of 300 frames")
     p.add_argument("--out", type=Path, default=None,
                    help=f"output folder, one subfolder per experiment (default: {rel(DEFAULT_OUT)}/, with --quick "
@@ -500,6 +404,10 @@ def main(argv=None) -> int:
         from research.studies.study2 import main as study2
 
         return study2(argv[1:])
+    if argv[:1] == ["study3"]:  # study 3 as an experiment, options of its own: research/studies/study3.py
+        from research.studies.study3 import main as study3
+
+        return study3(argv[1:])
     ns = parser().parse_args(argv)
     if ns.quick:
         ns.trials, ns.frames = 1, 300
@@ -521,7 +429,7 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()
             out = ns.out / name
             out.mkdir(parents=True, exist_ok=True)
-            trials = max(2, ns.trials) if (name == "study3" and ns.quick) else ns.trials
+            trials = ns.trials
             jobs = ProgressPool(pool, name)
             try:
                 body = EXPERIMENTS[name](argparse.Namespace(**{**vars(ns), "trials": trials, "engine": engines[name]}),

@@ -53,6 +53,7 @@ class TrialMetrics:
     visible_yaw: float = 0.0
     visible_pitch: float = 0.0
     confidence_sum: float = 0.0
+    target_x_sum: float = 0.0
     target_x_hist: np.ndarray = field(default_factory=lambda: np.zeros(HIST_BINS, dtype=np.int64))
     block_means: list = field(default_factory=list)
     """(yaw, pitch) mean reward term of each finished block of ch.BLOCK_FRAMES frames."""
@@ -91,6 +92,7 @@ class TrialMetrics:
             self.visible_yaw += ry
             self.visible_pitch += rp
             self.confidence_sum += conf
+            self.target_x_sum += xc
             if -1.0 <= xc <= 1.0:  # the bins of np.histogram over [-1, 1], the last one closed
                 self.target_x_hist[min(HIST_BINS - 1, int(np.searchsorted(HIST_EDGES, xc, side="right")) - 1)] += 1
 
@@ -121,5 +123,6 @@ class TrialMetrics:
             "mux_share": {k: v / total_src for k, v in sorted(self.sources.items())},
             "stale_tracks_stops": self.stale_stops,
             "confidence_mean": float(self.confidence_sum / self.visible_frames) if self.visible_frames else 0.0,
+            "target_x_mean": float(self.target_x_sum / self.visible_frames) if self.visible_frames else 0.0,
             "target_x_hist": self.target_x_hist.tolist(),
         }

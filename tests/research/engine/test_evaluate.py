@@ -19,9 +19,9 @@ from sim.params import SwimmerParams
 ROOT = Path(__file__).resolve().parents[3]
 FRAMES = 1500
 FIELDS = ("frames", "tracking_length", "lost_beyond_recovery", "visible_frames", "tracking_length_by_lost_limit",
-          "lost_by_lost_limit")
+          "lost_by_lost_limit", "target_x_hist")
 REWARDS = ("cumulative_reward_yaw", "cumulative_reward_pitch", "immediate_reward_yaw", "immediate_reward_pitch",
-           "confidence_mean")
+           "confidence_mean", "target_x_mean")
 
 
 def assert_same(batched, reference):
@@ -76,7 +76,6 @@ def run(*args):
 
 
 @pytest.mark.parametrize("args, says", [
-    (("research.studies.experiments", "study3", "--engine", "batched"), "fogged detector"),
     (("research.studies.experiments", "models", "--engine", "batched"), "simple"),
     (("research.studies.experiments", "table", "--engine", "batched", "--hydro", "simple"), "coupled model only"),
     (("research.studies.experiments", "table", "--engine", "warp"), "invalid choice"),
@@ -101,4 +100,4 @@ def test_engine_flags_parse():
     assert train_policies.parser().parse_args([]).engine == "batched"
     assert sweep.parser().parse_args(["--out", "x"]).engine == "batched"
     assert experiments.parser().parse_args(["table"]).engine is None  # per experiment: batched for the table, else bus
-    assert experiments.engine_for("table", None) == "batched" and experiments.engine_for("study3", None) == "bus"
+    assert experiments.engine_for("table", None) == "batched" and experiments.engine_for("models", None) == "bus"

@@ -39,7 +39,7 @@ def test_trial_metrics_by_hand():
 
 def test_all_experiments_quick(tmp_path):
     # each experiment's default engine: the table batched (its bus trials: tests/research/test_jobs.py), the
-    # studies on the bus
+    # model comparison on the bus
     out = subprocess.run([sys.executable, "-m", "research.studies.experiments", "all", "--quick", "--out", str(tmp_path)],
                          cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stdout + out.stderr
@@ -52,19 +52,6 @@ def test_all_experiments_quick(tmp_path):
     results = json.loads((tmp_path / "table" / "table.json").read_text())
     assert results["PID tuned"]["tracking_length"]["mean"] > 0 and results["PID tuned"]["tracking_length"]["n"] == 1
     assert "greedily (no learning, epsilon 0)" in table and "95% bootstrap CI" in table
-    study3 = (tmp_path / "study3" / "report.md").read_text()
-    assert "| with confidence |" in study3 and "| without confidence |" in study3 and "left half" in study3
-    # study 3 learns in shared control, each trial from the previous one's weights
-    trial1 = json.loads((tmp_path / "study3" / "with_confidence" / "training" / "trial1" / "summary.json").read_text())
-    assert "--confidence-weight 1.0" in trial1["command"] and "with_confidence/training/trial0/policy.pt" in trial1["command"]
-    assert "--fog-region left_half" in trial1["command"]
-    # then the trained policy is evaluated greedily, RL alone
-    evaluation = json.loads((tmp_path / "study3" / "with_confidence" / "evaluation" / "trial0" / "summary.json").read_text())
-    assert "with_confidence/training/trial1/policy.pt" in evaluation["command"]
-    assert "--training false" in evaluation["command"] and "--mode rl_only" in evaluation["command"]
-    assert "--mode shared" in trial1["command"] and "--on-lost reset" in trial1["command"]
-    # every study trial was a whole supervised stack that ran its frames
-    assert trial1["metrics"]["frames"] >= 1 and set(trial1["restarts"]) >= {"sim", "detector", "dqn", "pid", "mux"}
 
 
 def test_trial_stops_when_the_target_is_lost_beyond_recovery(udpm_url, tmp_path):

@@ -1,0 +1,119 @@
+"""Study 3 as an experiment (research/studies/study3.py): the oracle's table from the CNN's measured rung, the
+per-policy figures and the paired effect by hand, and the quick mode end to end (training resumed, other settings
+refused, the render-mode check on the bus)."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from research.studies import study3
+from tests.conftest import ROOT
+
+
+def half(frames: int, hits: int, conf):
+    return {"frames_with_diver": frames, "detections": hits, "mean_confidence": conf}
+
+
+WEAKNESS = {"region": "left_half", "command": "calibrate --weakness left_half", "rungs": [
+    {"camera": {"fog_blur_sigma_px": 1.0, "fog_noise_std_dn": 8.0},
+     "cells": [{"distance_m": [2.5, 3.5], "weak": half(500, 499, 0.9), "clear": half(500, 500, 0.92)},
+               {"distance_m": [3.5, 5.0], "weak": half(500, 480, 0.88), "clear": half(500, 500, 0.9)}]},
+    {"camera": {"fog_blur_sigma_px": 8.0, "fog_noise_std_dn": 64.0},
+     "cells": [{"distance_m": [2.5, 3.5], "weak": half(500, 289, 0.886), "clear": half(500, 450, 0.94)},
+               {"distance_m": [3.5, 5.0], "weak": half(400, 0, None), "clear": half(500, 420, 0.9)}]}]}
+
+
+def test_the_oracle_table_is_the_measured_rung_with_the_weak_half_as_the_fog_cells():
+    from sim.oracle import MissTable
+
+    table = study3.weakness_table(WEAKNESS, {"fog_blur_sigma_px": 8.0, "fog_noise_std_dn": 64.0})
+    assert table["distance_edges_m"] == [2.5, 3.5, 5.0] and table["turbidities"] == [0.0]
+    missed = MissTable(table)
+    # Laplace's (misses + 1) / (frames + 2), as the committed calibration; a cell without detections takes the
+    # nearest measured confidence (MissTable's rule)
+    assert missed.lookup(True, 0.0, 3.0) == pytest.approx((212 / 502, 0.886))
+    assert missed.lookup(False, 0.0, 3.0) == pytest.approx((51 / 502, 0.94))
+    assert missed.lookup(True, 0.0, 4.25) == pytest.approx((401 / 402, 0.886))
+    assert missed.lookup(False, 0.0, 9.0) == pytest.approx((81 / 502, 0.9))  # beyond the last cell: clamped
+    with pytest.raises(ValueError, match="not in the measurement"):
+        study3.weakness_table(WEAKNESS, {"fog_blur_sigma_px": 6.0, "fog_noise_std_dn": 48.0})
+
+
+def record(frames, visible, x_mean, hist_left, hist_right, events):
+    hist = [0] * 40
+    hist[10], hist[30] = hist_left, hist_right
+    return {"frames": frames, "visible_frames": visible, "target_x_mean": x_mean, "target_x_hist": hist,
+            "immediate_reward_yaw": 0.5, "immediate_reward_pitch": 0.7, "resets": events,
+            "loss_events": {t: {"events": events} for t in ("20", "100", "250")}}
+
+
+def test_policy_figures_by_hand():
+    """Two trials of 9,000 frames (0.2 h in all): x_c weighted by tracked frames, the weak half's share from the
+    histogram's halves (its edge at x_c = 0), events per hour."""
+    records = [record(9000, 8000, -0.1, 6000, 2000, 3), record(9000, 6000, 0.2, 1000, 5000, 1)]
+    left = study3.policy_figures(records, "left")
+    assert left["mean_x_c"] == pytest.approx((8000 * -0.1 + 6000 * 0.2) / 14000)
+    assert left["weak_half_share"] == pytest.approx(7000 / 14000)
+    assert left["tracked_share"] == pytest.approx(14000 / 18000)
+    assert left["loss_events_per_h"]["250"] == pytest.approx(4 / 0.2)
+    assert study3.policy_figures(records, "right")["weak_half_share"] == pytest.approx(7000 / 14000)
+    assert study3.policy_figures(records[:1], "right")["weak_half_share"] == pytest.approx(2000 / 8000)
+
+
+def test_the_effect_is_paired_by_training_seed():
+    with_term, without = [0.05, 0.02, 0.04, 0.01, 0.03], [0.01, 0.03, 0.00, 0.00, 0.02]
+    d = np.subtract(with_term, without)
+    e = study3.effect(with_term, without)
+    assert e["per_seed"] == pytest.approx(d.tolist()) and e["mean"] == pytest.approx(d.mean())
+    half_width = stats.t.ppf(0.975, 4) * d.std(ddof=1) / np.sqrt(5)
+    assert e["t_ci95"] == pytest.approx([d.mean() - half_width, d.mean() + half_width])
+    assert e["bootstrap_ci95"][0] <= d.mean() <= e["bootstrap_ci95"][1]
+
+
+def test_quick_study3_runs_resumes_refuses_other_settings_and_checks_render_mode(tmp_path):
+    out = tmp_path / "s3"
+    run = subprocess.run([sys.executable, "-m", "research.studies.study3", "--quick", "--render-check", "--out", str(out)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stdout + run.stderr
+    report = (out / "report.md").read_text()
+    for arm in ("left-with", "left-without", "right-with", "right-without"):
+        assert f"| {arm} |" in report
+    assert "| left |" in report and "| right |" in report and "Mirror control" in report
+    results = json.loads((out / "study3.json").read_text())
+    # the tables are the committed measurement's (8, 64) cells
+    measured = json.loads((ROOT / "results" / "study3" / "weakness-blur-left_half.json").read_text())
+    rung = next(r for r in measured["rungs"] if r["camera"] == {"fog_blur_sigma_px": 8.0, "fog_noise_std_dn": 64.0})
+    table = json.loads((out / "oracle-table-left.json").read_text())
+    weak = rung["cells"][0]["weak"]
+    assert table["cells"][0]["fog"] and table["cells"][0]["miss_rate"] == pytest.approx(
+        (weak["frames_with_diver"] - weak["detections"] + 1) / (weak["frames_with_diver"] + 2))
+    # each arm trained in its condition from its seed's shared pre-training
+    for side, term in study3.ARMS:
+        folder = out / "training" / "seed0" / study3.arm_name(side, term)
+        condition = json.loads((folder / "train.json").read_text())["condition"]
+        assert condition["world"]["camera"]["fog_region"] == study3.SIDES[side]
+        assert condition["world"]["oracle"]["calibration_file"].endswith(f"oracle-table-{side}.json")
+        assert condition["reward"]["confidence_weight"] == (1.0 if term else 0.0)
+        assert (folder / "pretrained.pt").read_bytes() == (out / "training" / "seed0" / "shared" / "pretrained.pt").read_bytes()
+    for name, per_seed in results["figures"].items():
+        assert len(per_seed) == 1 and -1.0 <= per_seed[0]["mean_x_c"] <= 1.0, name
+        assert sum(r["frames"] for r in results["records"][name][0]) == 2 * 300
+    check = results["render_check"]
+    assert set(check) == {study3.arm_name(s, t) for s, t in study3.ARMS}
+    summary = json.loads((out / "render_check" / "left-with" / "trial0" / "summary.json").read_text())
+    assert "--backend cnn" in summary["command"] and "--fog-region left_half" in summary["command"]
+    assert "sim:--fog-blur-sigma-px" in summary["command"] and summary["metrics"]["frames"] >= 150
+    # a second run reuses the trained policies; other settings in the same folder are refused in one line
+    stamp = (out / "training" / "seed0" / "left-with" / "stage3.pt").stat().st_mtime_ns
+    again = subprocess.run([sys.executable, "-m", "research.studies.study3", "--quick", "--out", str(out)],
+                           cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr
+    assert (out / "training" / "seed0" / "left-with" / "stage3.pt").stat().st_mtime_ns == stamp
+    other = subprocess.run([sys.executable, "-m", "research.studies.study3", "--out", str(out)],
+                           cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert other.returncode == 2 and "other settings" in other.stderr
+    said = [line for line in other.stderr.splitlines() if line.strip() and not line.startswith("pybullet build time")]
+    assert len(said) == 1, other.stderr  # (pybullet's import banner aside)
