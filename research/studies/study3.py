@@ -237,24 +237,32 @@ def effect(with_term: list[float], without: list[float]) -> dict:
     return {"per_seed": d.tolist(), "mean": mean, "t_ci95": [lo, hi], "bootstrap_ci95": list(bootstrap_ci(d))}
 
 
-def render_check(cfg: Study3Config, out: Path, policies: dict[str, list[Path]], tables: dict[str, Path]) -> dict:
+def render_check(cfg: Study3Config, out: Path, policies: dict[str, list[Path]], tables: dict[str, Path],
+                 workers: int) -> dict:
     """PLAN.md section 6: per arm its seed-0 policy, render_trials trials on the bus (the CNN on rendered frames,
-    the rung's camera) and the same seeds on the batched engine (the oracle); mean x_c of each trial."""
+    the rung's camera; ``workers`` side by side, each trial reused once it has run) and the same seeds on the
+    batched engine (the oracle); mean x_c of each trial."""
+    from concurrent.futures import ThreadPoolExecutor
+
     from research.studies.experiments import run_trial
 
+    def bus_trial(side: str, name: str, i: int) -> float:
+        args = ["--mode", "rl_only", "--history", str(HISTORY), "--policy", rel(policies[name][0]), "--backend", "cnn",
+                "--fog-region", SIDES[side], "--frames", str(cfg.render_frames), "--seed", str(RENDER_SEED0 + i),
+                "--on-lost", "reset",
+                *[x for k, v in camera_fields(cfg).items()
+                  for x in ("--extra", f"sim:--{k.replace('_', '-')}", "--extra", f"sim:{v:g}")]]
+        return run_trial(out / "render_check" / name / f"trial{i}", args)["metrics"]["target_x_mean"]
+
+    with ThreadPoolExecutor(max_workers=workers) as threads:  # each trial a whole stack in its own namespace
+        jobs = {(side, term, i): threads.submit(bus_trial, side, arm_name(side, term), i)
+                for side, term in ARMS for i in range(cfg.render_trials)}
+        rendered = {key: job.result() for key, job in jobs.items()}
     rows = {}
     for side, term in ARMS:
         name = arm_name(side, term)
         policy = policies[name][0]
-        bus = []
-        for i in range(cfg.render_trials):
-            args = ["--mode", "rl_only", "--history", str(HISTORY), "--policy", rel(policy), "--backend", "cnn",
-                    "--fog-region", SIDES[side], "--frames", str(cfg.render_frames), "--seed", str(RENDER_SEED0 + i),
-                    "--on-lost", "reset",
-                    *[x for k, v in camera_fields(cfg).items()
-                      for x in ("--extra", f"sim:--{k.replace('_', '-')}", "--extra", f"sim:{v:g}")]]
-            m = run_trial(out / "render_check" / name / f"trial{i}", args)["metrics"]
-            bus.append(m["target_x_mean"])
+        bus = [rendered[(side, term, i)] for i in range(cfg.render_trials)]
         oracle = evaluate_side(side, {name: [policy]}, cfg, tables[side], RENDER_SEED0, cfg.render_trials,
                                cfg.render_frames)[name][0]
         engine = [r["target_x_mean"] for r in oracle]
@@ -365,7 +373,7 @@ def run(cfg: Study3Config, out: Path, workers: int, render: bool) -> dict:
                "figures": figures, "effects": effects,
                "records": {name: evaluations[name.split("-")[0]][name] for name in policies}}
     if render:
-        results["render_check"] = render_check(cfg, out, policies, tables)
+        results["render_check"] = render_check(cfg, out, policies, tables, workers)
     return results
 
 

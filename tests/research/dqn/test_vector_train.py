@@ -100,10 +100,28 @@ def test_in_process_stage1_stores_what_pretraining_reads_from_the_bus_log(udpm_u
     cfg = stack_config(controller, collect, MuxConfig(mode="pid_only"), PidConfig(random_setpoints=True), "random", seed)
     in_process = single_run(cfg, frames)
     a, b = memory(from_log.agent), memory(in_process)
-    assert len(a["rewards"]) == len(b["rewards"]) > frames // 2
+    assert len(a["rewards"]) == len(b["rewards"]) > frames // 2, logged_frames(tmp_path / "stage1" / "run.lcmlog")
     for k in FIELDS:
         assert np.shape(a[k]) == np.shape(b[k]), k
         assert_float32_close(a[k], b[k])
+
+
+def logged_frames(path) -> str:
+    """Which frames the log's TRACKS, PID_SPEED and ROBOT_CMD (what pre-training reads) hold: a failure's
+    evidence of a message the recording lost."""
+    import lcm
+
+    import aquatrack
+    from services.runtime import channels as ch
+
+    types = {ch.TRACKS: aquatrack.track_list_t, ch.PID_SPEED: aquatrack.speed_cmd_t, ch.ROBOT_CMD: aquatrack.robot_cmd_t}
+    seen: dict[str, set] = {name: set() for name in types}
+    for event in lcm.EventLog(str(path), "r"):
+        if event.channel in types:
+            seen[event.channel].add(types[event.channel].decode(event.data).frame_seq)
+    top = max((max(v) for v in seen.values() if v), default=0)
+    return "; ".join(f"{name}: {len(v)} frames, missing {sorted(set(range(top + 1)) - v)[:20]}"
+                     for name, v in seen.items())
 
 
 def test_train_writes_the_stages_resumes_and_its_policy_loads_as_the_service_loads_it(tmp_path):
