@@ -313,9 +313,19 @@ def report(results: dict, cfg: Study3Config, cmd: str, wall_s: float) -> str:
         lines.append(f"| {side} | {e['mean']:+.4f} | [{e['t_ci95'][0]:+.4f}, {e['t_ci95'][1]:+.4f}] | "
                      f"[{e['bootstrap_ci95'][0]:+.4f}, {e['bootstrap_ci95'][1]:+.4f}] | {shown} |")
     opposite = np.sign(effects["left"]["mean"]) != np.sign(effects["right"]["mean"])
+    predicted = effects["left"]["mean"] > 0 > effects["right"]["mean"]
     lines += ["", f"Mirror control: d_left and d_right {'have opposite signs' if opposite else 'have the same sign'}"
               f" (point estimates); by the plan's decision rule the design {'separated' if opposite else 'failed to separate'}"
-              " the term's effect from an asymmetry of the stack or the scenarios."]
+              " the term's effect from an asymmetry of the stack or the scenarios. Against the prediction (d_left > 0 > "
+              f"d_right): {'both signs as predicted' if predicted else 'not as predicted'} "
+              f"(d_left {effects['left']['mean']:+.3f}, d_right {effects['right']['mean']:+.3f})."]
+    sides = results["side_effects"]
+    lines += ["", "Not in the plan (exploratory, no decision rests on it): the weak side's own effect, x_c(left weak) - "
+              "x_c(right weak) paired by training seed, per reward (the prediction of holding the target away from the "
+              "weak half: > 0):", "", "| reward | left - right | t interval | bootstrap interval |", "|---|---|---|---|"]
+    for term, e in sides.items():
+        lines.append(f"| {term} the term | {e['mean']:+.4f} | [{e['t_ci95'][0]:+.4f}, {e['t_ci95'][1]:+.4f}] | "
+                     f"[{e['bootstrap_ci95'][0]:+.4f}, {e['bootstrap_ci95'][1]:+.4f}] |")
     check = results.get("render_check")
     lines += ["", "## Render mode against the oracle (PLAN.md section 6)", ""]
     if check is None:
@@ -367,10 +377,13 @@ def run(cfg: Study3Config, out: Path, workers: int, render: bool) -> dict:
                for name in policies}
     effects = {side: effect([p["mean_x_c"] for p in figures[arm_name(side, True)]],
                             [p["mean_x_c"] for p in figures[arm_name(side, False)]]) for side in SIDES}
+    sides = {("with" if term else "without"): effect([p["mean_x_c"] for p in figures[arm_name("left", term)]],
+                                                     [p["mean_x_c"] for p in figures[arm_name("right", term)]])
+             for term in (True, False)}
     results = {"config": dataclasses.asdict(cfg), "tables": {s: rel(p) for s, p in tables.items()},
                "policies": {name: [{"path": rel(f), "sha256": sha256_of(f)} for f in files]
                             for name, files in policies.items()},
-               "figures": figures, "effects": effects,
+               "figures": figures, "effects": effects, "side_effects": sides,
                "records": {name: evaluations[name.split("-")[0]][name] for name in policies}}
     if render:
         results["render_check"] = render_check(cfg, out, policies, tables, workers)
