@@ -12,8 +12,8 @@
 --engine: where the trials run. bus (services.launcher through deploy/isolated-bus.sh, every service its
 own process); batched (research.engine.evaluate: the same greedy trials on the batched engine, all of a
 column at once, the in-process stack's summaries exactly); inprocess (one InProcessStack per trial). Not
-given: batched for the table, bus for the other experiments (they learn online, fog the detector or run
-the simple model, which the batched engine does not).
+given: batched for the table, bus for models (it runs the simple model, which the batched engine does not).
+Studies 2 and 3 and the benchmark take options of their own (their modules).
 
 What it runs and writes, in detail: research/README.md (experiments).
 """
