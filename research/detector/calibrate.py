@@ -20,7 +20,8 @@ first ladder's fog attenuations, --attenuations), the CNN's recall (with its 95%
 bootstrap interval) with the diver's box centre in the weak half and in the clear half, at 2.5-3.5, 3.5-4.5 and
 4.5-5.0 m, --frames-per-cell frames with the diver in view per cell (default 500 in this mode), seeds
 35,900 + j; and the plan's choice: the smallest rung at which every cell's weak-half miss rate is at
-least 30% and its mean confidence at most 0.6 x the clear half's.
+least 30% and its mean confidence at most 0.6 x the clear half's. With --false-positives FRAMES it measures instead
+each rung's false positives on renders without the diver (the boxes the degraded half makes up).
 """
 from __future__ import annotations
 
@@ -56,6 +57,8 @@ WEAKNESS_CELLS_M = ((2.5, 3.5), (3.5, 4.5), (4.5, 5.0))
 WEAKNESS_SEED0 = 35_900
 WEAKNESS_MIN_MISS_RATE, WEAKNESS_MAX_CONFIDENCE_RATIO = 0.30, 0.6
 """The plan's choice rule: the weak half's miss rate at least this, its mean confidence at most this x the clear's."""
+FALSE_POSITIVE_SEED0 = 36_900
+"""--false-positives: rung k renders seed FALSE_POSITIVE_SEED0 + k (never a training or weakness seed)."""
 WEAK_SIDE = {"left_half": ("left_half", "right_half"), "right_half": ("right_half", "left_half")}
 """Fog region -> (the bearing in it, the bearing in the clear half) of render_samples."""
 
@@ -177,6 +180,23 @@ def measure_half(detector, region: str, bearing: str, base: CameraParams, cell: 
             "confidence_ci95": list(bootstrap_ci(confs)) if len(confs) > 1 else None}
 
 
+def measure_false_positives(detector, region: str, rungs: list[dict], frames: int, seed: int) -> list[dict]:
+    """Per rung, the CNN's boxes on ``frames`` renders without the diver in view (every box a false positive):
+    per frame in all and with the box centre in the weakened region's half."""
+    weak_left = WEAK_SIDE[region][0] == "left_half"
+    out = []
+    for k, rung in enumerate(rungs):
+        base, boxes, weak = CameraParams(**rung), 0, 0
+        for sample in render_samples(frames, seed + k, vary_water=False, fog=region, negatives=1.0, base=base):
+            dets = detector.detect(sample.rgb)
+            boxes += len(dets)
+            weak += int(np.sum(((dets[:, 0] + dets[:, 2]) / 2 < base.width_px / 2) == weak_left))
+        out.append({"camera": rung, "frames": frames, "false_positives_per_frame": boxes / frames,
+                    "in_weak_half_per_frame": weak / frames})
+        print(json.dumps({"region": region, **out[-1]}), flush=True)
+    return out
+
+
 def attenuation_rungs(attenuations) -> list[dict]:
     """The first ladder's rungs as CameraParams fields: the fog attenuation [1/m]."""
     return [{"fog_attenuation_per_m": float(c)} for c in attenuations]
@@ -233,6 +253,9 @@ def main(argv=None) -> int:
                         help="--ladder attenuation: the fog attenuations [1/m]")
     parser.add_argument("--blur-noise", type=float, nargs="+", default=[x for pair in WEAKNESS_BLUR_NOISE for x in pair],
                         help="--ladder blur_noise: blur sigma [px] and noise std [8-bit levels] of each rung, in pairs")
+    parser.add_argument("--false-positives", type=int, default=0, metavar="FRAMES",
+                        help="--weakness: instead, the false positives per rung on FRAMES renders without the diver "
+                             "(seeds FALSE_POSITIVE_SEED0 + rung)")
     parser.add_argument("--burst-frames", type=int, default=150, help="consecutive frames per simulated run")
     parser.add_argument("--seed", type=int, default=4242, help="render seed (not a training seed)")
     parser.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="CNN weights")
@@ -254,15 +277,20 @@ def main(argv=None) -> int:
         else:
             pairs = list(zip(ns.blur_noise[::2], ns.blur_noise[1::2]))
             rungs, values = blur_noise_rungs(pairs), f"--blur-noise {' '.join(f'{a:g}' for a in ns.blur_noise)}"
-        table = {"command": f"python -m research.detector.calibrate --weakness {ns.weakness} --frames-per-cell {frames} "
+        if ns.false_positives:
+            measured = {"region": ns.weakness, "false_positives": measure_false_positives(
+                detector, ns.weakness, rungs, ns.false_positives, FALSE_POSITIVE_SEED0)}
+            command = f"--false-positives {ns.false_positives}"
+        else:
+            measured, command = measure_weakness(detector, ns.weakness, rungs, frames), f"--frames-per-cell {frames}"
+        table = {"command": f"python -m research.detector.calibrate --weakness {ns.weakness} {command} "
                             f"--ladder {ns.ladder} {values}{cnn_flags}",
                  "detector": "cnn (services/detector/weights)", "cnn": json.loads(config_to_json(cnn)),
-                 **measure_weakness(detector, ns.weakness, rungs, frames),
-                 "wall_s": round(time.perf_counter() - t0, 1)}
+                 **measured, "wall_s": round(time.perf_counter() - t0, 1)}
         out = ns.out if ns.out != Path("runs/perception_calibration.json") else Path(f"runs/weakness-{ns.weakness}.json")
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(table, indent=1) + "\n")
-        print(json.dumps({"out": str(out), "chosen_camera": table["chosen_camera"]}))
+        print(json.dumps({"out": str(out), "chosen_camera": table.get("chosen_camera")}))
         return 0
     ns.frames_per_cell = ns.frames_per_cell or 60
     cells, box = measure_cells(detector, ns.frames_per_cell, ns.seed)

@@ -244,10 +244,10 @@ def render_check(cfg: Study3Config, out: Path, policies: dict[str, list[Path]], 
     batched engine (the oracle); mean x_c of each trial."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from research.studies.experiments import run_trial
+    from research.studies.experiments import GREEDY, run_trial
 
     def bus_trial(side: str, name: str, i: int) -> float:
-        args = ["--mode", "rl_only", "--history", str(HISTORY), "--policy", rel(policies[name][0]), "--backend", "cnn",
+        args = ["--mode", "rl_only", "--history", str(HISTORY), "--policy", rel(policies[name][0]), *GREEDY, "--backend", "cnn",
                 "--fog-region", SIDES[side], "--frames", str(cfg.render_frames), "--seed", str(RENDER_SEED0 + i),
                 "--on-lost", "reset",
                 *[x for k, v in camera_fields(cfg).items()
@@ -332,7 +332,13 @@ def report(results: dict, cfg: Study3Config, cmd: str, wall_s: float) -> str:
         lines.append("Not run in this campaign (`--render-check`): the fast engine's faithfulness for this study is "
                      "not yet checked.")
     else:
-        lines += ["| arm (seed-0 policy) | render mean x_c [t interval] | oracle mean x_c [t interval] | agree |",
+        n, planned = cfg.render_trials, results.get("planned_render_trials", cfg.render_trials)
+        lines += [f"{n} trial{'s' if n > 1 else ''} of {cfg.render_frames:,} frames per arm (seeds {RENDER_SEED0}+i)"
+                  + (f", {n} of the plan's {planned}: a partial check" if n < planned else "")
+                  + "; the bus stack with the CNN on rendered frames against the batched engine's oracle on the same "
+                    "seeds, each arm's seed-0 policy greedily. They agree when each mean lies in the other's 95% t "
+                    "interval.", "",
+                  "| arm (seed-0 policy) | render mean x_c [t interval] | oracle mean x_c [t interval] | agree |",
                   "|---|---|---|---|"]
         for name, row in check.items():
             r, o = row["render_t_ci95"], row["oracle_t_ci95"]
@@ -398,12 +404,19 @@ def main(argv=None) -> int:
     p.add_argument("--render-check", action="store_true",
                    help="also run PLAN.md section 6's render-mode trials on the bus (whole stacks, the CNN on rendered "
                         "frames, each in a private network namespace)")
+    p.add_argument("--render-trials", type=int, default=None,
+                   help="--render-check: trials per arm, fewer than the plan's to run the check in parts (the trials "
+                        "that have run are reused; the report says how many of the planned it holds)")
     ns = p.parse_args(argv)
     cfg = QUICK if ns.quick else Study3Config()
+    planned_render_trials = cfg.render_trials
+    if ns.render_trials is not None:
+        cfg = dataclasses.replace(cfg, render_trials=max(1, ns.render_trials))
     out = (ns.out or ROOT / "runs" / ("study3-quick" if ns.quick else "study3")).resolve()
     t0 = time.perf_counter()
     try:
         results = run(cfg, out, max(1, ns.workers), ns.render_check)
+        results["planned_render_trials"] = planned_render_trials
     except (ValueError, OSError) as exc:
         print(f"study3: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
