@@ -83,3 +83,30 @@ def test_blur_and_noise_touch_only_the_fog_region():
     noisy = degrade_fog_region(image, CameraParams(fog_region="right_half", fog_noise_std_dn=20.0), np.random.default_rng(1))
     assert np.array_equal(noisy[:, :160], image[:, :160])
     assert np.std(noisy[:, 160:] - image[:, 160:]) == pytest.approx(20.0, rel=0.02)
+
+
+class TwoBoxDetector:
+    """Sees one box in the left half and one in the right, whatever the frame."""
+
+    def detect(self, rgb):
+        w = rgb.shape[1]
+        return np.array([[10.0, 10.0, 30.0, 30.0, 0.9], [w - 30.0, 10.0, w - 10.0, 30.0, 0.8]])
+
+
+def test_false_positives_count_every_box_on_renders_without_the_diver_and_those_of_the_weak_half():
+    for region in ("left_half", "right_half"):
+        out = calibrate.measure_false_positives(TwoBoxDetector(), region, calibrate.blur_noise_rungs([(1, 8)]), 3, 5)
+        assert out == [{"camera": {"fog_blur_sigma_px": 1.0, "fog_noise_std_dn": 8.0}, "frames": 3,
+                        "false_positives_per_frame": 2.0, "in_weak_half_per_frame": 1.0}]
+
+
+def test_the_cnn_makes_up_boxes_in_a_noisy_half_and_none_in_clear_water():
+    """The finding of results/study3/WEAKNESS.md (false positives): the shipped CNN on 20 renders without the diver
+    makes up no box in clear water and many over a half with blur 8 px and noise 64 levels."""
+    from services.detector.cnn import CnnDetector
+
+    cnn = CnnDetector()
+    clear, noisy = (calibrate.measure_false_positives(cnn, "left_half", rungs, 20, calibrate.FALSE_POSITIVE_SEED0)[0]
+                    for rungs in (calibrate.blur_noise_rungs([(0, 0)]), calibrate.blur_noise_rungs([(8, 64)])))
+    assert clear["false_positives_per_frame"] <= 0.1
+    assert noisy["in_weak_half_per_frame"] >= 5.0 and noisy["in_weak_half_per_frame"] == noisy["false_positives_per_frame"]
