@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import shutil
 import sys
 import time
@@ -126,7 +127,7 @@ def world_of(side: str, table: Path, cfg: Study3Config):
     from sim.params import CameraParams
 
     return WorldParams(camera=CameraParams(fog_region=SIDES[side], **camera_fields(cfg)),
-                       oracle=OracleParams(calibration_file=str(table)))
+                       oracle=OracleParams(calibration_file=rel(table)))  # main runs in ROOT: no machine path in records
 
 
 def trainer_config(cfg: Study3Config, seed: int):
@@ -413,6 +414,7 @@ def main(argv=None) -> int:
     if ns.render_trials is not None:
         cfg = dataclasses.replace(cfg, render_trials=max(1, ns.render_trials))
     out = (ns.out or ROOT / "runs" / ("study3-quick" if ns.quick else "study3")).resolve()
+    os.chdir(ROOT)  # the worlds name their tables relative to the checkout, as the launcher's trials do
     t0 = time.perf_counter()
     try:
         results = run(cfg, out, max(1, ns.workers), ns.render_check)
