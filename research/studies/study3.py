@@ -38,6 +38,7 @@ import numpy as np
 
 from research.studies.experiments import rel
 from research.studies.statistics import bootstrap_ci, t_interval
+from services.runtime import channels as ch
 from services.runtime.cli import run_tool
 from services.runtime.config import param
 from services.runtime.modelfile import sha256_of
@@ -51,7 +52,6 @@ RENDER_SEED0 = 32_600
 """Render check trial i runs seed RENDER_SEED0 + i (PLAN.md section 6)."""
 SIDES = {"left": "left_half", "right": "right_half"}
 """Weak side -> the camera's fog region (sim/params.py FOG_REGIONS) and calibrate --weakness's region."""
-FRAME_RATE_HZ = 25.0
 
 
 @dataclass(frozen=True)
@@ -220,7 +220,7 @@ def policy_figures(records: list[dict], side: str) -> dict:
     hist = np.sum([r["target_x_hist"] for r in records], axis=0)
     half = len(hist) // 2  # the bins' edge at x_c = 0 (services.launcher.metrics.HIST_EDGES)
     weak = hist[:half].sum() if side == "left" else hist[half:].sum()
-    hours = sum(r["frames"] for r in records) / FRAME_RATE_HZ / 3600
+    hours = sum(r["frames"] for r in records) / ch.FRAME_RATE_HZ / 3600
     return {"mean_x_c": sum(r["target_x_mean"] * r["visible_frames"] for r in records) / visible if visible else 0.0,
             "weak_half_share": float(weak / max(1, hist.sum())),
             "tracked_share": visible / max(1, sum(r["frames"] for r in records)),
