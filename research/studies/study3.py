@@ -30,12 +30,12 @@ import os
 import shutil
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from research.jobs import LocalPool
 from research.studies.experiments import rel
 from research.studies.statistics import bootstrap_ci, t_interval
 from services.runtime import channels as ch
@@ -174,10 +174,6 @@ def train_arm(seed: int, side: str, term: bool, cfg: Study3Config, out: Path, ta
     return folder / "stage3.pt"
 
 
-def _train_arm_job(args) -> str:
-    return str(train_arm(*args))
-
-
 def keep_policy(stage3: Path, out: Path, arm: str, seed: int) -> Path:
     """The arm's policy of training seed ``seed`` as OUT/policies/<arm>/seed<k>.pt with its checksum (what a
     report is made from and what is committed; the training folders' checkpoints are not)."""
@@ -205,10 +201,6 @@ def evaluate_side(side: str, policies: dict[str, list[Path]], cfg: Study3Config,
     for j, (name, _k) in enumerate(order):
         out[name].append(records[j * trials:(j + 1) * trials])
     return out
-
-
-def _evaluate_job(args):
-    return evaluate_side(*args)
 
 
 def policy_figures(records: list[dict], side: str) -> dict:
@@ -371,15 +363,20 @@ def plot(results: dict, path: Path) -> None:
 def run(cfg: Study3Config, out: Path, workers: int, render: bool) -> dict:
     tables = write_tables(cfg, out)
     seeds = list(range(cfg.training_seeds))
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        list(pool.map(train_shared, seeds, [cfg] * len(seeds), [out] * len(seeds)))
-        jobs = [(k, side, term, cfg, out, tables[side]) for k in seeds for side, term in ARMS]
-        done = dict(zip([(k, side, term) for k, side, term, *_ in jobs], pool.map(_train_arm_job, jobs)))
-        policies = {arm_name(side, term): [keep_policy(Path(done[(k, side, term)]), out, arm_name(side, term), k)
+    pool = LocalPool(workers, processes=True)
+    try:
+        for job in [pool.submit(train_shared, k, cfg, out) for k in seeds]:
+            job.result()
+        trained = {(k, side, term): pool.submit(train_arm, k, side, term, cfg, out, tables[side])
+                   for k in seeds for side, term in ARMS}
+        policies = {arm_name(side, term): [keep_policy(trained[(k, side, term)].result(), out, arm_name(side, term), k)
                                            for k in seeds] for side, term in ARMS}
         by_side = {side: {name: files for name, files in policies.items() if name.startswith(side)} for side in SIDES}
-        evaluations = dict(zip(SIDES, pool.map(_evaluate_job, [
-            (side, by_side[side], cfg, tables[side], EVAL_SEED0, cfg.eval_trials, cfg.eval_frames) for side in SIDES])))
+        jobs = {side: pool.submit(evaluate_side, side, by_side[side], cfg, tables[side], EVAL_SEED0, cfg.eval_trials,
+                                  cfg.eval_frames) for side in SIDES}
+        evaluations = {side: job.result() for side, job in jobs.items()}
+    finally:
+        pool.shutdown()
     figures = {name: [policy_figures(recs, name.split("-")[0]) for recs in evaluations[name.split("-")[0]][name]]
                for name in policies}
     effects = {side: effect([p["mean_x_c"] for p in figures[arm_name(side, True)]],
