@@ -14,7 +14,7 @@ import multiprocessing
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[1]
 BACKENDS = ("local", "ray")
 RAY_MAX_RETRIES = 3
 """Retries of a Ray task whose worker process died (a node lost, a worker killed)."""
