@@ -46,6 +46,8 @@ from sim.core import SimConfig, SimCore, WorldParams
 from sim.diver import STRAIGHT_SPEED_M_S
 from sim.params import CameraParams
 
+ROOT = Path(__file__).resolve().parents[2]
+
 DISTANCE_EDGES_M = (1.6, 3.0, 5.0, 7.0, 9.0, 12.0)
 TURBIDITIES = (0.0, 0.3, 0.6)
 WEAKNESS_ATTENUATIONS_PER_M = (0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0)
@@ -267,6 +269,9 @@ def main(argv=None) -> int:
     detector = CnnDetector(ns.weights, cnn)
     cnn_flags = "".join(f" --{k.replace('_', '-')} {v:g}" for k, v in dataclasses.asdict(cnn).items()
                         if v != getattr(CnnConfig(), k))
+    weights = ns.weights.resolve().relative_to(ROOT) if ns.weights.resolve().is_relative_to(ROOT) else ns.weights
+    if ns.weights != DEFAULT_WEIGHTS:
+        cnn_flags += f" --weights {weights}"
     t0 = time.perf_counter()
     if ns.weakness is not None:
         frames = ns.frames_per_cell or 500
@@ -285,7 +290,7 @@ def main(argv=None) -> int:
             measured, command = measure_weakness(detector, ns.weakness, rungs, frames), f"--frames-per-cell {frames}"
         table = {"command": f"python -m research.detector.calibrate --weakness {ns.weakness} {command} "
                             f"--ladder {ns.ladder} {values}{cnn_flags}",
-                 "detector": "cnn (services/detector/weights)", "cnn": json.loads(config_to_json(cnn)),
+                 "detector": f"cnn ({weights})", "cnn": json.loads(config_to_json(cnn)),
                  **measured, "wall_s": round(time.perf_counter() - t0, 1)}
         out = ns.out if ns.out != Path("runs/perception_calibration.json") else Path(f"runs/weakness-{ns.weakness}.json")
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -297,7 +302,7 @@ def main(argv=None) -> int:
     bursts = measure_bursts(detector, ns.burst_frames, ns.seed + 50_000)
     table = {"command": f"python -m research.detector.calibrate --frames-per-cell {ns.frames_per_cell} "
                         f"--burst-frames {ns.burst_frames} --seed {ns.seed}{cnn_flags}",
-             "detector": "cnn (services/detector/weights)", "cnn": json.loads(config_to_json(cnn)),
+             "detector": f"cnn ({weights})", "cnn": json.loads(config_to_json(cnn)),
              "distance_edges_m": list(DISTANCE_EDGES_M),
              "turbidities": list(TURBIDITIES), "cells": cells, "box_noise": box, "bursts": bursts,
              "wall_s": round(time.perf_counter() - t0, 1)}

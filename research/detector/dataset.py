@@ -35,6 +35,11 @@ of view (positive: left in the image). The halves keep 0.15 off the centre: the 
 moves a box above or below the centre sideways by up to about a tenth of the half width."""
 
 
+DEGRADE_MAX_BLUR_PX, DEGRADE_MAX_NOISE_DN = 16.0, 80.0
+"""--degrade's ranges: the blur sigma [px] and noise std [8-bit levels] of study 3's ladders (results/study3/PLAN.md,
+the section of the IoU-confidence CNN)."""
+
+
 def random_camera(rng: np.random.Generator, base: CameraParams, fog: str | None, vary_water: bool) -> CameraParams:
     if not vary_water:
         return dataclasses.replace(base, fog_region=fog or "none")
@@ -45,13 +50,25 @@ def random_camera(rng: np.random.Generator, base: CameraParams, fog: str | None,
                                fog_region=fog if fog is not None else str(rng.choice(["none", "none", "left", "right"])))
 
 
+def degraded_camera(rng: np.random.Generator, params: CameraParams) -> CameraParams:
+    """``params`` with turbid-water image degradations over a random half (or none): blur b ~ U(0, 16) px and
+    noise n ~ U(0, 80) levels, each 0 with probability 1/3 (the fog attenuation stays the camera's)."""
+    region = str(rng.choice(["none", "left_half", "right_half"]))
+    blur = float(rng.uniform(0.0, DEGRADE_MAX_BLUR_PX)) if rng.random() >= 1 / 3 else 0.0
+    noise = float(rng.uniform(0.0, DEGRADE_MAX_NOISE_DN)) if rng.random() >= 1 / 3 else 0.0
+    if region == "none":
+        return params
+    return dataclasses.replace(params, fog_region=region, fog_blur_sigma_px=blur, fog_noise_std_dn=noise)
+
+
 def render_samples(n: int, seed: int, vary_water: bool = True, fog: str | None = None,
                    bearing: str = "any", negatives: float = 0.1, max_distance_m: float = 12.0,
-                   base: CameraParams = CameraParams(), min_distance_m: float = 1.6):
+                   base: CameraParams = CameraParams(), min_distance_m: float = 1.6, degrade: bool = False):
     """Yields n Samples. ``fog``: force a fog region (None: random when vary_water); ``bearing``: where the
     diver is (BEARINGS: anywhere, the left or right third, the left or right half); ``negatives``: share
     of frames without the diver; the diver's distance is uniform in [min_distance_m, max_distance_m]; without vary_water the
-    water is ``base`` (its turbidity, attenuation, ...)."""
+    water is ``base`` (its turbidity, attenuation, ...); ``degrade``: blur and noise over a random half
+    (degraded_camera), drawn after the water."""
     rng = np.random.default_rng(seed)
     sim = SwimmerSim()
     half_hfov = math.atan(base.width_px / 2 / base.fx_px)
@@ -63,6 +80,8 @@ def render_samples(n: int, seed: int, vary_water: bool = True, fog: str | None =
         pybullet.resetBasePositionAndOrientation(sim.body, [0, 0, -depth], pybullet.getQuaternionFromEuler([roll, pitch, 0]),
                                                  physicsClientId=sim.client)
         params = random_camera(rng, base, fog, vary_water)
+        if degrade:
+            params = degraded_camera(rng, params)
         cam = Camera(params, sim.client)  # a fresh camera per frame: the reset dropped the diver body
         state = sim.state()
         eye, rot = cam.pose(state)

@@ -9,6 +9,12 @@ brightness/contrast jitter. Loss: per-pixel binary cross-entropy plus soft Dice 
 mask. At the end the held-out evaluation (research.detector.evaluate, another seed) runs and its
 figures go into the weights' metadata with the command that made them. Without --out the weights go to
 runs/diver_cnn.pt: the shipped detector (services/detector/weights/) changes only with that explicit --out.
+
+    python -m research.detector.train_cnn --quality-head --degrade --out services/detector/weights/diver_cnn_iou.pt
+
+adds the box-quality map, trained as YOLOv7's objectness (quality_targets), on frames that also carry
+turbid-water blur and noise over a random half (research.detector.dataset.degraded_camera; results/study3/PLAN.md,
+the section of the IoU-confidence CNN).
 """
 from __future__ import annotations
 
@@ -24,29 +30,54 @@ import torch.nn.functional as F
 
 from research.detector.dataset import render_samples
 from research.detector.evaluate import evaluate
-from services.detector.cnn import DEFAULT_WEIGHTS, CnnDetector, DiverNet, save_weights
+from services.detector.backends import CnnConfig
+from services.detector.cnn import DEFAULT_WEIGHTS, CnnDetector, DiverNet, boxes_from_probability, save_weights
+from services.detector.sort import iou_matrix
 from services.runtime.cli import run_tool
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def build_dataset(frames: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+def build_dataset(frames: int, seed: int, degrade: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Images (N, 240, 320, 3), 1/4-resolution masks (N, 1, 60, 80) and true boxes (N, 4; NaN: out of view)."""
     images = np.zeros((frames, 240, 320, 3), np.uint8)
     masks = np.zeros((frames, 1, 60, 80), np.float32)
-    for i, s in enumerate(render_samples(frames, seed)):
+    boxes = np.full((frames, 4), np.nan, np.float32)
+    for i, s in enumerate(render_samples(frames, seed, degrade=degrade)):
         images[i] = s.rgb
         masks[i, 0] = s.mask.reshape(60, 4, 80, 4).mean(axis=(1, 3))  # area average to 1/4 resolution
-    return torch.from_numpy(images), torch.from_numpy(masks)
+        if s.box is not None:
+            boxes[i] = s.box
+    return torch.from_numpy(images), torch.from_numpy(masks), torch.from_numpy(boxes)
 
 
-def augment(batch: torch.Tensor, masks: torch.Tensor, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+def augment(batch: torch.Tensor, masks: torch.Tensor, boxes: torch.Tensor,
+            gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     x = batch.permute(0, 3, 1, 2).float() / 255.0
     flip = torch.rand(len(x), generator=gen) < 0.5
-    x[flip], masks = x[flip].flip(-1), masks.clone()
+    x[flip], masks, boxes = x[flip].flip(-1), masks.clone(), boxes.clone()
     masks[flip] = masks[flip].flip(-1)
+    boxes[flip] = torch.stack([x.shape[-1] - boxes[flip, 2], boxes[flip, 1], x.shape[-1] - boxes[flip, 0],
+                               boxes[flip, 3]], dim=1)
     gain = 0.75 + 0.5 * torch.rand(len(x), 1, 1, 1, generator=gen)
     bias = 0.08 * (torch.rand(len(x), 1, 1, 1, generator=gen) - 0.5)
-    return (x * gain + bias).clamp(0, 1), masks
+    return (x * gain + bias).clamp(0, 1), masks, boxes
+
+
+def quality_targets(mask_logits: torch.Tensor, masks: torch.Tensor, boxes: torch.Tensor, size: tuple[int, int],
+                    cnn: CnnConfig = CnnConfig()) -> torch.Tensor:
+    """The quality map's targets, as YOLOv7's objectness (``tobj = iou.detach()``, gr = 1): over each frame's
+    diver pixels (1/4-resolution mask >= 0.5) the IoU with the true box of the best box that the current mask
+    gives at inference (full resolution ``size`` (H, W), ``boxes_from_probability``), 0 without one; 0 elsewhere."""
+    prob = torch.sigmoid(F.interpolate(mask_logits.detach(), size=size, mode="bilinear", align_corners=False))
+    ious = torch.zeros(len(masks))
+    for i, box in enumerate(boxes.numpy()):
+        if np.isnan(box).any():
+            continue
+        dets = boxes_from_probability(prob[i, 0].numpy(), cnn.cnn_threshold, cnn.cnn_min_area_px)
+        if len(dets):
+            ious[i] = float(iou_matrix(dets[:, :4], box[None])[:, 0].max())
+    return (masks >= 0.5).float() * ious[:, None, None, None]
 
 
 def loss_fn(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -55,6 +86,11 @@ def loss_fn(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     inter = (prob * target).sum(dim=(1, 2, 3))
     dice = 1 - (2 * inter + 1) / (prob.sum(dim=(1, 2, 3)) + target.sum(dim=(1, 2, 3)) + 1)
     return bce + dice.mean()
+
+
+def quality_loss(quality_logits: torch.Tensor, target: torch.Tensor, diver: torch.Tensor) -> torch.Tensor:
+    """Binary cross-entropy of the quality map, the diver's pixels weighted 3 as the mask loss's positives."""
+    return F.binary_cross_entropy_with_logits(quality_logits, target, weight=1.0 + 2.0 * diver)
 
 
 def main(argv=None) -> int:
@@ -70,6 +106,10 @@ def main(argv=None) -> int:
     parser.add_argument("--eval-frames", type=int, default=300)
     parser.add_argument("--time-budget-s", type=float, default=800.0, help="stop training after this long")
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--quality-head", action="store_true",
+                        help="add the box-quality map, trained to the IoU of the mask's box (quality_targets)")
+    parser.add_argument("--degrade", action="store_true",
+                        help="training frames also carry blur and noise over a random half (dataset.degraded_camera)")
     parser.add_argument("--out", type=Path, default=Path("runs/diver_cnn.pt"),
                         help=f"weights file (the shipped detector: --out {DEFAULT_WEIGHTS.relative_to(ROOT)})")
     ns = parser.parse_args(argv)
@@ -77,9 +117,9 @@ def main(argv=None) -> int:
     torch.manual_seed(ns.seed)
     torch.set_num_threads(ns.threads)
     t0 = time.perf_counter()
-    images, masks = build_dataset(ns.train_frames, ns.seed)
+    images, masks, boxes = build_dataset(ns.train_frames, ns.seed, ns.degrade)
     print(f"rendered {len(images)} frames in {time.perf_counter() - t0:.0f} s", flush=True)
-    model = DiverNet(ns.width)
+    model = DiverNet(ns.width, ns.quality_head)
     opt = torch.optim.Adam(model.parameters(), lr=ns.learning_rate)
     steps = ns.epochs * ((len(images) + ns.batch_size - 1) // ns.batch_size)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=ns.learning_rate, total_steps=steps)
@@ -90,8 +130,12 @@ def main(argv=None) -> int:
         total = 0.0
         for start in range(0, len(order), ns.batch_size):
             idx = order[start:start + ns.batch_size]
-            x, y = augment(images[idx], masks[idx], gen)
-            loss = loss_fn(model(x), y)
+            x, y, b = augment(images[idx], masks[idx], boxes[idx], gen)
+            logits = model(x)
+            loss = loss_fn(logits[:, :1], y)
+            if ns.quality_head:
+                loss = loss + quality_loss(logits[:, 1:], quality_targets(logits[:, :1], y, b, x.shape[-2:]),
+                                           (y >= 0.5).float())
             opt.zero_grad()
             loss.backward()
             opt.step()

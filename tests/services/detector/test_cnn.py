@@ -54,3 +54,41 @@ def test_the_detector_service_takes_the_cnn_threshold_flag():
     assert build_parser().parse_args(["--cnn-threshold", "0.3"]).cnn_threshold == 0.3
     with pytest.raises(SystemExit):
         build_parser().parse_args(["--cnn-threshold", "-1"])
+
+
+def test_a_score_map_sets_the_confidence_while_the_mask_sets_the_box():
+    """With a quality map, the box comes from the mask and its confidence is the quality map's mean over it."""
+    import numpy as np
+
+    from services.detector.cnn import boxes_from_probability
+
+    prob = np.zeros((40, 60))
+    prob[5:15, 5:20] = 0.9
+    score = np.zeros((40, 60))
+    score[5:10, 5:20], score[10:15, 5:20] = 0.2, 0.6  # mean over the box: 0.4
+    score[30:35, 40:50] = 1.0  # outside the mask: no box of its own
+    boxes = boxes_from_probability(prob, 0.5, 10, score)
+    assert boxes.tolist() == [pytest.approx([5, 5, 20, 15, 0.4], rel=1e-6)]
+
+
+def test_a_model_with_a_quality_head_round_trips_and_reports_its_quality_as_confidence(tmp_path):
+    """A DiverNet whose last layer is set by hand: mask logit +8 everywhere (one box, the whole frame), quality
+    logit c everywhere: the box's confidence is sigmoid(c), not the mask's probability."""
+    import math
+
+    import numpy as np
+    import torch
+
+    from services.detector.cnn import CnnDetector, DiverNet, load_weights, save_weights
+
+    model = DiverNet(width=4, quality=True)
+    c = -0.7
+    with torch.no_grad():
+        model.head.weight.zero_()
+        model.head.bias.copy_(torch.tensor([8.0, c]))
+    path = tmp_path / "q.pt"
+    save_weights(model, path, {"command": "test"})
+    assert load_weights(path).quality
+    boxes = CnnDetector(path).detect(np.zeros((48, 64, 3), np.uint8))
+    assert len(boxes) == 1 and boxes[0, :4].tolist() == [0, 0, 64, 48]
+    assert boxes[0, 4] == pytest.approx(1 / (1 + math.exp(-c)), rel=1e-3)  # float16 weights on disk

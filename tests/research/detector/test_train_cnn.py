@@ -1,0 +1,49 @@
+"""The CNN trainer's box-quality targets (YOLOv7's objectness: the IoU of the predicted box) and its flips."""
+import numpy as np
+import pytest
+import torch
+
+from research.detector.dataset import DEGRADE_MAX_BLUR_PX, DEGRADE_MAX_NOISE_DN, degraded_camera
+from research.detector.train_cnn import augment, quality_targets
+from sim.params import CameraParams
+
+
+def test_quality_targets_are_the_iou_of_the_inference_box_over_the_diver_pixels():
+    """Frame 0: the mask is sure everywhere, so the inference box is the whole 40 x 40 frame; the true box is its
+    left half, IoU 1/2 by hand. Frame 1: the mask is sure nowhere (no box): 0. Frame 2: no diver in view: 0."""
+    logits = torch.stack([torch.full((1, 10, 10), 10.0), torch.full((1, 10, 10), -10.0), torch.full((1, 10, 10), 10.0)])
+    masks = torch.zeros(3, 1, 10, 10)
+    masks[:, :, 2:6, 1:4] = 1.0
+    masks[0, 0, 7, 7] = 0.4  # a fringe pixel below 0.5: not a diver pixel
+    boxes = torch.tensor([[0.0, 0.0, 20.0, 40.0], [0.0, 0.0, 20.0, 40.0], [np.nan] * 4])
+    target = quality_targets(logits, masks, boxes, (40, 40))
+    assert target.shape == masks.shape
+    assert target[0, 0, 2:6, 1:4].flatten().tolist() == pytest.approx([0.5] * 12, rel=1e-6)
+    assert float(target[0].sum()) == pytest.approx(0.5 * 12, rel=1e-6)  # nothing off the diver pixels
+    assert float(target[1:].abs().sum()) == 0.0
+
+
+def test_a_flip_moves_the_true_box_with_the_mask():
+    images = torch.zeros(32, 240, 320, 3, dtype=torch.uint8)
+    masks = torch.zeros(32, 1, 60, 80)
+    masks[:, :, 10:20, 5:15] = 1.0  # full-resolution box x 20..60, y 40..80
+    boxes = torch.tensor([[20.0, 40.0, 60.0, 80.0]]).repeat(32, 1)
+    _, m, b = augment(images, masks, boxes, torch.Generator().manual_seed(3))
+    flipped = m[:, 0, 15, 70] == 1.0
+    assert 0 < int(flipped.sum()) < 32  # some frames flipped, some not
+    assert b[flipped].tolist() == [[260.0, 40.0, 300.0, 80.0]] * int(flipped.sum())
+    assert b[~flipped].tolist() == [[20.0, 40.0, 60.0, 80.0]] * int((~flipped).sum())
+
+
+def test_degraded_frames_weaken_a_half_within_the_ladders_ranges():
+    rng = np.random.default_rng(5)
+    draws = [degraded_camera(rng, CameraParams()) for _ in range(3000)]
+    regions = [d.fog_region for d in draws]
+    assert set(regions) == {"none", "left_half", "right_half"}
+    assert regions.count("none") / len(regions) == pytest.approx(1 / 3, abs=0.04)  # 4 sigma of 3000 draws
+    weak = [d for d in draws if d.fog_region != "none"]
+    assert all(0 <= d.fog_blur_sigma_px <= DEGRADE_MAX_BLUR_PX and 0 <= d.fog_noise_std_dn <= DEGRADE_MAX_NOISE_DN
+               for d in weak)
+    assert np.mean([d.fog_blur_sigma_px == 0 for d in weak]) == pytest.approx(1 / 3, abs=0.05)
+    assert np.mean([d.fog_noise_std_dn == 0 for d in weak]) == pytest.approx(1 / 3, abs=0.05)
+    assert all(d == CameraParams() for d in draws if d.fog_region == "none")
