@@ -27,11 +27,16 @@ class ColorConfig:
 
 @dataclass(frozen=True)
 class CnnConfig:
-    cnn_threshold: float = param(0.5, "probability at or above which a pixel of the CNN's map belongs to a box [0..1]; "
-                                      "a box's confidence is the mean probability inside it, so it never falls below "
-                                      "this (study 3 lowers it to DetectorConfig.min_confidence, results/study3/PLAN.md)",
+    cnn_threshold: float = param(0.5, "probability at or above which a pixel of the box map (cnn_boxes_from) belongs "
+                                      "to a box [0..1]; a box's confidence is the mean of the mask (or a quality-head "
+                                      "model's quality) inside it (study 3 lowers it to DetectorConfig.min_confidence, "
+                                      "results/study3/PLAN.md)",
                                  minimum=0.0)
     cnn_min_area_px: int = param(12, "smallest box kept [px]", minimum=1)
+    cnn_boxes_from: str = param("mask", "the map whose components at or above cnn_threshold are the boxes: mask, or "
+                                        "quality (a quality-head model's IoU map, which then is also the confidence: "
+                                        "boxes by their confidence, as YOLO's; results/study3/PLAN.md)",
+                                choices=("mask", "quality"))
 
 
 class ColorDetector:

@@ -74,6 +74,9 @@ class CnnDetector:
     def __init__(self, weights: str | Path = DEFAULT_WEIGHTS, config: CnnConfig = CnnConfig(), threads: int = 1):
         self.model = load_weights(weights)
         self.config = config
+        if config.cnn_boxes_from == "quality" and not self.model.quality:
+            raise ModelFileError(f"{weights}: --cnn-boxes-from quality needs a model with a quality head "
+                                 "(e.g. services/detector/weights/diver_cnn_iou.pt)")
         torch.set_num_threads(threads)
 
     @torch.inference_mode()
@@ -85,6 +88,8 @@ class CnnDetector:
 
     def detect(self, rgb: np.ndarray) -> np.ndarray:
         prob, *quality = self.maps(rgb)
+        if self.config.cnn_boxes_from == "quality":
+            prob = quality[0]
         return boxes_from_probability(prob, self.config.cnn_threshold, self.config.cnn_min_area_px,
                                       quality[0] if quality else None)
 

@@ -92,3 +92,36 @@ def test_a_model_with_a_quality_head_round_trips_and_reports_its_quality_as_conf
     boxes = CnnDetector(path).detect(np.zeros((48, 64, 3), np.uint8))
     assert len(boxes) == 1 and boxes[0, :4].tolist() == [0, 0, 64, 48]
     assert boxes[0, 4] == pytest.approx(1 / (1 + math.exp(-c)), rel=1e-3)  # float16 weights on disk
+
+
+@pytest.mark.parametrize("c, boxes", [(-0.7, 0), (0.7, 1)])
+def test_boxes_from_the_quality_map_exist_only_where_the_quality_passes_the_threshold(tmp_path, c, boxes):
+    """--cnn-boxes-from quality: the mask is sure everywhere (+8), the quality is sigmoid(c) = 0.33 or 0.67: at the
+    threshold 0.5 there is no box, or one whose confidence is that quality, as a YOLO box passes by its confidence."""
+    import math
+
+    import numpy as np
+    import torch
+
+    from services.detector.backends import CnnConfig
+    from services.detector.cnn import CnnDetector, DiverNet, save_weights
+
+    model = DiverNet(width=4, quality=True)
+    with torch.no_grad():
+        model.head.weight.zero_()
+        model.head.bias.copy_(torch.tensor([8.0, c]))
+    save_weights(model, tmp_path / "q.pt", {"command": "test"})
+    found = CnnDetector(tmp_path / "q.pt", CnnConfig(cnn_boxes_from="quality")).detect(np.zeros((48, 64, 3), np.uint8))
+    assert len(found) == boxes
+    if boxes:
+        assert found[0, 4] == pytest.approx(1 / (1 + math.exp(-c)), rel=1e-3)
+
+
+def test_boxes_from_quality_on_a_model_without_the_head_is_a_clear_error():
+    from services.detector import DEFAULT_WEIGHTS
+    from services.detector.backends import CnnConfig
+    from services.detector.cnn import CnnDetector
+    from services.runtime.modelfile import ModelFileError
+
+    with pytest.raises(ModelFileError, match="needs a model with a quality head"):
+        CnnDetector(DEFAULT_WEIGHTS, CnnConfig(cnn_boxes_from="quality"))
