@@ -38,6 +38,7 @@ import numpy as np
 from research.jobs import LocalPool
 from research.studies.experiments import rel
 from research.studies.statistics import bootstrap_ci, t_interval
+from services.detector import DEFAULT_WEIGHTS
 from services.runtime import channels as ch
 from services.runtime.cli import run_tool
 from services.runtime.config import param
@@ -63,6 +64,11 @@ class Study3Config:
     stage2_frames: int = param(60_000, "shared control in the arm's condition [frames] (PLAN.md section 4)")
     stage3_frames: int = param(300_000, "the DQN alone, learning, in the arm's condition [frames] (PLAN.md section 4)")
     confidence_weight: float = param(1.0, "RewardConfig.confidence_weight of the arms with the term [-] (PLAN.md section 3)")
+    measurement: str = param("weakness-blur", "the CNN measurement the oracle's tables come from: "
+                             "results/study3/<measurement>-<region>.json (calibrate --weakness); weakness-iou-blur: the "
+                             "IoU model's (PLAN.md, 2026-12-18 13:03 UTC)")
+    detector_weights: str = param(str(DEFAULT_WEIGHTS.relative_to(ROOT)),
+                                  "CNN weights of the render check's detector: the measured model [path]")
     blur_sigma_px: float = param(8.0, "the rung's blur over the weak half [px] (PLAN.md, the miss-only section)")
     noise_std_dn: float = param(64.0, "the rung's sensor noise over the weak half [8-bit levels]")
     eval_trials: int = param(10, "greedy held-out trials per policy [count] (PLAN.md section 5)")
@@ -108,13 +114,17 @@ def camera_fields(cfg: Study3Config) -> dict:
 
 
 def write_tables(cfg: Study3Config, out: Path) -> dict[str, Path]:
-    """Per side, the oracle's table of the rung (from results/study3/weakness-blur-<region>.json) in OUT."""
+    """Per side, the oracle's table of the rung (from results/study3/<measurement>-<region>.json) in OUT; ValueError
+    (one line) if OUT already holds another table (its training was made on that one)."""
     paths = {}
     for side, region in SIDES.items():
-        weakness = json.loads((RESULTS / f"weakness-blur-{region}.json").read_text())
+        weakness = json.loads((RESULTS / f"{cfg.measurement}-{region}.json").read_text())
         path = out / f"oracle-table-{side}.json"
+        text = json.dumps(weakness_table(weakness, camera_fields(cfg)), indent=1) + "\n"
+        if path.is_file() and path.read_text() != text:
+            raise ValueError(f"{rel(path)} holds another measurement's table: use another --out")
         out.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(weakness_table(weakness, camera_fields(cfg)), indent=1) + "\n")
+        path.write_text(text)
         paths[side] = path
     return paths
 
@@ -242,7 +252,7 @@ def render_check(cfg: Study3Config, out: Path, policies: dict[str, list[Path]], 
     def bus_trial(side: str, name: str, i: int) -> float:
         args = ["--mode", "rl_only", "--history", str(HISTORY), "--policy", rel(policies[name][0]), *GREEDY, "--backend", "cnn",
                 "--fog-region", SIDES[side], "--frames", str(cfg.render_frames), "--seed", str(RENDER_SEED0 + i),
-                "--on-lost", "reset",
+                "--on-lost", "reset", "--extra", "detector:--weights", "--extra", f"detector:{cfg.detector_weights}",
                 *[x for k, v in camera_fields(cfg).items()
                   for x in ("--extra", f"sim:--{k.replace('_', '-')}", "--extra", f"sim:{v:g}")]]
         return run_trial(out / "render_check" / name / f"trial{i}", args)["metrics"]["target_x_mean"]
@@ -273,9 +283,10 @@ def report(results: dict, cfg: Study3Config, cmd: str, wall_s: float) -> str:
     figures, effects = results["figures"], results["effects"]
     lines = ["# Study 3 as an experiment: the confidence term and a detector weak on one side (miss-only weakness)", "",
              f"    {cmd}", "",
-             f"Plan: [results/study3/PLAN.md](../PLAN.md) (the miss-only section of 2026-12-18). Weakness: blur "
-             f"{cfg.blur_sigma_px:g} px and noise {cfg.noise_std_dn:g} levels over the weak half (the CNN's measured "
-             f"cells, [WEAKNESS.md](../WEAKNESS.md)); {cfg.training_seeds} training seeds per arm, stages 2-3 of "
+             f"Plan: [results/study3/PLAN.md](../PLAN.md) (its miss-only sections of 2026-12-18). Weakness: blur "
+             f"{cfg.blur_sigma_px:g} px and noise {cfg.noise_std_dn:g} levels over the weak half, the oracle drawing "
+             f"from the CNN's measured cells (`{cfg.measurement}-<region>.json`, the model `{cfg.detector_weights}`; "
+             f"[WEAKNESS.md](../WEAKNESS.md)); {cfg.training_seeds} training seeds per arm, stages 2-3 of "
              f"{cfg.stage2_frames:,} + {cfg.stage3_frames:,} frames in the arm's condition; each policy greedily on "
              f"{cfg.eval_trials} trials x {cfg.eval_frames:,} frames (seeds {EVAL_SEED0}+i, the scenario reset after a "
              f"loss, no censoring of x_c). Wall time {wall_s / 60:.1f} min.", "",
@@ -405,8 +416,14 @@ def main(argv=None) -> int:
     p.add_argument("--render-trials", type=int, default=None,
                    help="--render-check: trials per arm, fewer than the plan's to run the check in parts (the trials "
                         "that have run are reused; the report says how many of the planned it holds)")
+    p.add_argument("--measurement", default=Study3Config.measurement,
+                   help="results/study3/<MEASUREMENT>-<region>.json: the CNN measurement of the oracle's tables "
+                        "(Study3Config.measurement)")
+    p.add_argument("--detector-weights", default=Study3Config.detector_weights,
+                   help="the render check's CNN weights: the model MEASUREMENT was made with")
     ns = p.parse_args(argv)
-    cfg = QUICK if ns.quick else Study3Config()
+    cfg = dataclasses.replace(QUICK if ns.quick else Study3Config(), measurement=ns.measurement,
+                              detector_weights=ns.detector_weights)
     planned_render_trials = cfg.render_trials
     if ns.render_trials is not None:
         cfg = dataclasses.replace(cfg, render_trials=max(1, ns.render_trials))

@@ -118,3 +118,18 @@ def test_quick_study3_runs_resumes_refuses_other_settings_and_checks_render_mode
     assert other.returncode == 2 and "other settings" in other.stderr
     said = [line for line in other.stderr.splitlines() if line.strip() and not line.startswith("pybullet build time")]
     assert len(said) == 1, other.stderr  # (pybullet's import banner aside)
+
+
+def test_tables_come_from_the_named_measurement_and_a_folder_keeps_its_own(tmp_path):
+    """The tables are made from results/study3/<measurement>-<region>.json; a folder trained on one measurement's
+    tables refuses another's (its stages would be reused on the wrong weakness)."""
+    import dataclasses
+
+    cfg = study3.Study3Config()
+    iou = dataclasses.replace(cfg, measurement="weakness-iou-blur")
+    paths = study3.write_tables(iou, tmp_path)
+    measured = json.loads((study3.RESULTS / "weakness-iou-blur-left_half.json").read_text())
+    assert json.loads(paths["left"].read_text()) == study3.weakness_table(measured, study3.camera_fields(cfg))
+    assert study3.write_tables(iou, tmp_path) == paths  # the same measurement again: fine
+    with pytest.raises(ValueError, match="another measurement's table"):
+        study3.write_tables(cfg, tmp_path)
