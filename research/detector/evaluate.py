@@ -3,7 +3,7 @@
     python -m research.detector.evaluate --frames 300 --seed 777 [--backend cnn --weights W]
 
 precision, recall (a detection is right when its IoU with the ground-truth box is >= 0.5), the mean IoU
-of the right ones, all in clear water; and the mean confidence of the diver's detection in the fog
+and the mean confidence of the right ones, all in clear water; and the mean confidence of the diver's detection in the fog
 region against the clear part of the same foggy image (the confidence must fall in fog). A missed
 diver counts as confidence 0.
 """
@@ -41,14 +41,16 @@ def match_frame(dets: np.ndarray, box) -> tuple[int, int, int, list[float], floa
 def evaluate(detector, frames: int, seed: int) -> dict:
     tp = fp = fn = 0
     ious: list[float] = []
+    confs: list[float] = []
     t_detect = 0.0
     for sample in render_samples(frames, seed, vary_water=False, fog="none", negatives=0.1, max_distance_m=10.0):
         t0 = time.perf_counter()
         dets = detector.detect(sample.rgb)
         t_detect += time.perf_counter() - t0
-        a, b, c, i, _ = match_frame(dets, sample.box)
+        a, b, c, i, conf = match_frame(dets, sample.box)
         tp, fp, fn = tp + a, fp + b, fn + c
         ious += i
+        confs += [conf] * a
     conf = {}
     for side in ("left", "right"):  # fog in the left third; the diver either in it or in the right third
         values = []
@@ -57,7 +59,9 @@ def evaluate(detector, frames: int, seed: int) -> dict:
             values.append(match_frame(detector.detect(sample.rgb), sample.box)[4] if sample.box is not None else 0.0)
         conf[side] = float(np.mean(values))
     return {"frames": frames, "seed": seed, "precision": tp / max(1, tp + fp), "recall": tp / max(1, tp + fn),
-            "mean_iou": float(np.mean(ious)) if ious else 0.0, "true_positives": tp, "false_positives": fp,
+            "mean_iou": float(np.mean(ious)) if ious else 0.0,
+            "mean_confidence_true_positives": float(np.mean(confs)) if confs else 0.0, "true_positives": tp,
+            "false_positives": fp,
             "false_negatives": fn, "mean_confidence_clear": conf["right"], "mean_confidence_fog": conf["left"],
             "detect_ms_per_frame": 1000 * t_detect / frames}
 

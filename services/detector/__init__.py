@@ -9,3 +9,6 @@ IMAGE_BACKENDS = BACKENDS[1:]
 DEFAULT_WEIGHTS = Path(__file__).with_name("weights") / "diver_cnn.pt"
 """The shipped CNN weights (made by research.detector.train_cnn); here, not in cnn.py, so that naming them
 does not import torch (an oracle-backend detector starts without it)."""
+IOU_WEIGHTS = DEFAULT_WEIGHTS.with_name("diver_cnn_iou.pt")
+"""The second committed CNN: a box-quality head trained to the IoU of its box (YOLOv7's objectness), on frames with
+blur and noise over a random half (research.detector.train_cnn --quality-head --degrade; study 3)."""

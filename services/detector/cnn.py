@@ -17,7 +17,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from services.detector import DEFAULT_WEIGHTS
+from services.detector import DEFAULT_WEIGHTS, IOU_WEIGHTS
 from services.detector.backends import CnnConfig
 from services.runtime.modelfile import ModelFileError, check_finite, verify_file, write_checksum
 
@@ -76,7 +76,7 @@ class CnnDetector:
         self.config = config
         if config.cnn_boxes_from == "quality" and not self.model.quality:
             raise ModelFileError(f"{weights}: --cnn-boxes-from quality needs a model with a quality head "
-                                 "(e.g. services/detector/weights/diver_cnn_iou.pt)")
+                                 f"(e.g. {IOU_WEIGHTS.name})")
         torch.set_num_threads(threads)
 
     @torch.inference_mode()

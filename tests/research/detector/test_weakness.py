@@ -110,3 +110,15 @@ def test_the_cnn_makes_up_boxes_in_a_noisy_half_and_none_in_clear_water():
                     for rungs in (calibrate.blur_noise_rungs([(0, 0)]), calibrate.blur_noise_rungs([(8, 64)])))
     assert clear["false_positives_per_frame"] <= 0.1
     assert noisy["in_weak_half_per_frame"] >= 5.0 and noisy["in_weak_half_per_frame"] == noisy["false_positives_per_frame"]
+
+
+def test_the_iou_model_trained_on_degraded_frames_makes_up_no_box_in_the_same_noisy_half():
+    """The fifth ladder's finding (results/study3/WEAKNESS.md): the IoU model, trained on frames with blur and noise,
+    makes up (almost) no box on the renders where the shipped CNN sees many."""
+    from services.detector import IOU_WEIGHTS
+    from services.detector.cnn import CnnDetector
+
+    iou = CnnDetector(IOU_WEIGHTS)
+    noisy = calibrate.measure_false_positives(iou, "left_half", calibrate.blur_noise_rungs([(8, 64)]), 20,
+                                              calibrate.FALSE_POSITIVE_SEED0)[0]
+    assert noisy["false_positives_per_frame"] <= 0.1

@@ -125,3 +125,16 @@ def test_boxes_from_quality_on_a_model_without_the_head_is_a_clear_error():
 
     with pytest.raises(ModelFileError, match="needs a model with a quality head"):
         CnnDetector(DEFAULT_WEIGHTS, CnnConfig(cnn_boxes_from="quality"))
+
+
+def test_committed_iou_model_finds_the_diver_as_well_as_the_shipped_one():
+    """The second committed model (diver_cnn_iou.pt) on a fresh seed, with the shipped model's bar; its confidence
+    falls in fog."""
+    from services.detector import IOU_WEIGHTS
+
+    out = subprocess.run([sys.executable, "-m", "research.detector.evaluate", "--frames", "200", "--seed", "4242",
+                          "--weights", str(IOU_WEIGHTS)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=600, check=True)
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    assert r["precision"] >= 0.95 and r["recall"] >= 0.95 and r["mean_iou"] >= 0.80, r
+    assert r["mean_confidence_fog"] < r["mean_confidence_clear"], r
