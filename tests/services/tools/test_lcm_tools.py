@@ -8,6 +8,7 @@ from pathlib import Path
 import lcm
 
 import aquatrack
+from services.launcher.run import logger_command
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
 from tests.conftest import ROOT
@@ -41,7 +42,7 @@ def count_events(path):
 
 def test_logger_logplayer_round_trip(udpm_url, tmp_path):
     log_path = tmp_path / "rt.lcmlog"
-    logger = subprocess.Popen([str(BIN / "lcm-logger"), "-q", "-f", "-l", udpm_url, str(log_path)])
+    logger = subprocess.Popen(logger_command(udpm_url, log_path))  # the binary the launcher runs
     try:
         time.sleep(0.5)
         pub = Bus(udpm_url)
@@ -121,7 +122,7 @@ def test_launcher_stops_the_logger_with_the_last_packet_on_disk(udpm_url, tmp_pa
     from services.launcher.supervisor import stop_logger
 
     log_path = tmp_path / "run.lcmlog"
-    logger = subprocess.Popen([str(BIN / "lcm-logger"), "-q", "-f", "-l", udpm_url, str(log_path)])
+    logger = subprocess.Popen(logger_command(udpm_url, log_path))  # the binary the launcher runs
     time.sleep(0.5)
     bus = Bus(udpm_url)
     sent = [tracks_msg(i, xc=i / 10.0) for i in range(5)]
