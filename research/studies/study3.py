@@ -155,14 +155,20 @@ def check_settings(folder: Path, tcfg) -> None:
         raise ValueError(f"{rel(folder)} holds a training with other settings: use another --out")
 
 
+def check_folders(cfg: Study3Config, out: Path) -> None:
+    """check_settings on every training folder of the run, before any training starts: a refused folder must
+    not leave the other seeds half-trained beside it."""
+    for seed in range(cfg.training_seeds):
+        for name in ("shared", *(arm_name(side, term) for side, term in ARMS)):
+            check_settings(out / "training" / f"seed{seed}" / name, trainer_config(cfg, seed))
+
+
 def train_shared(seed: int, cfg: Study3Config, out: Path) -> Path:
     """Stage 1 and pre-training of training seed ``seed`` (no fog), shared by its four arms."""
     from research.dqn.vector_train import train
 
     folder = out / "training" / f"seed{seed}" / "shared"
-    tcfg = trainer_config(cfg, seed)
-    check_settings(folder, tcfg)
-    train(tcfg, folder, last_stage=1)
+    train(trainer_config(cfg, seed), folder, last_stage=1)
     return folder
 
 
@@ -174,7 +180,6 @@ def train_arm(seed: int, side: str, term: bool, cfg: Study3Config, out: Path, ta
     shared = out / "training" / f"seed{seed}" / "shared"
     folder = out / "training" / f"seed{seed}" / arm_name(side, term)
     tcfg = trainer_config(cfg, seed)
-    check_settings(folder, tcfg)
     folder.mkdir(parents=True, exist_ok=True)
     for name in ("pretrained.pt", "pretrained.pt.sha256", "train.json"):
         if not (folder / name).is_file():
@@ -373,6 +378,7 @@ def plot(results: dict, path: Path) -> None:
 
 def run(cfg: Study3Config, out: Path, workers: int, render: bool) -> dict:
     tables = write_tables(cfg, out)
+    check_folders(cfg, out)
     seeds = list(range(cfg.training_seeds))
     pool = LocalPool(workers, processes=True)
     try:

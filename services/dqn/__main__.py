@@ -92,6 +92,8 @@ def create(argv=None) -> ServiceRunner:
     if ns.checkpoint is not None:
         meta = core.agent.load(ns.checkpoint, expected_meta=core.meta)  # raises a clear error on mismatch
         log.info("loaded %s (%d steps, meta %s)", ns.checkpoint, core.agent.steps, meta)
+    if configs[0].training:
+        core.agent.prepare_learning()
     runner = build(bus_from_args(ns), core, ns.save_path, ns.save_every_steps, ns.save_replay, ns.tensorboard_dir)
     runner.apply_args(ns)
     return runner

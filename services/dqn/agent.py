@@ -100,7 +100,8 @@ class DoubleDqnAgent:
         # since on a CPU the cost per op, not the arithmetic, dominates a network this small
         self.current_params = list(self.q_current.parameters())
         self.target_params = list(self.q_target.parameters())
-        self.optimizer = torch.optim.Adam(self.current_params, lr=config.learning_rate, fused=True)
+        self._optimizer: torch.optim.Adam | None = None
+        self._optimizer_state: dict | None = None  # a loaded checkpoint's, until the optimizer is made
         self.memory = ReplayMemory(config.replay_size, state_dim, len(self.n_actions), config.seed)
         self.rng = np.random.default_rng(config.seed + 1)
         self.steps = 0
@@ -110,6 +111,29 @@ class DoubleDqnAgent:
         """The gradient step ``learn_step`` runs, ``update(memory, batch_size)``: ``learn_sampled``, or an
         equal, faster one a trainer installs (research/engine/learner.py ``FusedUpdate``)."""
         self.last_loss = float("nan")
+
+    @property
+    def optimizer(self) -> torch.optim.Adam:
+        """Adam over q_current, made on first use: torch builds an optimizer through torch._dynamo, whose
+        import (about 2 s of CPU) a greedy run never needs. A loaded checkpoint's moments apply from then."""
+        if self._optimizer is None:
+            self._optimizer = torch.optim.Adam(self.current_params, lr=self.config.learning_rate, fused=True)
+            self._apply_loaded_optimizer_state()
+        return self._optimizer
+
+    def prepare_learning(self) -> None:
+        """Makes the optimizer now, so that its cost never falls inside the first learning step (a lockstep
+        service calls this before its first frame)."""
+        _ = self.optimizer
+
+    def _apply_loaded_optimizer_state(self) -> None:
+        # Adam's moments carry over, but the configured step size wins: the saved state holds the
+        # learning rate of the run that made the checkpoint, which would silently replace ours
+        if self._optimizer_state is not None:
+            self._optimizer.load_state_dict(self._optimizer_state)
+            for group in self._optimizer.param_groups:
+                group["lr"] = self.config.learning_rate
+            self._optimizer_state = None
 
     # -- acting ---------------------------------------------------------------------------------------
     def epsilon(self) -> float:
@@ -269,11 +293,9 @@ class DoubleDqnAgent:
         self.q_current.load_state_dict(payload["q_current"])
         self.q_target.load_state_dict(payload["q_target"])
         if load_optimizer:
-            # Adam's moments carry over, but the configured step size wins: the saved state holds the
-            # learning rate of the run that made the checkpoint, which would silently replace ours
-            self.optimizer.load_state_dict(payload["optimizer"])
-            for group in self.optimizer.param_groups:
-                group["lr"] = self.config.learning_rate
+            self._optimizer_state = payload["optimizer"]
+            if self._optimizer is not None:
+                self._apply_loaded_optimizer_state()
         self.steps, self.updates = int(payload["steps"]), int(payload["updates"])
         if payload.get("replay") is not None:
             self.memory.load_dict(payload["replay"])

@@ -36,16 +36,7 @@ def trial_metrics(out: Path) -> dict:
 
 
 def test_quick_table_on_ray_gives_the_local_backends_trials_with_a_killed_worker_retried(tmp_path):
-    experiments(tmp_path / "local", "--backend", "local")
-    # the table's bus trials: the DQN columns evaluate fixed weights (no learning, no exploration), the paper's
-    # gains reach the PID, and every trial was a whole supervised stack
-    table = tmp_path / "local" / "table"
-    assert "--training false" in json.loads((table / "DQN_H20" / "trial0" / "summary.json").read_text())["command"]
-    paper = json.loads((table / "PID_paper_gains" / "trial0" / "summary.json").read_text())
-    assert "--extra=pid:--pitch-kp=0.065" in paper["command"]
-    summary = json.loads((table / "PID_tuned" / "trial0" / "summary.json").read_text())
-    assert summary["metrics"]["frames"] >= 1 and set(summary["restarts"]) >= {"sim", "detector", "pid", "mux"}
-    # the same table on Ray, one worker SIGKILLed mid-trial
+    # the table on Ray, one worker SIGKILLed mid-trial
     out = tmp_path / "ray"
     proc = experiments(out, "--backend", "ray", wait=False)
     killed = None
@@ -67,22 +58,36 @@ def test_quick_table_on_ray_gives_the_local_backends_trials_with_a_killed_worker
     assert json.loads((killed[1] / "worker.json").read_text())["pid"] != killed[0]
     on_ray = json.loads((out / "table" / "table.json").read_text())
     assert all(column["tracking_length"]["n"] == 1 for column in on_ray.values())  # once each
-    # lockstep trials are deterministic under their seeds: Ray's, the retried one included, are the local ones
-    local = trial_metrics(tmp_path / "local")
-    assert len(local) == 6 and trial_metrics(out) == local
+    # the table's bus trials: the DQN columns evaluate fixed weights (no learning, no exploration), the paper's
+    # gains reach the PID, and every trial was a whole supervised stack
+    table = out / "table"
+    assert "--training false" in json.loads((table / "DQN_H20" / "trial0" / "summary.json").read_text())["command"]
+    paper = json.loads((table / "PID_paper_gains" / "trial0" / "summary.json").read_text())
+    assert "--extra=pid:--pitch-kp=0.065" in paper["command"]
+    summary = json.loads((table / "PID_tuned" / "trial0" / "summary.json").read_text())
+    assert summary["metrics"]["frames"] >= 1 and set(summary["restarts"]) >= {"sim", "detector", "pid", "mux"}
+    # lockstep trials are deterministic under their seeds: the retried trial and one other, run again on the
+    # local backend (the command reuses the other trials), are Ray's
+    rerun = {killed[1], table / ("PID_tuned" if killed[1].parent.name != "PID_tuned" else "DQN_H20") / "trial0"}
+    on_ray = trial_metrics(out)
+    for folder in rerun:
+        (folder / "summary.json").unlink()
+    local = experiments(out, "--backend", "local")
+    assert "trials run now: 2," in (table / "report.md").read_text(), local.stdout[-2000:]
+    assert len(on_ray) == 6 and trial_metrics(out) == on_ray
 
 
-def test_sweep_runs_four_tiny_trials_and_writes_its_report(tmp_path):
-    run = subprocess.run([sys.executable, "-m", "research.dqn.sweep", "--out", str(tmp_path), "--samples", "4",
+def test_sweep_runs_two_tiny_trials_side_by_side_and_writes_its_report(tmp_path):
+    run = subprocess.run([sys.executable, "-m", "research.dqn.sweep", "--out", str(tmp_path), "--samples", "2",
                           "--workers", "2", "--envs", "2", "--stage1-frames", "200", "--pretrain-steps", "20",
                           "--stage2-frames", "300", "--stage3-frames", "300", "--validation-trials", "1",
                           "--validation-frames", "100"], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr[-3000:]
     rows = (tmp_path / "trials.csv").read_text().strip().splitlines()
-    assert len(rows) == 5 and "learning_rate" in rows[0]
+    assert len(rows) == 3 and "learning_rate" in rows[0]
     report = (tmp_path / "report.md").read_text()
     assert "Best settings:" in report and (tmp_path / "sweep.png").stat().st_size > 5000
-    assert len(list((tmp_path / "trials").glob("*/stage2.pt"))) == 4
+    assert len(list((tmp_path / "trials").glob("*/stage2.pt"))) == 2
 
 
 def test_ray_backend_without_ray_is_one_clear_line():

@@ -118,6 +118,7 @@ def test_quick_study3_runs_resumes_refuses_other_settings_and_checks_render_mode
     assert other.returncode == 2 and "other settings" in other.stderr
     said = [line for line in other.stderr.splitlines() if line.strip() and not line.startswith("pybullet build time")]
     assert len(said) == 1, other.stderr  # (pybullet's import banner aside)
+    assert sorted(p.name for p in (out / "training").iterdir()) == ["seed0"]  # refused before any seed trained
 
 
 def test_tables_come_from_the_named_measurement_and_a_folder_keeps_its_own(tmp_path):

@@ -1,5 +1,7 @@
 """Double DQN: targets and soft update by hand, history stacking, checkpoints, the core's transitions."""
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -9,6 +11,7 @@ from services.dqn.agent import CheckpointError, DoubleDqnAgent, DqnConfig
 from services.dqn.core import ControllerConfig, DqnCore
 from services.dqn.reward import RewardConfig, reward_terms
 from services.dqn.state import HistoryState
+from tests.conftest import ROOT
 from tests.helpers import tracks_msg
 
 
@@ -175,9 +178,11 @@ def test_learning_curve_episodes_by_hand():
     assert stack.resets == [(8, 8)]
 
 
-def test_configured_learning_rate_wins_over_the_checkpoints_optimizer_state(tmp_path):
+@pytest.mark.parametrize("made_before_load", [False, True])
+def test_configured_learning_rate_wins_over_the_checkpoints_optimizer_state(tmp_path, made_before_load):
     """A checkpoint saved at lr 1e-4, loaded by agents configured at 1e-4 and 1e-5: the same Adam state
-    and batch, so the first update differs exactly by the ratio of the configured step sizes."""
+    and batch, so the first update differs exactly by the ratio of the configured step sizes; whether the
+    optimizer was made before the load (a learning service) or is made after it (on first use)."""
     trained = tiny_agent(learning_rate=1e-4, batch_size=4)
     for i in range(12):
         trained.observe(np.array([i, 1.0]), np.array([i % 3, i % 2]), float(i % 4), np.array([1.0, i]), False,
@@ -188,6 +193,8 @@ def test_configured_learning_rate_wins_over_the_checkpoints_optimizer_state(tmp_
     deltas = {}
     for lr in (1e-4, 1e-5):
         agent = tiny_agent(learning_rate=lr, batch_size=4)
+        if made_before_load:
+            agent.prepare_learning()
         agent.load(path)
         assert [g["lr"] for g in agent.optimizer.param_groups] == [lr]
         assert agent.optimizer.state_dict()["state"][0]["step"] == 1  # Adam's moments did carry over
@@ -215,3 +222,19 @@ def test_greedy_evaluation_neither_learns_nor_explores():
     after = core.agent.current_params + core.agent.target_params
     assert all(torch.equal(a, b) for a, b in zip(before, after))
     assert core.agent.memory.size == 0 and core.agent.updates == 0
+
+
+def test_a_greedy_agent_never_imports_torch_dynamo(tmp_path):
+    """Acting from a loaded policy makes no optimizer: torch makes one through torch._dynamo, about 2 s of
+    import that every greedy stack's start would wait for; learning makes it."""
+    path = tmp_path / "policy.pt"
+    tiny_agent().save(path)
+    script = ("import sys, numpy as np\n"
+              "from services.dqn.agent import DoubleDqnAgent, DqnConfig\n"
+              "agent = DoubleDqnAgent(2, (3, 2), DqnConfig(hidden_sizes=(4,)))\n"
+              f"agent.load({str(path)!r}); agent.act(np.zeros(2), epsilon=0.0)\n"
+              "print('torch._dynamo' in sys.modules)\n"
+              "agent.prepare_learning(); print('torch._dynamo' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["False", "True"]
