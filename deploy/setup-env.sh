@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Creates the project environment .venv at the repo root when missing (or incomplete) and installs the
-# project into it. torch==2.13.0 goes first: the CPU build lies on these machines' disk, and asking for
-# torch any other way would pull a multi-GB CUDA build.
+# project into it. torch==2.13.0 goes first, with pip: the CPU build lies on these machines' disk (where
+# pip looks, uv does not), and asking for torch any other way would pull a multi-GB CUDA build. The rest
+# goes in with uv, which keeps the installed torch and takes about 10 s where pip takes about 2 minutes.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 venv="$root/.venv"
@@ -10,11 +11,11 @@ if [ -f "$stamp" ] && [ "$stamp" -nt "$root/pyproject.toml" ]; then
     exit 0
 fi
 say() { echo "setup-env: $*" >&2; }
-say "setting up $venv (first run or pyproject.toml changed; about 3 minutes on a fresh machine)"
+say "setting up $venv (first run or pyproject.toml changed; about 1 minute on a fresh machine)"
 python3 -m venv "$venv"
-say "1/2 torch==2.13.0 (the CPU build on this disk)"
-"$venv/bin/python" -m pip install -q --disable-pip-version-check "torch==2.13.0"
-say "2/2 the project and its dependencies (pip install -e '.[dev]')"
-"$venv/bin/python" -m pip install -q --disable-pip-version-check -e "$root[dev]"
+say "1/2 torch==2.13.0 (the CPU build on this disk) and uv"
+"$venv/bin/python" -m pip install -q --disable-pip-version-check "torch==2.13.0" "uv==0.13.15"
+say "2/2 the project and its dependencies (uv pip install -e '.[dev]')"
+"$venv/bin/uv" pip install -q --python "$venv/bin/python" -e "$root[dev]"
 touch "$stamp"
 say "done"

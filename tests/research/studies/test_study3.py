@@ -106,7 +106,7 @@ def test_quick_study3_runs_resumes_refuses_other_settings_and_checks_render_mode
     summary = json.loads((out / "render_check" / "left-with" / "trial0" / "summary.json").read_text())
     assert "--backend cnn" in summary["command"] and "--fog-region left_half" in summary["command"]
     assert "--training false" in summary["command"]  # greedy: fixed weights, as the oracle trials beside them
-    assert "sim:--fog-blur-sigma-px" in summary["command"] and summary["metrics"]["frames"] >= 150
+    assert "sim:--fog-blur-sigma-px" in summary["command"] and summary["metrics"]["frames"] == study3.QUICK.render_frames
     # a second run reuses the trained policies; other settings in the same folder are refused in one line
     stamp = (out / "training" / "seed0" / "left-with" / "stage3.pt").stat().st_mtime_ns
     again = subprocess.run([sys.executable, "-m", "research.studies.study3", "--quick", "--out", str(out)],
