@@ -2,7 +2,9 @@
 # Creates the project environment .venv at the repo root when missing (or incomplete) and installs the
 # project into it. torch==2.13.0 goes first, with pip: the CPU build lies on these machines' disk (where
 # pip looks, uv does not), and asking for torch any other way would pull a multi-GB CUDA build. The rest
-# goes in with uv, which keeps the installed torch and takes about 10 s where pip takes about 2 minutes.
+# goes in with uv (held to that torch: uv knows no cap and would fetch a newer CUDA build), about 30 s
+# where pip takes about 2 minutes, with --compile-bytecode as pip does: these machines set
+# PYTHONDONTWRITEBYTECODE, so without it every process compiles its imports again (tests 40% slower).
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 venv="$root/.venv"
@@ -13,9 +15,11 @@ fi
 say() { echo "setup-env: $*" >&2; }
 say "setting up $venv (first run or pyproject.toml changed; about 1 minute on a fresh machine)"
 python3 -m venv "$venv"
-say "1/2 torch==2.13.0 (the CPU build on this disk) and uv"
-"$venv/bin/python" -m pip install -q --disable-pip-version-check "torch==2.13.0" "uv==0.13.15"
-say "2/2 the project and its dependencies (uv pip install -e '.[dev]')"
-"$venv/bin/uv" pip install -q --python "$venv/bin/python" -e "$root[dev]"
+torch_pin="torch==2.13.0"
+say "1/2 $torch_pin (the CPU build on this disk) and uv"
+"$venv/bin/python" -m pip install -q --disable-pip-version-check "$torch_pin" "uv==0.13.15"
+say "2/2 the project and its dependencies (uv pip install -e '.[dev]', torch held at the installed build)"
+"$venv/bin/uv" pip install -q --compile-bytecode --constraint <(echo "$torch_pin") --python "$venv/bin/python" \
+    -e "$root[dev]"
 touch "$stamp"
 say "done"
