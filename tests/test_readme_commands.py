@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
@@ -86,17 +88,31 @@ def test_the_simulator_and_research_tools_at_quick_size(tmp_path):
     assert "recall" in json.loads(res.stdout.strip().splitlines()[-1])
 
 
-@pytest.mark.parametrize("module", ["services.launcher", "services.pid", "services.mux", "services.dqn",
-                                    "services.detector", "services.sim", "services.spiral", "services.camera",
-                                    "services.tools.play", "services.tools.echo", "services.tools.hz",
-                                    "services.tools.to_mcap", "services.tools.record_video", "services.dqn.export",
-                                    "sim.step_response", "research.studies.experiments", "research.studies.pid_search",
-                                    "research.dqn.vector_train", "research.dqn.train_policies", "research.dqn.curriculum",
-                                    "research.dqn.learning_curve", "research.dqn.gymcheck",
-                                    "research.detector.evaluate", "research.detector.train_cnn",
-                                    "research.detector.calibrate"])
-def test_every_named_command_has_help(module):
-    res = ok(run([PY, "-m", module, "--help"], timeout=120))
+SERVICES = ["services.launcher", "services.pid", "services.mux", "services.dqn", "services.detector", "services.sim",
+            "services.spiral", "services.camera"]
+
+
+def documented_modules() -> list[str]:
+    """Every module a tracked Markdown file runs as ``python -m MODULE``."""
+    files = subprocess.run(["git", "ls-files", "*.md"], cwd=ROOT, capture_output=True, text=True, check=True).stdout
+    text = " ".join((ROOT / f).read_text(errors="replace") for f in files.split())
+    return sorted(set(re.findall(r"python -m ([A-Za-z_]\w*(?:\.[A-Za-z_]\w*)*)\b(?!\.<)", text)))  # not services.<name>
+
+
+NAMED_COMMANDS = sorted(set(SERVICES) | set(documented_modules()))
+"""The services and every command the documentation names."""
+
+
+@pytest.fixture(scope="module")
+def help_of():
+    """Module -> its ``--help`` run, every NAMED_COMMANDS module's once, two at a time (one per core)."""
+    with ThreadPoolExecutor(2) as pool:
+        return dict(zip(NAMED_COMMANDS, pool.map(lambda m: run([PY, "-m", m, "--help"], timeout=120), NAMED_COMMANDS)))
+
+
+@pytest.mark.parametrize("module", NAMED_COMMANDS)
+def test_every_named_command_has_help(help_of, module):
+    res = ok(help_of[module])
     assert "usage:" in res.stdout
 
 

@@ -198,4 +198,6 @@ def markdown_rows() -> list[str]:
 
 
 if __name__ == "__main__":
+    argparse.ArgumentParser(prog="python -m services.launcher.processes",
+                            description="Prints the README's table of services and their channels.").parse_args()
     print("\n".join(["| service | module | in | out |", "|---|---|---|---|", *markdown_rows()]))

@@ -13,6 +13,7 @@ import json
 import shutil
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -115,14 +116,28 @@ def test_quick_modes_write_under_runs_and_leave_results_alone(tmp_path):
         assert nested == [], nested
 
 
-@pytest.mark.parametrize("module", ["research.studies.experiments", "research.studies.pid_search",
-                                    "research.studies.sb3_baseline", "research.dqn.train_policies",
-                                    "research.detector.calibrate", "research.detector.train_cnn",
-                                    "research.studies.study2", "research.studies.pid_tune"])
-def test_default_output_is_under_runs(module):
+TOOLS_WITH_OUTPUT = ["research.studies.experiments", "research.studies.pid_search",
+                       "research.studies.sb3_baseline", "research.dqn.train_policies",
+                       "research.detector.calibrate", "research.detector.train_cnn",
+                       "research.studies.study2", "research.studies.pid_tune", "research.studies.study3",
+                       "research.studies.benchmark"]
+"""The research tools that have a default output folder."""
+
+
+@pytest.fixture(scope="module")
+def help_of():
+    """Tool -> its ``--help`` run, every TOOLS_WITH_OUTPUT tool's once, two at a time (one per core)."""
+    def help_run(module):
+        return subprocess.run([sys.executable, "-m", module, "--help"], cwd=ROOT, capture_output=True, text=True,
+                              timeout=120)
+    with ThreadPoolExecutor(2) as pool:
+        return dict(zip(TOOLS_WITH_OUTPUT, pool.map(help_run, TOOLS_WITH_OUTPUT)))
+
+
+@pytest.mark.parametrize("module", TOOLS_WITH_OUTPUT)
+def test_default_output_is_under_runs(help_of, module):
     """Every research tool that has a default output folder names one under runs/ in its --help."""
-    out = subprocess.run([sys.executable, "-m", module, "--help"], cwd=ROOT, capture_output=True, text=True,
-                         timeout=120)
+    out = help_of[module]
     assert out.returncode == 0, out.stderr
     text = " ".join(out.stdout.split())
     assert "runs/" in text and "default: results" not in text
