@@ -28,13 +28,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import time
 from pathlib import Path
 
 import numpy as np
 
 import aquatrack
-from research.detector.dataset import render_samples
+from research.detector.dataset import BEARINGS, render_samples
 from research.detector.evaluate import match_frame
 from services.detector.backends import CnnConfig
 from services.detector.cnn import DEFAULT_WEIGHTS, CnnDetector
@@ -61,6 +62,15 @@ WEAKNESS_MIN_MISS_RATE, WEAKNESS_MAX_CONFIDENCE_RATIO = 0.30, 0.6
 """The plan's choice rule: the weak half's miss rate at least this, its mean confidence at most this x the clear's."""
 FALSE_POSITIVE_SEED0 = 36_900
 """--false-positives: rung k renders seed FALSE_POSITIVE_SEED0 + k (never a training or weakness seed)."""
+CENTRE_BANDS = ((0.0, 0.1), (0.1, 0.2), (0.2, 0.35), (0.35, 0.6), (0.6, 1.0))
+"""--by-centre-distance: bands of the box centre's |x_c| (normalised to the half width) (results/study3/PLAN.md,
+2026-12-18 19:00 UTC)."""
+CENTRE_BAND_CELLS_M = ((2.5, 3.5), (3.5, 4.5))
+CENTRE_BAND_SEED0 = 36_000
+"""--by-centre-distance: band k of cell i renders seed CENTRE_BAND_SEED0 + i * len(CENTRE_BANDS) + k."""
+CENTRE_BAND_ROLL_MARGIN = 0.1
+"""--by-centre-distance: the bearing range is a band's, widened by this fraction of the half field of view each way
+(the robot's roll moves a box sideways by up to about a tenth of the half width: dataset.BEARINGS)."""
 WEAK_SIDE = {"left_half": ("left_half", "right_half"), "right_half": ("right_half", "left_half")}
 """Fog region -> (the bearing in it, the bearing in the clear half) of render_samples."""
 
@@ -156,19 +166,35 @@ def wilson_ci(successes: int, n: int) -> list[float]:
     return [float(ci.low), float(ci.high)]
 
 
-def measure_half(detector, region: str, bearing: str, base: CameraParams, cell: tuple[float, float], frames: int,
-                 seed: int) -> dict:
-    """Recall and confidence of the CNN over ``frames`` rendered frames (water ``base``) with the diver in view at
-    ``bearing``."""
+def band_bearings(band: tuple[float, float], side: str, base: CameraParams) -> tuple[float, float]:
+    """render_samples' bearing range (fractions of the half field of view, positive left) that puts the diver at
+    |x_c| in ``band`` of the image half ``side``, widened by CENTRE_BAND_ROLL_MARGIN each way and kept inside the
+    half's outer bearing (BEARINGS)."""
+    tan_half = base.width_px / 2 / base.fx_px
+    lo, hi = (math.atan(x * tan_half) / math.atan(tan_half) for x in band)
+    outer = BEARINGS[side][1] if side == "left_half" else -BEARINGS[side][0]
+    lo, hi = max(-CENTRE_BAND_ROLL_MARGIN, lo - CENTRE_BAND_ROLL_MARGIN), min(outer, hi + CENTRE_BAND_ROLL_MARGIN)
+    return (lo, hi) if side == "left_half" else (-hi, -lo)
+
+
+def measure_half(detector, region: str, side: str, base: CameraParams, cell: tuple[float, float], frames: int,
+                 seed: int, band: tuple[float, float] = (0.0, 1.0)) -> dict:
+    """Recall and confidence of the CNN over ``frames`` rendered frames (water ``base``) with the diver in view, its
+    box centre in the image half ``side`` (a BEARINGS half) at |x_c| in ``band`` (normalised to the half width)."""
     from research.studies.statistics import bootstrap_ci
 
+    whole = band == (0.0, 1.0)
+    bearing, budget = (side, 4 * frames) if whole else (band_bearings(band, side, base), 20 * frames)
     shown, hits, confs = 0, 0, []
-    for sample in render_samples(4 * frames, seed, vary_water=False, fog=region, bearing=bearing, negatives=0.0,
+    for sample in render_samples(budget, seed, vary_water=False, fog=region, bearing=bearing, negatives=0.0,
                                  min_distance_m=cell[0], max_distance_m=cell[1], base=base):
         if sample.box is None:  # out of sight: not the detector's miss
             continue
-        if ((sample.box[0] + sample.box[2]) / 2 < base.width_px / 2) != (bearing == "left_half"):
+        x_c = ((sample.box[0] + sample.box[2]) / 2 - base.width_px / 2) / (base.width_px / 2)
+        if (x_c < 0) != (side == "left_half"):
             continue  # the box centre on the other side: not this half's frame (the oracle's fog test)
+        if not (whole or band[0] <= abs(x_c) < band[1]):
+            continue
         shown += 1
         tp, _extra, _fn, _, conf = match_frame(detector.detect(sample.rgb), sample.box)
         if tp:
@@ -180,6 +206,22 @@ def measure_half(detector, region: str, bearing: str, base: CameraParams, cell: 
             "recall_ci95": wilson_ci(hits, shown),
             "mean_confidence": float(np.mean(confs)) if confs else None,
             "confidence_ci95": list(bootstrap_ci(confs)) if len(confs) > 1 else None}
+
+
+def measure_centre_bands(detector, region: str, rung: dict, frames: int) -> dict:
+    """The weak half's recall and confidence per band of the box centre's distance from the centre line
+    (CENTRE_BANDS) in each of CENTRE_BAND_CELLS_M, at one rung (CameraParams fields)."""
+    base, cells = CameraParams(**rung), []
+    for i, cell in enumerate(CENTRE_BAND_CELLS_M):
+        bands = []
+        for k, band in enumerate(CENTRE_BANDS):
+            seed = CENTRE_BAND_SEED0 + i * len(CENTRE_BANDS) + k
+            bands.append({"abs_x_c": list(band), "seed": seed,
+                          **measure_half(detector, region, WEAK_SIDE[region][0], base, cell, frames, seed, band)})
+            print(json.dumps({"distance_m": list(cell), "abs_x_c": list(band), "recall": bands[-1]["recall"],
+                              "frames_with_diver": bands[-1]["frames_with_diver"]}), flush=True)
+        cells.append({"distance_m": list(cell), "bands": bands})
+    return {"region": region, "camera": rung, "cells": cells}
 
 
 def measure_false_positives(detector, region: str, rungs: list[dict], frames: int, seed: int) -> list[dict]:
@@ -258,6 +300,9 @@ def main(argv=None) -> int:
     parser.add_argument("--false-positives", type=int, default=0, metavar="FRAMES",
                         help="--weakness: instead, the false positives per rung on FRAMES renders without the diver "
                              "(seeds FALSE_POSITIVE_SEED0 + rung)")
+    parser.add_argument("--by-centre-distance", action="store_true",
+                        help="--weakness, one rung: instead, the weak half's recall per band of the box centre's distance "
+                             "from the centre line (CENTRE_BANDS, cells CENTRE_BAND_CELLS_M)")
     parser.add_argument("--burst-frames", type=int, default=150, help="consecutive frames per simulated run")
     parser.add_argument("--seed", type=int, default=4242, help="render seed (not a training seed)")
     parser.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="CNN weights")
@@ -282,7 +327,12 @@ def main(argv=None) -> int:
         else:
             pairs = list(zip(ns.blur_noise[::2], ns.blur_noise[1::2]))
             rungs, values = blur_noise_rungs(pairs), f"--blur-noise {' '.join(f'{a:g}' for a in ns.blur_noise)}"
-        if ns.false_positives:
+        if ns.by_centre_distance and len(rungs) != 1:
+            parser.error("--by-centre-distance measures one rung: give one --blur-noise pair or one --attenuations value")
+        if ns.by_centre_distance:
+            measured, command = (measure_centre_bands(detector, ns.weakness, rungs[0], frames),
+                                 f"--by-centre-distance --frames-per-cell {frames}")
+        elif ns.false_positives:
             measured = {"region": ns.weakness, "false_positives": measure_false_positives(
                 detector, ns.weakness, rungs, ns.false_positives, FALSE_POSITIVE_SEED0)}
             command = f"--false-positives {ns.false_positives}"

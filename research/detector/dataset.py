@@ -62,10 +62,11 @@ def degraded_camera(rng: np.random.Generator, params: CameraParams) -> CameraPar
 
 
 def render_samples(n: int, seed: int, vary_water: bool = True, fog: str | None = None,
-                   bearing: str = "any", negatives: float = 0.1, max_distance_m: float = 12.0,
+                   bearing: str | tuple[float, float] = "any", negatives: float = 0.1, max_distance_m: float = 12.0,
                    base: CameraParams = CameraParams(), min_distance_m: float = 1.6, degrade: bool = False):
     """Yields n Samples. ``fog``: force a fog region (None: random when vary_water); ``bearing``: where the
-    diver is (BEARINGS: anywhere, the left or right third, the left or right half); ``negatives``: share
+    diver is (BEARINGS: anywhere, the left or right third, the left or right half; or a (lo, hi) range of fractions
+    of the half field of view, positive left); ``negatives``: share
     of frames without the diver; the diver's distance is uniform in [min_distance_m, max_distance_m]; without vary_water the
     water is ``base`` (its turbidity, attenuation, ...); ``degrade``: blur and noise over a random half
     (degraded_camera), drawn after the water."""
@@ -89,7 +90,7 @@ def render_samples(n: int, seed: int, vary_water: bool = True, fog: str | None =
             yaw_off = rng.uniform(math.pi / 2, 3 * math.pi / 2)  # behind the camera: nothing in view
             pitch_off = 0.0
         else:
-            lo, hi = BEARINGS[bearing]
+            lo, hi = BEARINGS[bearing] if isinstance(bearing, str) else bearing
             yaw_off = rng.uniform(lo, hi) * half_hfov
             pitch_off = rng.uniform(-0.8, 0.8) * half_vfov
         distance = rng.uniform(min_distance_m, max_distance_m)

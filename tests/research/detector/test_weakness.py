@@ -36,9 +36,39 @@ def test_the_half_bearings_put_the_box_centre_in_that_half(bearing, side):
     assert len(centres) >= 10 and all(np.sign(c - width / 2) == side for c in centres)
 
 
+@pytest.mark.parametrize("side, sign", [("left_half", 1), ("right_half", -1)])
+def test_a_centre_bands_bearings_project_to_its_edges_plus_the_roll_margin(side, sign):
+    """A diver straight ahead at bearing fraction f of the half field of view h is at x = tan(f h) / tan(h) of the
+    half width (pinhole); the range is the band's, widened by the margin, inside the half's outer bearing."""
+    base, m = CameraParams(), calibrate.CENTRE_BAND_ROLL_MARGIN
+    h = math.atan(base.width_px / 2 / base.fx_px)
+    lo, hi = sorted(sign * f for f in calibrate.band_bearings((0.2, 0.35), side, base))
+    assert math.tan((lo + m) * h) / math.tan(h) == pytest.approx(0.2, rel=1e-9)
+    assert math.tan((hi - m) * h) / math.tan(h) == pytest.approx(0.35, rel=1e-9)
+    near = sorted(sign * f for f in calibrate.band_bearings((0.0, 0.1), side, base))
+    far = sorted(sign * f for f in calibrate.band_bearings((0.6, 1.0), side, base))
+    assert near[0] == pytest.approx(-m) and far[1] == pytest.approx(0.95)
+
+
 class BlindDetector:
     def detect(self, rgb):
         return np.zeros((0, 5))
+
+
+def test_a_centre_band_counts_only_frames_whose_box_centre_is_in_it(monkeypatch):
+    seen = []
+    real = calibrate.render_samples
+
+    def recording(*args, **kwargs):
+        for sample in real(*args, **kwargs):
+            seen.append(sample)
+            yield sample
+    monkeypatch.setattr(calibrate, "render_samples", recording)
+    base = CameraParams()
+    got = calibrate.measure_half(BlindDetector(), "left_half", "left_half", base, (2.5, 3.5), 4, 36_990, (0.1, 0.2))
+    x_c = [((s.box[0] + s.box[2]) / 2 - base.width_px / 2) / (base.width_px / 2) for s in seen if s.box is not None]
+    in_band = [x for x in x_c if -0.2 < x <= -0.1]
+    assert got["frames_with_diver"] == len(in_band) == 4 and got["recall"] == 0.0
 
 
 @pytest.mark.parametrize("rungs", [calibrate.attenuation_rungs([0.5, 1.0]), calibrate.blur_noise_rungs([(1, 8), (4, 32)])])
