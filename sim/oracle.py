@@ -67,18 +67,25 @@ class OracleParams:
 
 class MissTable:
     """Measured miss rate and mean confidence over (fog, turbidity, distance), linearly interpolated
-    between the cells' centres (clamped at the ends)."""
+    between the cells' centres (clamped at the ends). A table with ``abs_x_c_edges`` is also measured per
+    band of the box centre's |x_c| (normalised to the half width; each cell names its band, ``abs_x_c``), and is
+    interpolated between the bands' centres too: a weak half whose recall changes toward the centre line
+    (results/study3/WEAKNESS.md, the centre bands)."""
 
     def __init__(self, table: dict):
         edges = table["distance_edges_m"]
         self.centres = [(a + b) / 2 for a, b in zip(edges[:-1], edges[1:])]
         self.turbidities = table["turbidities"]
-        shape = (2, len(self.turbidities), len(self.centres))
+        band_edges = table.get("abs_x_c_edges", [0.0, 1.0])
+        self.band_centres = [(a + b) / 2 for a, b in zip(band_edges[:-1], band_edges[1:])]
+        shape = (2, len(self.turbidities), len(self.band_centres), len(self.centres))
         self.miss = np.zeros(shape)
         self.conf = np.zeros(shape)
         self.conf[:] = np.nan
         for cell in table["cells"]:
-            i = (int(cell["fog"]), self.turbidities.index(cell["turbidity"]), list(edges[:-1]).index(cell["distance_m"][0]))
+            band = list(band_edges[:-1]).index(cell["abs_x_c"][0]) if "abs_x_c_edges" in table else 0
+            i = (int(cell["fog"]), self.turbidities.index(cell["turbidity"]), band,
+                 list(edges[:-1]).index(cell["distance_m"][0]))
             self.miss[i] = cell["miss_rate"]
             if cell["mean_confidence"] is not None:
                 self.conf[i] = cell["mean_confidence"]
@@ -88,20 +95,41 @@ class MissTable:
             for k in np.flatnonzero(np.isnan(row)):
                 row[k] = row[known[np.argmin(np.abs(known - k))]] if len(known) else 0.0
 
-    def lookup(self, in_fog: bool, turbidity: float, distance_m: float) -> tuple[float, float]:
-        miss, conf = self.lookup_many(np.array([bool(in_fog)]), turbidity, np.array([float(distance_m)]))
+    def lookup(self, in_fog: bool, turbidity: float, distance_m: float, abs_x_c: float = 0.0) -> tuple[float, float]:
+        miss, conf = self.lookup_many(np.array([bool(in_fog)]), turbidity, np.array([float(distance_m)]),
+                                      np.array([float(abs_x_c)]))
         return float(miss[0]), float(conf[0])
 
-    def lookup_many(self, in_fog: np.ndarray, turbidity: float, distance_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Miss rate and mean confidence (N,) for N views (fog flags and distances), one turbidity:
-        linear in the distance between the cells' centres, then in the turbidity, clamped at the ends."""
+    def lookup_many(self, in_fog: np.ndarray, turbidity: float, distance_m: np.ndarray,
+                    abs_x_c: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Miss rate and mean confidence (N,) for N views (fog flags, distances and, for a banded table, the box
+        centres' |x_c|), one turbidity: linear in the distance between the cells' centres, then in |x_c| between
+        the bands' centres, then in the turbidity, clamped at the ends."""
         fog = np.asarray(in_fog, dtype=bool)
         out = []
         for grid in (self.miss, self.conf):
-            rows = np.array([np.where(fog, np.interp(distance_m, self.centres, grid[1, t]),
-                                      np.interp(distance_m, self.centres, grid[0, t])) for t in range(len(self.turbidities))])
-            out.append(_interp_rows(float(turbidity), self.turbidities, rows))
+            rows = []
+            for t in range(len(self.turbidities)):
+                bands = np.array([np.where(fog, np.interp(distance_m, self.centres, grid[1, t, b]),
+                                           np.interp(distance_m, self.centres, grid[0, t, b]))
+                                  for b in range(len(self.band_centres))])
+                rows.append(bands[0] if len(self.band_centres) == 1 else _interp_columns(abs_x_c, self.band_centres, bands))
+            out.append(_interp_rows(float(turbidity), self.turbidities, np.array(rows)))
         return out[0], out[1]
+
+
+def _interp_columns(x: np.ndarray, xp, rows: np.ndarray) -> np.ndarray:
+    """Column n of rows (len(xp), N) interpolated linearly at x[n] along xp (increasing), clamped at the ends."""
+    j = np.clip(np.searchsorted(xp, x, side="right") - 1, 0, len(xp) - 2)
+    f = np.clip((np.asarray(x) - np.take(xp, j)) / (np.take(xp, j + 1) - np.take(xp, j)), 0.0, 1.0)
+    n = np.arange(rows.shape[1])
+    return rows[j, n] + f * (rows[j + 1, n] - rows[j, n])
+
+
+def abs_x_c_of(boxes: np.ndarray, width_px: int) -> np.ndarray:
+    """|x_c| of the boxes' centres (N, 4: x1, y1, x2, y2), normalised to the half width."""
+    boxes = np.asarray(boxes, dtype=float).reshape(-1, 4)
+    return np.abs((boxes[:, 0] + boxes[:, 2]) / 2 - width_px / 2) / (width_px / 2)
 
 
 def _interp_rows(x: float, xp, rows: np.ndarray) -> np.ndarray:
@@ -186,8 +214,11 @@ class OracleDetector:
         """Stationary probability that the diver in this view goes undetected [0..1]."""
         if view.box is None:
             return 1.0
-        p_miss, _ = self.table.lookup(view.in_fog, self.turbidity, view.distance_m)
+        p_miss, _ = self.table.lookup(view.in_fog, self.turbidity, view.distance_m, self._abs_x_c(view))
         return min(1.0, p_miss * self.params.miss_rate_scale)
+
+    def _abs_x_c(self, view: TargetView) -> float:
+        return float(abs_x_c_of(view.box, self.width_px)[0]) if view.box is not None else 0.0
 
     def detect(self, view: TargetView) -> list[tuple[float, float, float, float, float]]:
         """Detections (x1, y1, x2, y2, confidence) published for this frame."""
@@ -197,7 +228,7 @@ class OracleDetector:
         return self.pending.popleft()
 
     def _detect_now(self, view: TargetView) -> list[tuple[float, float, float, float, float]]:
-        p_miss, conf = self.table.lookup(view.in_fog, self.turbidity, view.distance_m)
+        p_miss, conf = self.table.lookup(view.in_fog, self.turbidity, view.distance_m, self._abs_x_c(view))
         out, self.missing = detect_one(self.params, self.rng, self.missing, view.box,
                                        min(1.0, p_miss * self.params.miss_rate_scale), conf, self.width_px, self.height_px)
         return out
@@ -227,7 +258,8 @@ class OracleBatch:
     def detect(self, views) -> list[list[tuple[float, float, float, float, float]]]:
         """Per detector, the detections published for this frame, from sim.camera.TargetViews of N views."""
         p = self.params
-        miss, conf = self.table.lookup_many(views.in_fog, self.turbidity, views.distance_m)
+        miss, conf = self.table.lookup_many(views.in_fog, self.turbidity, views.distance_m,
+                                            np.where(views.has_box, abs_x_c_of(views.box, self.width_px), 0.0))
         p_miss = np.minimum(1.0, miss * p.miss_rate_scale).tolist()
         boxes, has_box, conf, missing = views.box.tolist(), views.has_box.tolist(), conf.tolist(), self.missing.tolist()
         out = []

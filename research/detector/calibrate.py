@@ -68,6 +68,9 @@ CENTRE_BANDS = ((0.0, 0.1), (0.1, 0.2), (0.2, 0.35), (0.35, 0.6), (0.6, 1.0))
 CENTRE_BAND_CELLS_M = ((2.5, 3.5), (3.5, 4.5))
 CENTRE_BAND_SEED0 = 36_000
 """--by-centre-distance: band k of cell i renders seed CENTRE_BAND_SEED0 + i * len(CENTRE_BANDS) + k."""
+BANDED_SEED0 = 36_100
+"""--banded-table: the weak and the clear half of (rung k, distance cell i, band b) render seeds BANDED_SEED0 + j and
++ j + 1, j = 2 (k nc nb + i nb + b) (+ 2 nr nc nb for right_half): apart from the other modes' seeds."""
 CENTRE_BAND_ROLL_MARGIN = 0.1
 """--by-centre-distance: the bearing range is a band's, widened by this fraction of the half field of view each way
 (the robot's roll moves a box sideways by up to about a tenth of the half width: dataset.BEARINGS)."""
@@ -224,6 +227,27 @@ def measure_centre_bands(detector, region: str, rung: dict, frames: int) -> dict
     return {"region": region, "camera": rung, "cells": cells}
 
 
+def measure_banded_weakness(detector, region: str, rungs: list[dict], frames: int) -> dict:
+    """measure_weakness's cells split by band of the box centre's |x_c| as well (CENTRE_BANDS), weak and clear half,
+    in every WEAKNESS_CELLS_M cell: what a MissTable with ``abs_x_c_edges`` is made of (study3.weakness_table)."""
+    weak_side, clear_side = WEAK_SIDE[region]
+    nr, nc, nb = len(rungs), len(WEAKNESS_CELLS_M), len(CENTRE_BANDS)
+    out, j0 = [], 0 if region == "left_half" else 2 * nr * nc * nb
+    for k, rung in enumerate(rungs):
+        base, cells = CameraParams(**rung), []
+        for i, cell in enumerate(WEAKNESS_CELLS_M):
+            for b, band in enumerate(CENTRE_BANDS):
+                j = BANDED_SEED0 + j0 + 2 * (k * nc * nb + i * nb + b)
+                weak = measure_half(detector, region, weak_side, base, cell, frames, j, band)
+                clear = measure_half(detector, region, clear_side, base, cell, frames, j + 1, band)
+                cells.append({"distance_m": list(cell), "abs_x_c": list(band), "weak": weak, "clear": clear})
+                print(json.dumps({"region": region, "camera": rung, "distance_m": list(cell), "abs_x_c": list(band),
+                                  "weak_recall": weak["recall"], "clear_recall": clear["recall"]}), flush=True)
+        out.append({"camera": rung, "abs_x_c_edges": [CENTRE_BANDS[0][0], *(hi for _, hi in CENTRE_BANDS)],
+                    "cells": cells})
+    return {"region": region, "rungs": out}
+
+
 def measure_false_positives(detector, region: str, rungs: list[dict], frames: int, seed: int) -> list[dict]:
     """Per rung, the CNN's boxes on ``frames`` renders without the diver in view (every box a false positive):
     per frame in all and with the box centre in the weakened region's half."""
@@ -303,6 +327,9 @@ def main(argv=None) -> int:
     parser.add_argument("--by-centre-distance", action="store_true",
                         help="--weakness, one rung: instead, the weak half's recall per band of the box centre's distance "
                              "from the centre line (CENTRE_BANDS, cells CENTRE_BAND_CELLS_M)")
+    parser.add_argument("--banded-table", action="store_true",
+                        help="--weakness: instead, the ladder's cells split by band of the box centre's |x_c| as well "
+                             "(CENTRE_BANDS), weak and clear half: a banded oracle table's measurement")
     parser.add_argument("--burst-frames", type=int, default=150, help="consecutive frames per simulated run")
     parser.add_argument("--seed", type=int, default=4242, help="render seed (not a training seed)")
     parser.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="CNN weights")
@@ -332,6 +359,9 @@ def main(argv=None) -> int:
         if ns.by_centre_distance:
             measured, command = (measure_centre_bands(detector, ns.weakness, rungs[0], frames),
                                  f"--by-centre-distance --frames-per-cell {frames}")
+        elif ns.banded_table:
+            measured, command = (measure_banded_weakness(detector, ns.weakness, rungs, frames),
+                                 f"--banded-table --frames-per-cell {frames}")
         elif ns.false_positives:
             measured = {"region": ns.weakness, "false_positives": measure_false_positives(
                 detector, ns.weakness, rungs, ns.false_positives, FALSE_POSITIVE_SEED0)}

@@ -99,14 +99,17 @@ def weakness_table(weakness: dict, camera: dict) -> dict:
                          f"(measured: {[r['camera'] for r in weakness['rungs']]})")
     cells = []
     for cell in rung["cells"]:
+        band = {"abs_x_c": cell["abs_x_c"]} if "abs_x_c" in cell else {}  # calibrate --banded-table's cells
         for fog, half in ((True, cell["weak"]), (False, cell["clear"])):
             n, hits = half["frames_with_diver"], half["detections"]
-            cells.append({"fog": fog, "turbidity": 0.0, "distance_m": cell["distance_m"], "frames_with_diver": n,
+            cells.append({"fog": fog, "turbidity": 0.0, "distance_m": cell["distance_m"], **band, "frames_with_diver": n,
                           "misses": n - hits, "miss_rate": (n - hits + 1) / (n + 2),
                           "mean_confidence": half["mean_confidence"]})
-    edges = [c["distance_m"][0] for c in rung["cells"]] + [rung["cells"][-1]["distance_m"][1]]
+    distances = sorted({tuple(c["distance_m"]) for c in rung["cells"]})
+    edges = [lo for lo, _ in distances] + [distances[-1][1]]
+    bands = {"abs_x_c_edges": rung["abs_x_c_edges"]} if "abs_x_c_edges" in rung else {}
     return {"source": f"{weakness['command']}: rung {camera}", "region": weakness["region"],
-            "distance_edges_m": edges, "turbidities": [0.0], "cells": cells}
+            "distance_edges_m": edges, **bands, "turbidities": [0.0], "cells": cells}
 
 
 def camera_fields(cfg: Study3Config) -> dict:

@@ -205,6 +205,37 @@ def test_oracle_reads_another_calibration_table_and_refuses_a_bad_one_in_one_lin
         assert "\n" not in str(err.value)
 
 
+def test_a_banded_table_is_interpolated_in_the_box_centres_distance_from_the_line_and_the_batch_agrees():
+    """A table measured per |x_c| band (study 3's centre bands): fog miss rate 0.1 in the band 0-0.2 (centre 0.1),
+    0.7 in 0.2-1.0 (centre 0.6); at |x_c| 0.35, a quarter of the way from 0.1 to 0.6, 0.1 + 0.6 / 2 = 0.4; clamped
+    at 0.1 nearer the line, 0.7 further out; the clear half never missed. OracleBatch looks the same up per view."""
+    from sim.camera import TargetView, TargetViews
+    from sim.oracle import MissTable, OracleBatch, OracleDetector, OracleParams, abs_x_c_of
+
+    cells = [{"fog": fog, "turbidity": 0.0, "distance_m": [2.5, 5.0], "abs_x_c": band,
+              "miss_rate": (0.1 if band[0] == 0.0 else 0.7) if fog else 0.0, "mean_confidence": 0.8}
+             for fog in (False, True) for band in ([0.0, 0.2], [0.2, 1.0])]
+    table = MissTable({"distance_edges_m": [2.5, 5.0], "turbidities": [0.0], "abs_x_c_edges": [0.0, 0.2, 1.0],
+                       "cells": cells})
+    assert table.lookup(True, 0.0, 3.0, 0.35)[0] == pytest.approx(0.1 + 0.6 * (0.35 - 0.1) / 0.5)
+    assert [table.lookup(True, 0.0, 3.0, x)[0] for x in (0.0, 0.1, 0.6, 0.95)] == pytest.approx([0.1, 0.1, 0.7, 0.7])
+    assert table.lookup(False, 0.0, 3.0, 0.35)[0] == 0.0
+    width = 320
+    boxes = np.array([[150.0, 100, 170, 140], [80, 100, 120, 140], [0, 100, 20, 140]])  # |x_c| 0, 0.375, 0.9375
+    assert abs_x_c_of(boxes, width) == pytest.approx([0.0, 0.375, 0.9375])
+    params = OracleParams()
+    lone = [OracleDetector(params, width, 240, seed=7, table=table).miss_probability(TargetView(tuple(b), 3.0, 0.7, True))
+            for b in boxes]
+    assert lone == pytest.approx([0.1, 0.1 + 0.6 * 0.275 / 0.5, 0.7])
+    seeds = [7, 8, 9]
+    batch = OracleBatch(params, width, 240, seeds=seeds, table=table)
+    alone = [OracleDetector(params, width, 240, seed=s, table=table) for s in seeds]
+    views = TargetViews(box=boxes, has_box=np.ones(3, bool), distance_m=np.full(3, 3.0), visibility=np.full(3, 0.7),
+                        in_fog=np.ones(3, bool))
+    for _ in range(300):  # the same draws frame by frame, so the same miss probability per view
+        assert batch.detect(views) == [d.detect(TargetView(tuple(b), 3.0, 0.7, True)) for d, b in zip(alone, boxes)]
+
+
 def test_oracle_latency_is_the_detectors_processing_delay_in_whole_frames():
     from sim.oracle import CNN_LATENCY_S, OracleParams, latency_frames_for
 

@@ -71,6 +71,26 @@ def test_a_centre_band_counts_only_frames_whose_box_centre_is_in_it(monkeypatch)
     assert got["frames_with_diver"] == len(in_band) == 4 and got["recall"] == 0.0
 
 
+def test_the_banded_measurement_has_a_weak_and_a_clear_half_per_cell_and_band_each_on_its_own_seed(monkeypatch):
+    monkeypatch.setattr(calibrate, "WEAKNESS_CELLS_M", ((2.5, 3.5),))
+    monkeypatch.setattr(calibrate, "CENTRE_BANDS", ((0.0, 0.2), (0.2, 1.0)))
+    seeds = []
+    real = calibrate.measure_half
+
+    def recording(detector, region, side, base, cell, frames, seed, band):
+        seeds.append((side, band, seed))
+        return real(detector, region, side, base, cell, frames, seed, band)
+    monkeypatch.setattr(calibrate, "measure_half", recording)
+    got = calibrate.measure_banded_weakness(BlindDetector(), "right_half", calibrate.blur_noise_rungs([(8, 64)]), 2)
+    rung = got["rungs"][0]
+    assert rung["abs_x_c_edges"] == [0.0, 0.2, 1.0]
+    assert [(c["distance_m"], c["abs_x_c"]) for c in rung["cells"]] == [([2.5, 3.5], [0.0, 0.2]), ([2.5, 3.5], [0.2, 1.0])]
+    assert all(c[h]["frames_with_diver"] == 2 and c[h]["recall"] == 0.0 for c in rung["cells"] for h in ("weak", "clear"))
+    j0 = calibrate.BANDED_SEED0 + 2 * 1 * 1 * 2  # right_half: after the left half's seeds
+    assert seeds == [("right_half", (0.0, 0.2), j0), ("left_half", (0.0, 0.2), j0 + 1),
+                     ("right_half", (0.2, 1.0), j0 + 2), ("left_half", (0.2, 1.0), j0 + 3)]
+
+
 @pytest.mark.parametrize("rungs", [calibrate.attenuation_rungs([0.5, 1.0]), calibrate.blur_noise_rungs([(1, 8), (4, 32)])])
 def test_a_detector_that_sees_nothing_meets_the_rule_on_the_first_rung(rungs):
     result = calibrate.measure_weakness(BlindDetector(), "right_half", rungs, frames=2)

@@ -42,6 +42,29 @@ def test_the_oracle_table_is_the_measured_rung_with_the_weak_half_as_the_fog_cel
         study3.weakness_table(WEAKNESS, {"fog_blur_sigma_px": 6.0, "fog_noise_std_dn": 48.0})
 
 
+BANDED = {"region": "left_half", "command": "calibrate --weakness left_half --banded-table", "rungs": [
+    {"camera": {"fog_blur_sigma_px": 8.0, "fog_noise_std_dn": 64.0}, "abs_x_c_edges": [0.0, 0.2, 1.0],
+     "cells": [{"distance_m": d, "abs_x_c": b, "weak": half(500, hits, 0.7), "clear": half(500, 500, 0.8)}
+               for d, near_far in (([2.5, 3.5], (440, 240)), ([3.5, 4.5], (270, 20))) for b, hits in
+               zip(([0.0, 0.2], [0.2, 1.0]), near_far)]}]}
+
+
+def test_a_banded_measurement_gives_a_banded_table_looked_up_by_the_box_centres_distance_from_the_line():
+    """calibrate --banded-table's cells (distance x band): the table keeps the bands, and at a cell's distance and
+    band centres the oracle's miss rate is that cell's (misses + 1) / (frames + 2); between band centres, linear."""
+    from sim.oracle import MissTable
+
+    table = study3.weakness_table(BANDED, {"fog_blur_sigma_px": 8.0, "fog_noise_std_dn": 64.0})
+    assert table["distance_edges_m"] == [2.5, 3.5, 4.5] and table["abs_x_c_edges"] == [0.0, 0.2, 1.0]
+    missed = MissTable(table)
+    near, far = 61 / 502, 261 / 502  # 2.5-3.5 m: 440 and 240 of 500 found
+    assert missed.lookup(True, 0.0, 3.0, 0.1)[0] == pytest.approx(near)
+    assert missed.lookup(True, 0.0, 3.0, 0.6)[0] == pytest.approx(far)
+    assert missed.lookup(True, 0.0, 3.0, 0.35)[0] == pytest.approx(near + (far - near) * 0.25 / 0.5)
+    assert missed.lookup(True, 0.0, 4.0, 0.6)[0] == pytest.approx(481 / 502)
+    assert missed.lookup(False, 0.0, 4.0, 0.05) == pytest.approx((1 / 502, 0.8))
+
+
 def record(frames, visible, x_mean, hist_left, hist_right, events):
     hist = [0] * 40
     hist[10], hist[30] = hist_left, hist_right
