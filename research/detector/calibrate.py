@@ -354,6 +354,9 @@ def main(argv=None) -> int:
         else:
             pairs = list(zip(ns.blur_noise[::2], ns.blur_noise[1::2]))
             rungs, values = blur_noise_rungs(pairs), f"--blur-noise {' '.join(f'{a:g}' for a in ns.blur_noise)}"
+        if sum((ns.by_centre_distance, ns.banded_table, ns.false_positives > 0)) > 1:
+            parser.error("--by-centre-distance, --banded-table and --false-positives are different measurements: "
+                         "give one")
         if ns.by_centre_distance and len(rungs) != 1:
             parser.error("--by-centre-distance measures one rung: give one --blur-noise pair or one --attenuations value")
         if ns.by_centre_distance:
@@ -375,7 +378,7 @@ def main(argv=None) -> int:
         out = ns.out if ns.out != Path("runs/perception_calibration.json") else Path(f"runs/weakness-{ns.weakness}.json")
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(table, indent=1) + "\n")
-        print(json.dumps({"out": str(out), "chosen_camera": table.get("chosen_camera")}))
+        print(json.dumps({"out": str(out), **{k: table[k] for k in ("chosen_camera",) if k in table}}))
         return 0
     ns.frames_per_cell = ns.frames_per_cell or 60
     cells, box = measure_cells(detector, ns.frames_per_cell, ns.seed)

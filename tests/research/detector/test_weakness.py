@@ -172,3 +172,10 @@ def test_the_iou_model_trained_on_degraded_frames_makes_up_no_box_in_the_same_no
     noisy = calibrate.measure_false_positives(iou, "left_half", calibrate.blur_noise_rungs([(8, 64)]), 20,
                                               calibrate.FALSE_POSITIVE_SEED0)[0]
     assert noisy["false_positives_per_frame"] <= 0.1
+
+
+@pytest.mark.parametrize("modes", [["--by-centre-distance", "--banded-table"], ["--banded-table", "--false-positives", "5"]])
+def test_two_measurements_at_once_are_refused_in_one_line_before_anything_renders(modes, capsys):
+    with pytest.raises(SystemExit) as end:
+        calibrate.main(["--weakness", "left_half", "--blur-noise", "8", "64", *modes, "--out", "/nonexistent/x.json"])
+    assert end.value.code == 2 and "different measurements: give one" in capsys.readouterr().err
