@@ -78,6 +78,8 @@ class MissTable:
         self.turbidities = table["turbidities"]
         band_edges = table.get("abs_x_c_edges", [0.0, 1.0])
         self.band_centres = [(a + b) / 2 for a, b in zip(band_edges[:-1], band_edges[1:])]
+        self.banded = len(self.band_centres) > 1
+        """Whether lookups need the box centre's |x_c| (a table without bands ignores it)."""
         shape = (2, len(self.turbidities), len(self.band_centres), len(self.centres))
         self.miss = np.zeros(shape)
         self.conf = np.zeros(shape)
@@ -113,7 +115,7 @@ class MissTable:
                 bands = np.array([np.where(fog, np.interp(distance_m, self.centres, grid[1, t, b]),
                                            np.interp(distance_m, self.centres, grid[0, t, b]))
                                   for b in range(len(self.band_centres))])
-                rows.append(bands[0] if len(self.band_centres) == 1 else _interp_columns(abs_x_c, self.band_centres, bands))
+                rows.append(_interp_columns(abs_x_c, self.band_centres, bands) if self.banded else bands[0])
             out.append(_interp_rows(float(turbidity), self.turbidities, np.array(rows)))
         return out[0], out[1]
 
@@ -126,10 +128,10 @@ def _interp_columns(x: np.ndarray, xp, rows: np.ndarray) -> np.ndarray:
     return rows[j, n] + f * (rows[j + 1, n] - rows[j, n])
 
 
-def abs_x_c_of(boxes: np.ndarray, width_px: int) -> np.ndarray:
-    """|x_c| of the boxes' centres (N, 4: x1, y1, x2, y2), normalised to the half width."""
+def x_c_of(boxes: np.ndarray, width_px: int) -> np.ndarray:
+    """x_c of the boxes' centres (N, 4: x1, y1, x2, y2), normalised to the half width (negative: left)."""
     boxes = np.asarray(boxes, dtype=float).reshape(-1, 4)
-    return np.abs((boxes[:, 0] + boxes[:, 2]) / 2 - width_px / 2) / (width_px / 2)
+    return ((boxes[:, 0] + boxes[:, 2]) / 2 - width_px / 2) / (width_px / 2)
 
 
 def _interp_rows(x: float, xp, rows: np.ndarray) -> np.ndarray:
@@ -218,7 +220,7 @@ class OracleDetector:
         return min(1.0, p_miss * self.params.miss_rate_scale)
 
     def _abs_x_c(self, view: TargetView) -> float:
-        return float(abs_x_c_of(view.box, self.width_px)[0]) if view.box is not None else 0.0
+        return abs(float(x_c_of(view.box, self.width_px)[0])) if self.table.banded and view.box is not None else 0.0
 
     def detect(self, view: TargetView) -> list[tuple[float, float, float, float, float]]:
         """Detections (x1, y1, x2, y2, confidence) published for this frame."""
@@ -258,8 +260,8 @@ class OracleBatch:
     def detect(self, views) -> list[list[tuple[float, float, float, float, float]]]:
         """Per detector, the detections published for this frame, from sim.camera.TargetViews of N views."""
         p = self.params
-        miss, conf = self.table.lookup_many(views.in_fog, self.turbidity, views.distance_m,
-                                            np.where(views.has_box, abs_x_c_of(views.box, self.width_px), 0.0))
+        abs_x_c = np.where(views.has_box, np.abs(x_c_of(views.box, self.width_px)), 0.0) if self.table.banded else None
+        miss, conf = self.table.lookup_many(views.in_fog, self.turbidity, views.distance_m, abs_x_c)
         p_miss = np.minimum(1.0, miss * p.miss_rate_scale).tolist()
         boxes, has_box, conf, missing = views.box.tolist(), views.has_box.tolist(), conf.tolist(), self.missing.tolist()
         out = []

@@ -45,6 +45,7 @@ from services.runtime.config import add_config_args, config_from_args, config_to
 from services.runtime.messages import decode_image
 from sim.core import SimConfig, SimCore, WorldParams
 from sim.diver import STRAIGHT_SPEED_M_S
+from sim.oracle import x_c_of
 from sim.params import CameraParams
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -193,7 +194,7 @@ def measure_half(detector, region: str, side: str, base: CameraParams, cell: tup
                                  min_distance_m=cell[0], max_distance_m=cell[1], base=base):
         if sample.box is None:  # out of sight: not the detector's miss
             continue
-        x_c = ((sample.box[0] + sample.box[2]) / 2 - base.width_px / 2) / (base.width_px / 2)
+        x_c = float(x_c_of(sample.box, base.width_px)[0])
         if (x_c < 0) != (side == "left_half"):
             continue  # the box centre on the other side: not this half's frame (the oracle's fog test)
         if not (whole or band[0] <= abs(x_c) < band[1]):

@@ -210,7 +210,7 @@ def test_a_banded_table_is_interpolated_in_the_box_centres_distance_from_the_lin
     0.7 in 0.2-1.0 (centre 0.6); at |x_c| 0.35, a quarter of the way from 0.1 to 0.6, 0.1 + 0.6 / 2 = 0.4; clamped
     at 0.1 nearer the line, 0.7 further out; the clear half never missed. OracleBatch looks the same up per view."""
     from sim.camera import TargetView, TargetViews
-    from sim.oracle import MissTable, OracleBatch, OracleDetector, OracleParams, abs_x_c_of
+    from sim.oracle import MissTable, OracleBatch, OracleDetector, OracleParams, x_c_of
 
     cells = [{"fog": fog, "turbidity": 0.0, "distance_m": [2.5, 5.0], "abs_x_c": band,
               "miss_rate": (0.1 if band[0] == 0.0 else 0.7) if fog else 0.0, "mean_confidence": 0.8}
@@ -221,8 +221,8 @@ def test_a_banded_table_is_interpolated_in_the_box_centres_distance_from_the_lin
     assert [table.lookup(True, 0.0, 3.0, x)[0] for x in (0.0, 0.1, 0.6, 0.95)] == pytest.approx([0.1, 0.1, 0.7, 0.7])
     assert table.lookup(False, 0.0, 3.0, 0.35)[0] == 0.0
     width = 320
-    boxes = np.array([[150.0, 100, 170, 140], [80, 100, 120, 140], [0, 100, 20, 140]])  # |x_c| 0, 0.375, 0.9375
-    assert abs_x_c_of(boxes, width) == pytest.approx([0.0, 0.375, 0.9375])
+    boxes = np.array([[150.0, 100, 170, 140], [80, 100, 120, 140], [0, 100, 20, 140]])  # x_c 0, -0.375, -0.9375
+    assert x_c_of(boxes, width) == pytest.approx([0.0, -0.375, -0.9375])
     params = OracleParams()
     lone = [OracleDetector(params, width, 240, seed=7, table=table).miss_probability(TargetView(tuple(b), 3.0, 0.7, True))
             for b in boxes]
