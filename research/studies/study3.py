@@ -13,7 +13,8 @@ term in the reward move the target away from the half of the image where the det
   weak half; the effect per side d = x_c(with) - x_c(without), paired by training seed, with a t interval over
   the seeds and a bootstrap interval;
 - ``--render-check``: per arm, its seed-0 policy on the bus stack with the CNN on rendered frames against the
-  same trials on the batched engine (PLAN.md section 6).
+  same trials on the batched engine (PLAN.md section 6); ``--render-eval``: where an arm disagrees (or on every
+  side), its side's held-out evaluation repeated on the bus, the plan's rule for an unfaithful engine.
 
     .venv/bin/python -m research.studies.study3 --out results/study3/experiment
     .venv/bin/python -m research.studies.study3 --quick          # toy sizes, into runs/study3-quick
@@ -222,23 +223,26 @@ def evaluate_side(side: str, policies: dict[str, list[Path]], cfg: Study3Config,
 
 
 def policy_figures(records: list[dict], side: str) -> dict:
-    """One policy's figures over its trials: mean x_c over the tracked frames, their share in the weak half,
-    immediate rewards, loss events per hour per threshold."""
+    """One policy's figures over its trials (the engine's records or the bus trials' metrics): mean x_c over the
+    tracked frames, their share in the weak half, immediate rewards; loss events per hour per threshold and
+    resets where the records count them (the engine's)."""
     from research.studies import loss_events as le
 
     visible = sum(r["visible_frames"] for r in records)
     hist = np.sum([r["target_x_hist"] for r in records], axis=0)
     half = len(hist) // 2  # the bins' edge at x_c = 0 (services.launcher.metrics.HIST_EDGES)
     weak = hist[:half].sum() if side == "left" else hist[half:].sum()
-    hours = sum(r["frames"] for r in records) / ch.FRAME_RATE_HZ / 3600
-    return {"mean_x_c": sum(r["target_x_mean"] * r["visible_frames"] for r in records) / visible if visible else 0.0,
-            "weak_half_share": float(weak / max(1, hist.sum())),
-            "tracked_share": visible / max(1, sum(r["frames"] for r in records)),
-            "immediate_reward_yaw": float(np.mean([r["immediate_reward_yaw"] for r in records])),
-            "immediate_reward_pitch": float(np.mean([r["immediate_reward_pitch"] for r in records])),
-            "loss_events_per_h": {str(t): sum(r["loss_events"][str(t)]["events"] for r in records) / hours
-                                  for t in le.THRESHOLDS},
-            "resets": sum(r["resets"] for r in records)}
+    figures = {"mean_x_c": sum(r["target_x_mean"] * r["visible_frames"] for r in records) / visible if visible else 0.0,
+               "weak_half_share": float(weak / max(1, hist.sum())),
+               "tracked_share": visible / max(1, sum(r["frames"] for r in records)),
+               "immediate_reward_yaw": float(np.mean([r["immediate_reward_yaw"] for r in records])),
+               "immediate_reward_pitch": float(np.mean([r["immediate_reward_pitch"] for r in records]))}
+    if all("loss_events" in r for r in records):  # the engine's records; a bus trial's metrics have none
+        hours = sum(r["frames"] for r in records) / ch.FRAME_RATE_HZ / 3600
+        figures["loss_events_per_h"] = {str(t): sum(r["loss_events"][str(t)]["events"] for r in records) / hours
+                                        for t in le.THRESHOLDS}
+        figures["resets"] = sum(r["resets"] for r in records)
+    return figures
 
 
 def effect(with_term: list[float], without: list[float]) -> dict:
@@ -248,27 +252,31 @@ def effect(with_term: list[float], without: list[float]) -> dict:
     return {"per_seed": d.tolist(), "mean": mean, "t_ci95": [lo, hi], "bootstrap_ci95": list(bootstrap_ci(d))}
 
 
-def render_check(cfg: Study3Config, out: Path, policies: dict[str, list[Path]], tables: dict[str, Path],
-                 workers: int) -> dict:
-    """PLAN.md section 6: per arm its seed-0 policy, render_trials trials on the bus (the CNN on rendered frames,
-    the rung's camera; ``workers`` side by side, each trial reused once it has run) and the same seeds on the
-    batched engine (the oracle); mean x_c of each trial."""
-    from concurrent.futures import ThreadPoolExecutor
-
+def bus_trial(cfg: Study3Config, folder: Path, policy: Path, side: str, seed: int, frames: int) -> dict:
+    """One greedy trial of ``policy`` on the bus stack with the CNN on rendered frames (the rung's camera, the
+    scenario reset after a loss) in its own network namespace, reused once it has run; the launcher's metrics."""
     from research.studies.experiments import GREEDY, run_trial
 
-    def bus_trial(side: str, name: str, i: int) -> float:
-        args = ["--mode", "rl_only", "--history", str(HISTORY), "--policy", rel(policies[name][0]), *GREEDY, "--backend", "cnn",
-                "--fog-region", SIDES[side], "--frames", str(cfg.render_frames), "--seed", str(RENDER_SEED0 + i),
-                "--on-lost", "reset", "--extra", "detector:--weights", "--extra", f"detector:{cfg.detector_weights}",
-                *[x for k, v in camera_fields(cfg).items()
-                  for x in ("--extra", f"sim:--{k.replace('_', '-')}", "--extra", f"sim:{v:g}")]]
-        return run_trial(out / "render_check" / name / f"trial{i}", args)["metrics"]["target_x_mean"]
+    args = ["--mode", "rl_only", "--history", str(HISTORY), "--policy", rel(policy), *GREEDY, "--backend", "cnn",
+            "--fog-region", SIDES[side], "--frames", str(frames), "--seed", str(seed),
+            "--on-lost", "reset", "--extra", "detector:--weights", "--extra", f"detector:{cfg.detector_weights}",
+            *[x for k, v in camera_fields(cfg).items()
+              for x in ("--extra", f"sim:--{k.replace('_', '-')}", "--extra", f"sim:{v:g}")]]
+    return run_trial(folder, args)["metrics"]
+
+
+def render_check(cfg: Study3Config, out: Path, policies: dict[str, list[Path]], tables: dict[str, Path],
+                 workers: int) -> dict:
+    """PLAN.md section 6: per arm its seed-0 policy, render_trials trials on the bus (``workers`` side by side)
+    and the same seeds on the batched engine (the oracle); mean x_c of each trial."""
+    from concurrent.futures import ThreadPoolExecutor
 
     with ThreadPoolExecutor(max_workers=workers) as threads:  # each trial a whole stack in its own namespace
-        jobs = {(side, term, i): threads.submit(bus_trial, side, arm_name(side, term), i)
+        jobs = {(side, term, i): threads.submit(bus_trial, cfg, out / "render_check" / arm_name(side, term) / f"trial{i}",
+                                                policies[arm_name(side, term)][0], side, RENDER_SEED0 + i,
+                                                cfg.render_frames)
                 for side, term in ARMS for i in range(cfg.render_trials)}
-        rendered = {key: job.result() for key, job in jobs.items()}
+        rendered = {key: job.result()["target_x_mean"] for key, job in jobs.items()}
     rows = {}
     for side, term in ARMS:
         name = arm_name(side, term)
@@ -281,6 +289,36 @@ def render_check(cfg: Study3Config, out: Path, policies: dict[str, list[Path]], 
         rows[name] = {"render": bus, "oracle": engine, "render_t_ci95": list(b), "oracle_t_ci95": list(e),
                       "agree": bool(e[1] <= b[0] <= e[2] and b[1] <= e[0] <= b[2])}
     return rows
+
+
+def sides_to_render(check: dict, which: str) -> list[str]:
+    """The sides whose evaluation is repeated in render mode: ``disagreeing``, PLAN.md section 6's rule (every
+    side with an arm whose render check disagreed; both of its arms, so that its d comes from one engine), or
+    ``all``."""
+    return [side for side in SIDES
+            if which == "all" or not all(check[arm_name(side, term)]["agree"] for term in (True, False))]
+
+
+def render_evaluation(cfg: Study3Config, out: Path, policies: dict[str, list[Path]], sides: list[str], seeds: int,
+                      workers: int) -> dict:
+    """The held-out evaluation (EVAL_SEED0 + i, eval_trials x eval_frames) of the first ``seeds`` policies of each
+    arm of ``sides`` on the bus with the CNN on rendered frames, trials reused (so it can run in parts); per arm
+    and policy its figures as on the engine, without loss events (the bus trials keep no per-frame series), and
+    per side the effect d over those seeds."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    arms = [(side, term) for side in sides for term in (True, False)]
+    with ThreadPoolExecutor(max_workers=workers) as threads:
+        jobs = {(side, term, k, i): threads.submit(
+                    bus_trial, cfg, out / "render_eval" / arm_name(side, term) / f"seed{k}" / f"trial{i}",
+                    policies[arm_name(side, term)][k], side, EVAL_SEED0 + i, cfg.eval_frames)
+                for side, term in arms for k in range(seeds) for i in range(cfg.eval_trials)}
+        metrics = {key: job.result() for key, job in jobs.items()}
+    figures = {arm_name(side, term): [policy_figures([metrics[(side, term, k, i)] for i in range(cfg.eval_trials)], side)
+                                      for k in range(seeds)] for side, term in arms}
+    effects = {side: effect([p["mean_x_c"] for p in figures[arm_name(side, True)]],
+                            [p["mean_x_c"] for p in figures[arm_name(side, False)]]) for side in sides}
+    return {"seeds": seeds, "figures": figures, "effects": effects}
 
 
 def fmt_ci(x: float, ci, digits: int = 3) -> str:
@@ -355,7 +393,45 @@ def report(results: dict, cfg: Study3Config, cmd: str, wall_s: float) -> str:
         for name, row in check.items():
             r, o = row["render_t_ci95"], row["oracle_t_ci95"]
             lines.append(f"| {name} | {fmt_ci(r[0], r[1:])} | {fmt_ci(o[0], o[1:])} | {'yes' if row['agree'] else 'no'} |")
+        lines += render_evaluation_report(results, cfg)
     return "\n".join(lines) + "\n"
+
+
+def render_evaluation_report(results: dict, cfg: Study3Config) -> list[str]:
+    """The report's section on the held-out evaluation repeated in render mode, beside the engine's figures of the
+    same policies and trials."""
+    lines = ["", "## The held-out evaluation in render mode (PLAN.md section 6's rule)", ""]
+    rendered = results.get("render_evaluation")
+    if rendered is None:
+        disagreeing = sides_to_render(results["render_check"], "disagreeing")
+        return lines + [f"Not run (`--render-eval`). Sides whose arms' evaluation the plan's rule repeats in render "
+                        f"mode: {', '.join(disagreeing) if disagreeing else 'none (every arm agrees)'}."]
+    k = rendered["seeds"]
+    if not rendered["figures"]:
+        return lines + ["Run, on no side: every arm's render check agrees, so the plan's rule repeats none."]
+    lines += [f"The first {k} of {cfg.training_seeds} training seeds per arm"
+              + (" (a partial evaluation)" if k < cfg.training_seeds else "")
+              + f", each policy greedily on the held-out trials (seeds {EVAL_SEED0}+i, {cfg.eval_trials} x "
+                f"{cfg.eval_frames:,} frames) on the bus with the CNN on rendered frames, beside the engine's figures of "
+                "the same policies and trials. No loss events in render mode: its trials keep no per-frame series.", "",
+              "| arm | mean x_c, render (min .. max over seeds) | mean x_c, engine | weak-half share render / engine | "
+              "tracked share render / engine |", "|---|---|---|---|---|"]
+    for name, per_seed in rendered["figures"].items():
+        engine = results["figures"][name][:k]
+        v, e = [p["mean_x_c"] for p in per_seed], [p["mean_x_c"] for p in engine]
+        lines.append(f"| {name} | {np.mean(v):+.3f} ({min(v):+.3f} .. {max(v):+.3f}) | {np.mean(e):+.3f} | "
+                     f"{np.mean([p['weak_half_share'] for p in per_seed]):.3f} / "
+                     f"{np.mean([p['weak_half_share'] for p in engine]):.3f} | "
+                     f"{np.mean([p['tracked_share'] for p in per_seed]):.3f} / "
+                     f"{np.mean([p['tracked_share'] for p in engine]):.3f} |")
+    lines += ["", f"Effect of the term in render mode, d = with - without paired by training seed (95% t interval, df "
+              f"{k - 1}), beside the engine's d over the same seeds:", "",
+              "| weak side | d, render | t interval | d, engine (same seeds) |", "|---|---|---|---|"]
+    for side, d in rendered["effects"].items():
+        ci = f"[{d['t_ci95'][0]:+.4f}, {d['t_ci95'][1]:+.4f}]" if k > 1 else "no interval (one training seed)"
+        engine = np.mean(results["effects"][side]["per_seed"][:k])
+        lines.append(f"| {side} | {d['mean']:+.4f} | {ci} | {engine:+.4f} |")
+    return lines
 
 
 def plot(results: dict, path: Path) -> None:
@@ -379,7 +455,8 @@ def plot(results: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def run(cfg: Study3Config, out: Path, workers: int, render: bool) -> dict:
+def run(cfg: Study3Config, out: Path, workers: int, render: bool, render_eval: str | None = None,
+        render_eval_seeds: int | None = None) -> dict:
     tables = write_tables(cfg, out)
     check_folders(cfg, out)
     seeds = list(range(cfg.training_seeds))
@@ -409,8 +486,12 @@ def run(cfg: Study3Config, out: Path, workers: int, render: bool) -> dict:
                             for name, files in policies.items()},
                "figures": figures, "effects": effects, "side_effects": sides,
                "records": {name: evaluations[name.split("-")[0]][name] for name in policies}}
-    if render:
+    if render or render_eval:
         results["render_check"] = render_check(cfg, out, policies, tables, workers)
+    if render_eval:
+        sides = sides_to_render(results["render_check"], render_eval)
+        seeds = min(cfg.training_seeds, render_eval_seeds or cfg.training_seeds)
+        results["render_evaluation"] = render_evaluation(cfg, out, policies, sides, seeds, workers)
     return results
 
 
@@ -425,6 +506,13 @@ def main(argv=None) -> int:
     p.add_argument("--render-trials", type=int, default=None,
                    help="--render-check: trials per arm, fewer than the plan's to run the check in parts (the trials "
                         "that have run are reused; the report says how many of the planned it holds)")
+    p.add_argument("--render-eval", choices=("disagreeing", "all"), default=None,
+                   help="after the render check (implied), repeat the held-out evaluation in render mode on the bus: "
+                        "disagreeing, PLAN.md section 6's rule (both arms of every side with an arm that disagreed), "
+                        "or all; trials are reused, so it can run in parts")
+    p.add_argument("--render-eval-seeds", type=int, default=None,
+                   help="--render-eval: the first N training seeds only, to run it in parts (the report says how "
+                        "many of the arm's seeds it holds)")
     p.add_argument("--measurement", default=Study3Config.measurement,
                    help="results/study3/<MEASUREMENT>-<region>.json: the CNN measurement of the oracle's tables "
                         "(Study3Config.measurement)")
@@ -440,7 +528,8 @@ def main(argv=None) -> int:
     os.chdir(ROOT)  # the worlds name their tables relative to the checkout, as the launcher's trials do
     t0 = time.perf_counter()
     try:
-        results = run(cfg, out, max(1, ns.workers), ns.render_check)
+        results = run(cfg, out, max(1, ns.workers), ns.render_check, ns.render_eval,
+                      None if ns.render_eval_seeds is None else max(1, ns.render_eval_seeds))
         results["planned_render_trials"] = planned_render_trials
     except (ValueError, OSError) as exc:
         print(f"study3: {str(exc).splitlines()[0]}", file=sys.stderr)

@@ -86,6 +86,24 @@ def test_policy_figures_by_hand():
     assert study3.policy_figures(records[:1], "right")["weak_half_share"] == pytest.approx(2000 / 8000)
 
 
+def test_a_bus_trials_figures_have_no_loss_events_and_the_rest_as_the_engines():
+    """The bus trials' metrics keep no per-frame series: their figures leave loss events out, not as zero."""
+    records = [record(9000, 8000, -0.1, 6000, 2000, 3), record(9000, 6000, 0.2, 1000, 5000, 1)]
+    bus = [{k: v for k, v in r.items() if k not in ("loss_events", "resets")} for r in records]
+    figures = study3.policy_figures(bus, "left")
+    assert "loss_events_per_h" not in figures and "resets" not in figures
+    assert figures == {k: v for k, v in study3.policy_figures(records, "left").items()
+                       if k not in ("loss_events_per_h", "resets")}
+
+
+def test_the_render_evaluation_repeats_both_arms_of_a_side_where_one_disagrees():
+    check = {"left-with": {"agree": True}, "left-without": {"agree": False},
+             "right-with": {"agree": True}, "right-without": {"agree": True}}
+    assert study3.sides_to_render(check, "disagreeing") == ["left"]
+    assert study3.sides_to_render(check, "all") == ["left", "right"]
+    assert study3.sides_to_render({k: {"agree": True} for k in check}, "disagreeing") == []
+
+
 def test_the_effect_is_paired_by_training_seed():
     with_term, without = [0.05, 0.02, 0.04, 0.01, 0.03], [0.01, 0.03, 0.00, 0.00, 0.02]
     d = np.subtract(with_term, without)
@@ -130,12 +148,28 @@ def test_quick_study3_runs_resumes_refuses_other_settings_and_checks_render_mode
     assert "--backend cnn" in summary["command"] and "--fog-region left_half" in summary["command"]
     assert "--training false" in summary["command"]  # greedy: fixed weights, as the oracle trials beside them
     assert "sim:--fog-blur-sigma-px" in summary["command"] and summary["metrics"]["frames"] == study3.QUICK.render_frames
-    # a second run reuses the trained policies; other settings in the same folder are refused in one line
+    # a second run reuses the trained policies and the render check's trials, and repeats the held-out
+    # evaluation on the bus; other settings in the same folder are refused in one line
     stamp = (out / "training" / "seed0" / "left-with" / "stage3.pt").stat().st_mtime_ns
-    again = subprocess.run([sys.executable, "-m", "research.studies.study3", "--quick", "--out", str(out)],
-                           cwd=ROOT, capture_output=True, text=True, timeout=600)
+    trial_stamp = (out / "render_check" / "left-with" / "trial0" / "summary.json").stat().st_mtime_ns
+    again = subprocess.run([sys.executable, "-m", "research.studies.study3", "--quick", "--render-eval", "all",
+                            "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr
     assert (out / "training" / "seed0" / "left-with" / "stage3.pt").stat().st_mtime_ns == stamp
+    assert (out / "render_check" / "left-with" / "trial0" / "summary.json").stat().st_mtime_ns == trial_stamp
+    rendered = json.loads((out / "study3.json").read_text())["render_evaluation"]
+    assert set(rendered["figures"]) == set(check) and rendered["seeds"] == 1
+    trials = [json.loads((out / "render_eval" / "right-without" / "seed0" / f"trial{i}" / "summary.json").read_text())
+              for i in range(study3.QUICK.eval_trials)]
+    assert f"--seed {study3.EVAL_SEED0 + 1}" in trials[1]["command"]  # the held-out seeds, not the check's
+    assert "--fog-region right_half" in trials[1]["command"] and "policies/right-without/seed0.pt" in trials[1]["command"]
+    assert all(t["metrics"]["frames"] == study3.QUICK.eval_frames for t in trials)
+    visible = [t["metrics"]["visible_frames"] for t in trials]
+    by_hand = sum(t["metrics"]["target_x_mean"] * v for t, v in zip(trials, visible)) / sum(visible) if sum(visible) else 0.0
+    assert rendered["figures"]["right-without"][0]["mean_x_c"] == pytest.approx(by_hand)
+    assert rendered["effects"]["right"]["mean"] == pytest.approx(
+        rendered["figures"]["right-with"][0]["mean_x_c"] - rendered["figures"]["right-without"][0]["mean_x_c"])
+    assert "## The held-out evaluation in render mode" in (out / "report.md").read_text()
     other = subprocess.run([sys.executable, "-m", "research.studies.study3", "--out", str(out)],
                            cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert other.returncode == 2 and "other settings" in other.stderr
