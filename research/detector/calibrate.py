@@ -287,6 +287,12 @@ def meets_rule(weak: dict, clear: dict) -> bool:
         weak["mean_confidence"] <= WEAKNESS_MAX_CONFIDENCE_RATIO * clear["mean_confidence"])
 
 
+def rung_meets_rule(cells: list[dict]) -> bool:
+    """A rung qualifies when every cell meets the rule and at least one has weak-half detections to compare: a rung
+    that hides the diver everywhere meets the confidence part only vacuously (PLAN.md, the biased-data section)."""
+    return all(x["meets_rule"] for x in cells) and any(x["weak"]["mean_confidence"] is not None for x in cells)
+
+
 def measure_weakness(detector, region: str, rungs: list[dict], frames: int) -> dict:
     """Study 3's ladder over ``region`` (module docstring): each rung (CameraParams fields) measured in every cell,
     the weak and the clear half each on its own seed 35,900 + j; returns the cells and the chosen rung (or None)."""
@@ -299,7 +305,7 @@ def measure_weakness(detector, region: str, rungs: list[dict], frames: int) -> d
             weak = measure_half(detector, region, weak_bearing, base, cell, frames, j)
             clear = measure_half(detector, region, clear_bearing, base, cell, frames, j + 1)
             cells.append({"distance_m": list(cell), "weak": weak, "clear": clear, "meets_rule": meets_rule(weak, clear)})
-        out.append({"camera": rung, "cells": cells, "meets_rule": all(x["meets_rule"] for x in cells)})
+        out.append({"camera": rung, "cells": cells, "meets_rule": rung_meets_rule(cells)})
         print(json.dumps({"region": region, "camera": rung, "meets_rule": out[-1]["meets_rule"],
                           "weak_recall": [x["weak"]["recall"] for x in cells],
                           "weak_confidence": [x["weak"]["mean_confidence"] for x in cells],

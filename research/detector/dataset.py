@@ -26,6 +26,8 @@ class Sample:
     """Diver pixels, only where the diver is visible at all (visibility above the camera's minimum)."""
     box: tuple[float, float, float, float] | None
     in_fog: bool
+    degraded: bool = False
+    """The camera carries blur or noise over its fog region (degraded_camera) and the diver's box centre is in it."""
 
 
 BEARINGS = {"any": (-0.95, 0.95), "left": (0.38, 0.95), "right": (-0.95, -0.38), "left_half": (0.15, 0.95),
@@ -102,5 +104,6 @@ def render_samples(n: int, seed: int, vary_water: bool = True, fog: str | None =
         rgb, mask = cam.render(state, pose, rng)
         if view.box is None:
             mask = np.zeros_like(mask)
-        yield Sample(rgb, mask, view.box, view.in_fog)
+        degraded = view.box is not None and view.in_fog and (params.fog_blur_sigma_px > 0 or params.fog_noise_std_dn > 0)
+        yield Sample(rgb, mask, view.box, view.in_fog, degraded)
     sim.close()

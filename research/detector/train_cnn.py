@@ -15,6 +15,12 @@ runs/diver_cnn.pt: the shipped detector (services/detector/weights/) changes onl
 adds the box-quality map, trained as YOLOv7's objectness (quality_targets), on frames that also carry
 turbid-water blur and noise over a random half (research.detector.dataset.degraded_camera; results/study3/PLAN.md,
 the section of the IoU-confidence CNN).
+
+    python -m research.detector.train_cnn --quality-head --degrade --annotation-miss 0.5 \
+        --out services/detector/weights/diver_cnn_biased.pt
+
+is the same model trained on biased labels: half the divers in a blurred or noisy half go unlabelled, as an
+annotator misses the divers turbid water hides (results/study3/PLAN.md, the biased-data section).
 """
 from __future__ import annotations
 
@@ -36,19 +42,28 @@ from services.detector.sort import iou_matrix
 from services.runtime.cli import run_tool
 
 ROOT = Path(__file__).resolve().parents[2]
+ANNOTATOR_STREAM = 7
+"""The biased annotator's generator is default_rng([seed, ANNOTATOR_STREAM]): independent of the frames' draws."""
 
 
-def build_dataset(frames: int, seed: int, degrade: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Images (N, 240, 320, 3), 1/4-resolution masks (N, 1, 60, 80) and true boxes (N, 4; NaN: out of view)."""
+def build_dataset(frames: int, seed: int, degrade: bool = False,
+                  annotation_miss: float = 0.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:
+    """Images (N, 240, 320, 3), 1/4-resolution masks (N, 1, 60, 80), true boxes (N, 4; NaN: out of view or
+    unlabelled) and the count of labels dropped: a degraded diver (Sample.degraded) loses its label with probability
+    ``annotation_miss`` (the biased annotator; draws from their own generator, so the frames do not change)."""
     images = np.zeros((frames, 240, 320, 3), np.uint8)
     masks = np.zeros((frames, 1, 60, 80), np.float32)
     boxes = np.full((frames, 4), np.nan, np.float32)
+    annotator, dropped = np.random.default_rng([seed, ANNOTATOR_STREAM]), 0
     for i, s in enumerate(render_samples(frames, seed, degrade=degrade)):
         images[i] = s.rgb
+        if s.degraded and annotator.random() < annotation_miss:
+            dropped += 1
+            continue
         masks[i, 0] = s.mask.reshape(60, 4, 80, 4).mean(axis=(1, 3))  # area average to 1/4 resolution
         if s.box is not None:
             boxes[i] = s.box
-    return torch.from_numpy(images), torch.from_numpy(masks), torch.from_numpy(boxes)
+    return torch.from_numpy(images), torch.from_numpy(masks), torch.from_numpy(boxes), dropped
 
 
 def augment(batch: torch.Tensor, masks: torch.Tensor, boxes: torch.Tensor,
@@ -110,15 +125,22 @@ def main(argv=None) -> int:
                         help="add the box-quality map, trained to the IoU of the mask's box (quality_targets)")
     parser.add_argument("--degrade", action="store_true",
                         help="training frames also carry blur and noise over a random half (dataset.degraded_camera)")
+    parser.add_argument("--annotation-miss", type=float, default=0.0, metavar="P",
+                        help="biased labels: a diver whose box centre is in the blurred or noisy half loses its label "
+                             "with probability P (with --degrade; results/study3/PLAN.md, the biased-data section)")
     parser.add_argument("--out", type=Path, default=Path("runs/diver_cnn.pt"),
                         help=f"weights file (the shipped detector: --out {DEFAULT_WEIGHTS.relative_to(ROOT)})")
     ns = parser.parse_args(argv)
+    if not 0.0 <= ns.annotation_miss <= 1.0:
+        parser.error(f"--annotation-miss {ns.annotation_miss:g}: a probability, in [0, 1]")
+    if ns.annotation_miss > 0 and not ns.degrade:
+        parser.error("--annotation-miss drops the labels of degraded divers: it needs --degrade")
     ns.out.parent.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(ns.seed)
     torch.set_num_threads(ns.threads)
     t0 = time.perf_counter()
-    images, masks, boxes = build_dataset(ns.train_frames, ns.seed, ns.degrade)
-    print(f"rendered {len(images)} frames in {time.perf_counter() - t0:.0f} s", flush=True)
+    images, masks, boxes, dropped = build_dataset(ns.train_frames, ns.seed, ns.degrade, ns.annotation_miss)
+    print(f"rendered {len(images)} frames in {time.perf_counter() - t0:.0f} s, {dropped} labels dropped", flush=True)
     model = DiverNet(ns.width, ns.quality_head)
     opt = torch.optim.Adam(model.parameters(), lr=ns.learning_rate)
     steps = ns.epochs * ((len(images) + ns.batch_size - 1) // ns.batch_size)
@@ -148,7 +170,8 @@ def main(argv=None) -> int:
             break
     train_s = time.perf_counter() - t0
     meta = {"command": "python -m research.detector.train_cnn " + " ".join(argv if argv is not None else sys.argv[1:]),
-            "train_frames": ns.train_frames, "seed": ns.seed, "epochs_done": epoch + 1, "train_time_s": round(train_s)}
+            "train_frames": ns.train_frames, "seed": ns.seed, "labels_dropped": dropped,
+            "epochs_done": epoch + 1, "train_time_s": round(train_s)}
     save_weights(model.eval(), ns.out, meta)
     metrics = evaluate(CnnDetector(ns.out), ns.eval_frames, ns.eval_seed)
     save_weights(model, ns.out, {**meta, "evaluation": metrics})

@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 import torch
 
-from research.detector.dataset import DEGRADE_MAX_BLUR_PX, DEGRADE_MAX_NOISE_DN, degraded_camera
-from research.detector.train_cnn import augment, quality_targets
+from research.detector.dataset import DEGRADE_MAX_BLUR_PX, DEGRADE_MAX_NOISE_DN, degraded_camera, render_samples
+from research.detector.train_cnn import augment, build_dataset, quality_targets
 from sim.params import CameraParams
 
 
@@ -47,3 +47,26 @@ def test_degraded_frames_weaken_a_half_within_the_ladders_ranges():
     assert np.mean([d.fog_blur_sigma_px == 0 for d in weak]) == pytest.approx(1 / 3, abs=0.05)
     assert np.mean([d.fog_noise_std_dn == 0 for d in weak]) == pytest.approx(1 / 3, abs=0.05)
     assert all(d == CameraParams() for d in draws if d.fog_region == "none")
+
+
+def test_the_biased_annotator_drops_only_degraded_divers_and_leaves_the_frames_alone():
+    frames, seed = 80, 3
+    samples = list(render_samples(frames, seed, degrade=True))
+    degraded = np.array([s.degraded for s in samples])
+    in_view = np.array([s.box is not None for s in samples])
+    assert degraded.any() and (in_view & ~degraded).any()
+    assert all(s.in_fog for s in samples if s.degraded)  # a degraded diver is one in the weakened half
+    rgb = np.stack([s.rgb for s in samples])
+    for p in (0.0, 0.5, 1.0):
+        images, masks, boxes, dropped = build_dataset(frames, seed, degrade=True, annotation_miss=p)
+        assert np.array_equal(images.numpy(), rgb)  # the annotator's draws do not move the frames'
+        labelled = ~torch.isnan(boxes[:, 0]).numpy()
+        lost = in_view & ~labelled
+        assert not (lost & ~degraded).any()  # only degraded divers lose their label ...
+        assert dropped == lost.sum()
+        assert not masks[torch.from_numpy(lost)].any()  # ... and then all of it: a frame without a diver
+        assert masks[torch.from_numpy(labelled)].flatten(1).amax(1).min() > 0
+        if p == 0.0:
+            assert dropped == 0
+        if p == 1.0:
+            assert np.array_equal(lost, degraded)

@@ -92,12 +92,21 @@ def test_the_banded_measurement_has_a_weak_and_a_clear_half_per_cell_and_band_ea
 
 
 @pytest.mark.parametrize("rungs", [calibrate.attenuation_rungs([0.5, 1.0]), calibrate.blur_noise_rungs([(1, 8), (4, 32)])])
-def test_a_detector_that_sees_nothing_meets_the_rule_on_the_first_rung(rungs):
+def test_a_detector_that_sees_nothing_meets_every_cell_and_still_no_rung(rungs):
     result = calibrate.measure_weakness(BlindDetector(), "right_half", rungs, frames=2)
     first = result["rungs"][0]
-    assert result["chosen_camera"] == rungs[0] and first["meets_rule"]
+    assert all(c["meets_rule"] for c in first["cells"]) and not first["meets_rule"]  # only vacuously: no confidence
+    assert result["chosen_camera"] is None
     assert all(c["weak"]["recall"] == 0.0 and c["weak"]["frames_with_diver"] == 2 for c in first["cells"])
     assert [c["distance_m"] for c in first["cells"]] == [list(c) for c in calibrate.WEAKNESS_CELLS_M]
+
+
+def test_a_rung_qualifies_with_one_cell_of_weak_detections_and_the_others_empty():
+    seen = {"weak": {"recall": 0.5, "mean_confidence": 0.4}, "meets_rule": True}
+    empty = {"weak": {"recall": 0.0, "mean_confidence": None}, "meets_rule": True}
+    assert calibrate.rung_meets_rule([seen, empty, empty])
+    assert not calibrate.rung_meets_rule([empty, empty, empty])
+    assert not calibrate.rung_meets_rule([{**seen, "meets_rule": False}, empty, empty])
 
 
 def half(recall, confidence):
