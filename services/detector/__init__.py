@@ -12,3 +12,6 @@ does not import torch (an oracle-backend detector starts without it)."""
 IOU_WEIGHTS = DEFAULT_WEIGHTS.with_name("diver_cnn_iou.pt")
 """The second committed CNN: a box-quality head trained to the IoU of its box (YOLOv7's objectness), on frames with
 blur and noise over a random half (research.detector.train_cnn --quality-head --degrade; study 3)."""
+BIASED_WEIGHTS = DEFAULT_WEIGHTS.with_name("diver_cnn_biased.pt")
+"""The third committed CNN: the IoU model's recipe on biased labels, half the divers in the blurred or noisy half
+left unlabelled (research.detector.train_cnn --quality-head --degrade --annotation-miss 0.5; study 3)."""

@@ -138,3 +138,17 @@ def test_committed_iou_model_finds_the_diver_as_well_as_the_shipped_one():
     r = json.loads(out.stdout.strip().splitlines()[-1])
     assert r["precision"] >= 0.95 and r["recall"] >= 0.95 and r["mean_iou"] >= 0.80, r
     assert r["mean_confidence_fog"] < r["mean_confidence_clear"], r
+
+
+def test_committed_biased_model_is_less_sure_of_a_fogged_diver_than_the_iou_model():
+    """The third committed model (diver_cnn_biased.pt), trained as the IoU model but with half the degraded divers
+    unlabelled, on a fresh seed: it still finds the diver, and its confidence falls further in fog than the IoU
+    model's on the same frames (results/study3/WEAKNESS.md, the biased-data ladder)."""
+    from research.detector.evaluate import evaluate
+    from services.detector import BIASED_WEIGHTS, IOU_WEIGHTS
+    from services.detector.cnn import CnnDetector
+
+    biased, iou = (evaluate(CnnDetector(w), 120, 4243) for w in (BIASED_WEIGHTS, IOU_WEIGHTS))
+    assert biased["precision"] >= 0.95 and biased["recall"] >= 0.95, biased
+    ratio = {name: r["mean_confidence_fog"] / r["mean_confidence_clear"] for name, r in (("biased", biased), ("iou", iou))}
+    assert ratio["biased"] < ratio["iou"], ratio
