@@ -37,6 +37,7 @@ import numpy as np
 import aquatrack
 from research.detector.dataset import BEARINGS, render_samples
 from research.detector.evaluate import match_frame
+from research.studies.statistics import wilson_ci
 from services.detector.backends import CnnConfig
 from services.detector.cnn import DEFAULT_WEIGHTS, CnnDetector
 from services.runtime import channels as ch
@@ -159,15 +160,6 @@ def measure_bursts(detector, frames: int, seed: int) -> dict:
         core.close()
     return {"frames_with_diver": total, "miss_rate": misses / max(1, total),
             "mean_miss_run_frames": float(np.mean(runs)) if runs else 1.0, "miss_runs": len(runs)}
-
-
-def wilson_ci(successes: int, n: int) -> list[float]:
-    from scipy.stats import binomtest
-
-    if n == 0:
-        return [0.0, 1.0]
-    ci = binomtest(successes, n).proportion_ci(confidence_level=0.95, method="wilson")
-    return [float(ci.low), float(ci.high)]
 
 
 def band_bearings(band: tuple[float, float], side: str, base: CameraParams) -> tuple[float, float]:

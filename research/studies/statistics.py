@@ -25,6 +25,16 @@ def bootstrap_ci(values, confidence: float = 0.95, resamples: int = 10_000, seed
     return float(lo), float(hi)
 
 
+def wilson_ci(successes: int, n: int) -> list[float]:
+    """95% Wilson score interval of a proportion successes / n (scipy's binomtest); [0, 1] without a trial."""
+    from scipy.stats import binomtest
+
+    if n == 0:
+        return [0.0, 1.0]
+    ci = binomtest(successes, n).proportion_ci(confidence_level=0.95, method="wilson")
+    return [float(ci.low), float(ci.high)]
+
+
 @dataclass(frozen=True)
 class Column:
     n: int

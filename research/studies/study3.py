@@ -38,7 +38,7 @@ import numpy as np
 
 from research.jobs import LocalPool
 from research.studies.experiments import rel
-from research.studies.statistics import bootstrap_ci, t_interval
+from research.studies.statistics import bootstrap_ci, t_interval, wilson_ci
 from services.detector import DEFAULT_WEIGHTS
 from services.runtime import channels as ch
 from services.runtime.cli import run_tool
@@ -336,6 +336,7 @@ def report(results: dict, cfg: Study3Config, cmd: str, wall_s: float) -> str:
              f"{cfg.stage2_frames:,} + {cfg.stage3_frames:,} frames in the arm's condition; each policy greedily on "
              f"{cfg.eval_trials} trials x {cfg.eval_frames:,} frames (seeds {EVAL_SEED0}+i, the scenario reset after a "
              f"loss, no censoring of x_c). Wall time {wall_s / 60:.1f} min.", "",
+             *weakness_report(results), "",
              "Per arm, the mean over training seeds (min .. max over seeds):", "",
              "| arm | mean x_c | share of tracked frames in the weak half | tracked share | immediate reward yaw / pitch |"
              " loss events per h (20 / 100 / 250 frames) |", "|---|---|---|---|---|---|"]
@@ -395,6 +396,35 @@ def report(results: dict, cfg: Study3Config, cmd: str, wall_s: float) -> str:
             lines.append(f"| {name} | {fmt_ci(r[0], r[1:])} | {fmt_ci(o[0], o[1:])} | {'yes' if row['agree'] else 'no'} |")
         lines += render_evaluation_report(results, cfg)
     return "\n".join(lines) + "\n"
+
+
+def weakness_report(results: dict) -> list[str]:
+    """The report's table of the weakness the oracle draws from: per side, the CNN's measured recall (95% Wilson) and
+    mean confidence of the weak and the clear half per cell (and band), from the run's oracle tables."""
+    lines = ["## The weakness, as measured on the CNN (the oracle's tables)", ""]
+    for side, path in results["tables"].items():
+        table = json.loads((ROOT / path).read_text())
+        lines += [f"Weak side {side} (`{path}`; {table['source']}): recall [95% Wilson] / mean confidence of the "
+                  "detections, and the weak half's confidence as a ratio of the clear half's.", "",
+                  r"| distance [m] | \|x_c\| band | weak half | clear half | confidence ratio |", "|---|---|---|---|---|"]
+        halves: dict[tuple, dict] = {}
+        for cell in table["cells"]:
+            halves.setdefault((tuple(cell["distance_m"]), tuple(cell.get("abs_x_c", (0.0, 1.0)))), {})[cell["fog"]] = cell
+
+        def fmt(cell: dict) -> str:
+            n, hits = cell["frames_with_diver"], cell["frames_with_diver"] - cell["misses"]
+            lo, hi = wilson_ci(hits, n)
+            conf = "none" if cell["mean_confidence"] is None else f"{cell['mean_confidence']:.3f}"
+            return f"{hits / max(1, n):.3f} [{lo:.3f}, {hi:.3f}] / {conf}"
+
+        for (distance, band), pair in halves.items():
+            weak, clear = pair[True], pair[False]
+            ratio = ("none" if weak["mean_confidence"] is None or not clear["mean_confidence"]
+                     else f"{weak['mean_confidence'] / clear['mean_confidence']:.2f} x")
+            lines.append(f"| {distance[0]:g}-{distance[1]:g} | {band[0]:g}-{band[1]:g} | {fmt(weak)} | {fmt(clear)} | "
+                         f"{ratio} |")
+        lines.append("")
+    return lines[:-1]
 
 
 def render_evaluation_report(results: dict, cfg: Study3Config) -> list[str]:

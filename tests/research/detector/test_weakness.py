@@ -19,14 +19,6 @@ def test_right_half_is_left_half_mirrored():
     assert np.array_equal(left[::-1], right) and np.sum(right == 2.0) == len(right) // 2
 
 
-@pytest.mark.parametrize("k, n", [(0, 10), (5, 10), (27, 500)])
-def test_wilson_interval_matches_its_closed_form(k, n):
-    z, p = 1.959963984540054, k / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    assert calibrate.wilson_ci(k, n) == pytest.approx([centre - half, centre + half], rel=1e-9, abs=1e-12)
-
-
 @pytest.mark.parametrize("bearing, side", [("left_half", -1), ("right_half", 1)])
 def test_the_half_bearings_put_the_box_centre_in_that_half(bearing, side):
     width = CameraParams().width_px

@@ -1,10 +1,10 @@
-"""Bootstrap CI and censoring on hand-made trials."""
+"""Bootstrap CI, the Wilson interval and censoring on hand-made trials."""
 import math
 
 import numpy as np
 import pytest
 
-from research.studies.statistics import bootstrap_ci, column
+from research.studies.statistics import bootstrap_ci, column, wilson_ci
 
 
 def test_bootstrap_ci_of_constant_trials_is_the_value():
@@ -34,3 +34,11 @@ def test_censored_trials_are_counted_and_marked_not_hidden():
     every = column([9000] * 5, censored=[True] * 5)
     assert "(all 5 censored)" in every.text() and every.ci95 == (9000.0, 9000.0)
     assert "censored" not in column([1.0, 2.0]).text(3)
+
+
+@pytest.mark.parametrize("k, n", [(0, 10), (5, 10), (27, 500)])
+def test_wilson_interval_matches_its_closed_form(k, n):
+    z, p = 1.959963984540054, k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    assert wilson_ci(k, n) == pytest.approx([centre - half, centre + half], rel=1e-9, abs=1e-12)

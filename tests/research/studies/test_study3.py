@@ -65,6 +65,21 @@ def test_a_banded_measurement_gives_a_banded_table_looked_up_by_the_box_centres_
     assert missed.lookup(False, 0.0, 4.0, 0.05) == pytest.approx((1 / 502, 0.8))
 
 
+def test_the_report_states_the_measured_weakness_per_cell_with_its_wilson_interval(tmp_path, monkeypatch):
+    """Done-when of issue 23: the CNN's recall and confidence in the weak half are in the report itself."""
+    table = study3.weakness_table(WEAKNESS, {"fog_blur_sigma_px": 8.0, "fog_noise_std_dn": 64.0})
+    (tmp_path / "t.json").write_text(json.dumps(table))
+    monkeypatch.setattr(study3, "ROOT", tmp_path)
+    lines = study3.weakness_report({"tables": {"left": "t.json"}})
+    rows = [line for line in lines if line.startswith("| 2.5-3.5") or line.startswith("| 3.5-5")]
+    def wilson(k, n):
+        ci = stats.binomtest(k, n).proportion_ci(method="wilson")
+        return f"[{ci.low:.3f}, {ci.high:.3f}]"
+
+    assert rows[0] == f"| 2.5-3.5 | 0-1 | 0.578 {wilson(289, 500)} / 0.886 | 0.900 {wilson(450, 500)} / 0.940 | 0.94 x |"
+    assert rows[1] == f"| 3.5-5 | 0-1 | 0.000 {wilson(0, 400)} / none | 0.840 {wilson(420, 500)} / 0.900 | none |"
+
+
 def record(frames, visible, x_mean, hist_left, hist_right, events):
     hist = [0] * 40
     hist[10], hist[30] = hist_left, hist_right
