@@ -336,7 +336,7 @@ def report(results: dict, cfg: Study3Config, cmd: str, wall_s: float) -> str:
              f"{cfg.stage2_frames:,} + {cfg.stage3_frames:,} frames in the arm's condition; each policy greedily on "
              f"{cfg.eval_trials} trials x {cfg.eval_frames:,} frames (seeds {EVAL_SEED0}+i, the scenario reset after a "
              f"loss, no censoring of x_c). Wall time {wall_s / 60:.1f} min.", "",
-             *weakness_report(results), "",
+             *weakness_report(results), "", "## The arms on the fast engine (PLAN.md section 5)", "",
              "Per arm, the mean over training seeds (min .. max over seeds):", "",
              "| arm | mean x_c | share of tracked frames in the weak half | tracked share | immediate reward yaw / pitch |"
              " loss events per h (20 / 100 / 250 frames) |", "|---|---|---|---|---|---|"]
