@@ -116,6 +116,23 @@ def test_every_named_command_has_help(help_of, module):
     assert "usage:" in res.stdout
 
 
+@pytest.fixture(scope="module")
+def bad_flag_of():
+    """Module -> its run with a flag it does not have, every NAMED_COMMANDS module's once, two at a time."""
+    with ThreadPoolExecutor(2) as pool:
+        return dict(zip(NAMED_COMMANDS, pool.map(lambda m: run([PY, "-m", m, "--no-such-flag"], timeout=120),
+                                                 NAMED_COMMANDS)))
+
+
+@pytest.mark.parametrize("module", NAMED_COMMANDS)
+def test_every_named_command_refuses_an_unknown_flag_in_one_line(bad_flag_of, module):
+    """One line, status 2: naming the flag, or first the arguments it requires (argparse checks those first)."""
+    res = bad_flag_of[module]
+    assert res.returncode == 2, res.stdout[-1000:] + res.stderr[-1000:]
+    one_line_failure(res, "")
+    assert "--no-such-flag" in res.stderr or "arguments are required" in res.stderr, res.stderr
+
+
 def corrupt_file(tmp_path, name: str) -> str:
     path = tmp_path / name
     path.write_bytes(os.urandom(4096))

@@ -20,7 +20,8 @@ first ladder's fog attenuations, --attenuations), the CNN's recall (with its 95%
 bootstrap interval) with the diver's box centre in the weak half and in the clear half, at 2.5-3.5, 3.5-4.5 and
 4.5-5.0 m, --frames-per-cell frames with the diver in view per cell (default 500 in this mode), seeds
 35,900 + j; and the plan's choice: the smallest rung at which every cell's weak-half miss rate is at
-least 30% and its mean confidence at most 0.6 x the clear half's. With --false-positives FRAMES it measures instead
+least 30% and its mean confidence at most 0.6 x the clear half's, with weak-half detections in at least one cell (a
+rung that hides the diver everywhere meets the confidence part only vacuously). With --false-positives FRAMES it measures instead
 each rung's false positives on renders without the diver (the boxes the degraded half makes up).
 """
 from __future__ import annotations
@@ -37,11 +38,11 @@ import numpy as np
 import aquatrack
 from research.detector.dataset import BEARINGS, render_samples
 from research.detector.evaluate import match_frame
-from research.studies.statistics import wilson_ci
+from research.studies.statistics import bootstrap_ci, wilson_ci
 from services.detector.backends import CnnConfig
 from services.detector.cnn import DEFAULT_WEIGHTS, CnnDetector
 from services.runtime import channels as ch
-from services.runtime.cli import run_tool
+from services.runtime.cli import OneLineParser, run_tool
 from services.runtime.config import add_config_args, config_from_args, config_to_json
 from services.runtime.messages import decode_image
 from sim.core import SimConfig, SimCore, WorldParams
@@ -177,8 +178,6 @@ def measure_half(detector, region: str, side: str, base: CameraParams, cell: tup
                  seed: int, band: tuple[float, float] = (0.0, 1.0)) -> dict:
     """Recall and confidence of the CNN over ``frames`` rendered frames (water ``base``) with the diver in view, its
     box centre in the image half ``side`` (a BEARINGS half) at |x_c| in ``band`` (normalised to the half width)."""
-    from research.studies.statistics import bootstrap_ci
-
     whole = band == (0.0, 1.0)
     bearing, budget = (side, 4 * frames) if whole else (band_bearings(band, side, base), 20 * frames)
     shown, hits, confs = 0, 0, []
@@ -307,7 +306,7 @@ def measure_weakness(detector, region: str, rungs: list[dict], frames: int) -> d
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m research.detector.calibrate", description=__doc__.split("\n\n")[0],
+    parser = OneLineParser(prog="python -m research.detector.calibrate", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--frames-per-cell", type=int, default=None,
                         help="rendered frames per cell (default 60; with --weakness 500 with the diver in view)")

@@ -28,6 +28,8 @@ class Sample:
     in_fog: bool
     degraded: bool = False
     """The camera carries blur or noise over its fog region (degraded_camera) and the diver's box centre is in it."""
+    camera: CameraParams | None = None
+    """The frame's camera: its water, fog region, blur and noise."""
 
 
 BEARINGS = {"any": (-0.95, 0.95), "left": (0.38, 0.95), "right": (-0.95, -0.38), "left_half": (0.15, 0.95),
@@ -105,5 +107,5 @@ def render_samples(n: int, seed: int, vary_water: bool = True, fog: str | None =
         if view.box is None:
             mask = np.zeros_like(mask)
         degraded = view.box is not None and view.in_fog and (params.fog_blur_sigma_px > 0 or params.fog_noise_std_dn > 0)
-        yield Sample(rgb, mask, view.box, view.in_fog, degraded)
+        yield Sample(rgb, mask, view.box, view.in_fog, degraded, params)
     sim.close()

@@ -20,7 +20,7 @@ from research.detector.dataset import render_samples
 from services.detector.backends import ColorDetector
 from services.detector.cnn import DEFAULT_WEIGHTS, CnnDetector
 from services.detector.sort import iou_matrix
-from services.runtime.cli import run_tool
+from services.runtime.cli import OneLineParser, run_tool
 
 IOU_MATCH = 0.5
 
@@ -67,7 +67,7 @@ def evaluate(detector, frames: int, seed: int) -> dict:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m research.detector.evaluate", description=__doc__.split("\n\n")[0],
+    parser = OneLineParser(prog="python -m research.detector.evaluate", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--frames", type=int, default=300, help="clear-water frames to render")
     parser.add_argument("--seed", type=int, default=777, help="render seed (pick one not used in training)")

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from services.detector.sort import Sort, SortConfig, box_of
-from services.runtime.cli import run_tool
+from services.runtime.cli import OneLineParser, run_tool
 
 CLASSIC_DEFAULTS = {"max_age": 1, "min_hits": 3, "iou_threshold": 0.3}
 
@@ -40,7 +40,7 @@ def track_sequence(dets: dict[int, np.ndarray], config: SortConfig) -> list[str]
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m research.detector.mot", description=__doc__.split("\n\n")[0],
+    parser = OneLineParser(prog="python -m research.detector.mot", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("det_txt", type=Path, help="MOTChallenge det.txt")
     parser.add_argument("--classic", action="store_true", help="classic SORT (7-D state, its defaults)")

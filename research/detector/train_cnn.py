@@ -39,7 +39,7 @@ from research.detector.evaluate import evaluate
 from services.detector.backends import CnnConfig
 from services.detector.cnn import DEFAULT_WEIGHTS, CnnDetector, DiverNet, boxes_from_probability, save_weights
 from services.detector.sort import iou_matrix
-from services.runtime.cli import run_tool
+from services.runtime.cli import OneLineParser, run_tool
 
 ROOT = Path(__file__).resolve().parents[2]
 ANNOTATOR_STREAM = 7
@@ -109,7 +109,7 @@ def quality_loss(quality_logits: torch.Tensor, target: torch.Tensor, diver: torc
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m research.detector.train_cnn", description=__doc__.split("\n\n")[0],
+    parser = OneLineParser(prog="python -m research.detector.train_cnn", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--train-frames", type=int, default=2400)
     parser.add_argument("--epochs", type=int, default=14)

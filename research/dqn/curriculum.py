@@ -24,7 +24,7 @@ from pathlib import Path
 from research.gains import PRE_SEARCH_GAINS, pid_service_flags
 from services.dqn.config import SHIPPED_POLICIES, shipped_policy
 from services.dqn.core import ControllerConfig
-from services.runtime.cli import run_tool
+from services.runtime.cli import OneLineParser, run_tool
 from sim.diver import DEFAULT_SCENARIO, SCENARIOS
 
 
@@ -34,7 +34,7 @@ def run(cmd: list[str]) -> None:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m research.dqn.curriculum", description=__doc__.split("\n\n")[0],
+    p = OneLineParser(prog="python -m research.dqn.curriculum", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--out", type=Path, required=True, help="folder for stage reports and checkpoints")
     p.add_argument("--history", type=int, default=ControllerConfig.history, help="history size H")

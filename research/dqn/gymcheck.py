@@ -24,7 +24,7 @@ from gymnasium import spaces
 
 from research.engine.learner import LEARNERS, learner_for
 from services.dqn.agent import DoubleDqnAgent, DqnConfig
-from services.runtime.cli import run_tool
+from services.runtime.cli import OneLineParser, run_tool
 from services.runtime.config import add_config_args, config_from_args
 
 CARTPOLE_DEFAULTS = dict(learning_rate=2.3e-3, tau=1.0, target_update_every=128, batch_size=64,
@@ -101,7 +101,7 @@ def train(env_id: str, steps: int, config: DqnConfig, eval_every: int = 0, selec
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m research.dqn.gymcheck", description=__doc__.split("\n\n")[0],
+    parser = OneLineParser(prog="python -m research.dqn.gymcheck", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--env", default="CartPole-v1",
                         help="gymnasium env id (AquaTrack-v0: the project task, research.harness.gym_env)")

@@ -23,7 +23,7 @@ import torch
 from research.harness.inprocess import InProcessStack, StackConfig
 from services.dqn.core import add_controller_args, controller_configs
 from services.mux.core import MuxConfig
-from services.runtime.cli import run_tool
+from services.runtime.cli import OneLineParser, run_tool
 from services.runtime.config import config_to_json
 
 ROLLING_EPISODES = 20
@@ -67,7 +67,7 @@ def plot(episodes: list[tuple[int, int]], path: Path, title: str) -> None:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m research.dqn.learning_curve", description=__doc__.split("\n\n")[0],
+    p = OneLineParser(prog="python -m research.dqn.learning_curve", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--out", type=Path, required=True, help="folder for episodes.csv, curve.png, summary.json")
     p.add_argument("--frames", type=int, default=90000, help="frames of the run")

@@ -11,7 +11,6 @@ B_DQN of the plan's equal tuning (section 7) is the frames of every run, validat
 """
 from __future__ import annotations
 
-import argparse
 import json
 import multiprocessing
 import sys
@@ -20,7 +19,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from research.dqn.vector_train import TrainerConfig, train
-from services.runtime.cli import run_tool
+from services.runtime.cli import OneLineParser, run_tool
 from services.runtime.config import replace
 
 PLAN_GAMMAS = (0.95, 0.99)
@@ -83,7 +82,7 @@ def report_text(runs: list[dict], choice: dict, cmd: str) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m research.dqn.plateau_screen", description=__doc__.split("\n\n")[0])
+    p = OneLineParser(prog="python -m research.dqn.plateau_screen", description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--gammas", type=float, nargs="+", default=list(PLAN_GAMMAS))
     p.add_argument("--replay-sizes", type=int, nargs="+", default=list(PLAN_REPLAY_SIZES))

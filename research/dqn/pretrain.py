@@ -20,7 +20,7 @@ import torch
 import aquatrack
 from services.dqn.core import DqnCore, add_controller_args, controller_configs
 from services.runtime import channels as ch
-from services.runtime.cli import run_tool
+from services.runtime.cli import OneLineParser, run_tool
 from services.runtime.config import replace
 
 
@@ -43,7 +43,7 @@ def replay_logs(core: DqnCore, logs: list[Path]) -> int:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m research.dqn.pretrain", description=__doc__.split("\n\n")[0],
+    parser = OneLineParser(prog="python -m research.dqn.pretrain", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("logs", type=Path, nargs="+", help="lcm-logs recorded under PID control")
     parser.add_argument("--out", type=Path, required=True, help="checkpoint to write")

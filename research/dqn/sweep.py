@@ -24,7 +24,7 @@ import numpy as np
 from research.jobs import BackendError, init_ray
 from services.dqn.config import PAPER_HISTORIES
 from services.runtime.channels import TRIAL_FRAMES
-from services.runtime.cli import run_tool
+from services.runtime.cli import OneLineParser, run_tool
 
 SPACE = {
     "learning_rate": ("loguniform", 1e-5, 1e-3),
@@ -108,7 +108,7 @@ VALIDATION_ENGINES = ("batched", "inprocess")
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m research.dqn.sweep", description=__doc__.split("\n\n")[0])
+    p = OneLineParser(prog="python -m research.dqn.sweep", description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--samples", type=int, default=24, help="trials")
     p.add_argument("--workers", type=int, default=2, help="trials at once (one CPU each)")

@@ -24,7 +24,7 @@ from research.jobs import BACKENDS, BackendError, open_pool
 from research.studies.statistics import column
 from services.dqn.config import PAPER_HISTORIES, SHIPPED_POLICIES, shipped_policy
 from services.launcher.metrics import LOST_LIMIT_FRAMES
-from services.runtime.cli import run_tool
+from services.runtime.cli import OneLineParser, run_tool
 from services.runtime.config import HelpFormatter, add_config_args, config_from_args
 from services.runtime.modelfile import write_checksum
 from services.runtime.progress import progress_bar
@@ -104,7 +104,7 @@ MINIMAL_ARGS: list[str] = []
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m research.dqn.train_policies", description=__doc__,
+    p = OneLineParser(prog="python -m research.dqn.train_policies", description=__doc__,
                                 formatter_class=HelpFormatter)
     p.add_argument("--out", type=Path, default=Path("runs/policies"),
                    help="output folder (the recorded campaign: --out results/policies)")

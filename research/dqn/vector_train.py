@@ -7,7 +7,6 @@ What it runs and writes, in detail: research/README.md (vector_train).
 """
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import json
@@ -36,7 +35,7 @@ from services.launcher.lost_target import lost_beyond_recovery_now, reset_seed
 from services.launcher.metrics import TrialMetrics
 from services.mux.core import MuxConfig
 from services.pid.core import PidConfig
-from services.runtime.cli import run_tool
+from services.runtime.cli import OneLineParser, run_tool
 from services.runtime.config import HelpFormatter, add_config_args, config_from_args, config_to_json, param, replace
 from services.runtime.modelfile import write_checksum
 from services.runtime.progress import progress_bar
@@ -378,7 +377,7 @@ def greedy_trials(make_agent, history: int, trials: int, frames: int, seed0: int
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m research.dqn.vector_train", description=__doc__,
+    parser = OneLineParser(prog="python -m research.dqn.vector_train", description=__doc__,
                                      formatter_class=HelpFormatter)
     parser.add_argument("--out", type=Path, required=True, help="folder for checkpoints, train.json, episodes.csv")
     parser.add_argument("--tensorboard", action="store_true",

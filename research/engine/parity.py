@@ -27,7 +27,6 @@ forward pass included), and prints them as JSON.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import multiprocessing
 import os
@@ -41,7 +40,7 @@ import numpy as np
 from research.engine.evaluate import batched_trials, inprocess_trials
 from research.studies.statistics import column
 from services.dqn.config import shipped_policy
-from services.runtime.cli import run_tool
+from services.runtime.cli import OneLineParser, run_tool
 
 ROOT = Path(__file__).resolve().parents[2]
 EVAL_SEED0 = 500
@@ -226,7 +225,7 @@ def bench(history: int, sizes: list[int], frames: int) -> dict:
 def main(argv=None) -> int:
     global _TRACE
     argv = list(sys.argv[1:] if argv is None else argv)
-    p = argparse.ArgumentParser(prog="python -m research.engine.parity", description=__doc__.split("\n\n")[0])
+    p = OneLineParser(prog="python -m research.engine.parity", description=__doc__.split("\n\n")[0])
     p.add_argument("--trials", type=int, default=20)
     p.add_argument("--frames", type=int, default=45000, help="frame limit of the batched vs in-process trials")
     p.add_argument("--bus-frames", type=int, default=4500, help="frame limit of the bus vs batched trials (0: no bus part)")

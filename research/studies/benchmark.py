@@ -61,6 +61,7 @@ from services.dqn.config import PAPER_HISTORIES, shipped_policy
 from services.launcher.lost_target import lost_beyond_recovery_now, reset_seed
 from services.launcher.metrics import LOST_LIMIT_FRAMES, TrialMetrics
 from services.pid.core import PidConfig
+from services.runtime.cli import OneLineParser
 from services.runtime.config import replace
 from services.runtime.modelfile import sha256_of, write_checksum
 
@@ -788,7 +789,7 @@ def install_policies(history: int, runs: Path, dest: Path = PLAN_POLICIES) -> Pa
 # -- command -----------------------------------------------------------------------------------------------
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m research.studies.experiments benchmark",
+    p = OneLineParser(prog="python -m research.studies.experiments benchmark",
                                 description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--quick", action="store_true",
                    help=f"CI size: levels {' '.join(QUICK_LEVELS)}, 3 trials of 800 frames, 2,000 resamples")
@@ -901,7 +902,7 @@ def main(argv=None) -> int:
 
 
 def install_main(argv) -> int:
-    p = argparse.ArgumentParser(prog="python -m research.studies.benchmark install-policies",
+    p = OneLineParser(prog="python -m research.studies.benchmark install-policies",
                                 description=install_policies.__doc__.split("\n")[0])
     p.add_argument("--history", type=int, required=True)
     p.add_argument("--runs", type=Path, required=True, help="a plateau screen's configuration folder (seed<k>/ inside)")

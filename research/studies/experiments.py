@@ -36,7 +36,7 @@ from research.jobs import BACKENDS, BackendError, open_pool
 from research.studies.statistics import column
 from services.dqn.config import PAPER_HISTORIES, shipped_policy
 from services.launcher.metrics import LOST_LIMIT_FRAMES, SENSITIVITY_LOST_LIMITS
-from services.runtime.cli import run_tool
+from services.runtime.cli import OneLineParser, run_tool
 from services.runtime.modelfile import sha256_of
 from services.runtime.progress import progress_bar
 from sim.params import HYDRO_MODELS, SwimmerParams
@@ -374,7 +374,7 @@ MINIMAL_ARGS = ["table"]
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m research.studies.experiments", description=__doc__.split("\n\n")[0],
+    p = OneLineParser(prog="python -m research.studies.experiments", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("experiment", choices=(*EXPERIMENTS, "all"))
     p.add_argument("--trials", type=int, default=3, help="trials per configuration")

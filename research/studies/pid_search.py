@@ -25,7 +25,7 @@ from research.harness.inprocess import InProcessStack, StackConfig
 from research.jobs import BACKENDS, BackendError, open_pool
 from services.mux.core import MuxConfig
 from services.pid.core import PidConfig
-from services.runtime.cli import run_tool
+from services.runtime.cli import OneLineParser, run_tool
 from services.runtime.progress import progress_bar
 from sim.core import SimConfig, WorldParams
 from sim.params import HYDRO_MODELS, SwimmerParams
@@ -77,7 +77,7 @@ def rank(rows: list[dict], grid: dict = GRID) -> list[dict]:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m research.studies.pid_search", description=__doc__.split("\n\n")[0],
+    p = OneLineParser(prog="python -m research.studies.pid_search", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--frames", type=int, default=3000, help="frame limit per run")
     p.add_argument("--seeds", type=int, nargs="+", default=[1000, 1001, 1002], help="training seeds")

@@ -18,7 +18,6 @@ previous gains).
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
@@ -32,7 +31,7 @@ from research.gains import pre_search_pid
 from research.studies.benchmark import batched_continuing_trials, level_world
 from research.studies.model_changes import MODEL_CHANGES, changed_world
 from services.pid.core import PidConfig
-from services.runtime.cli import run_tool
+from services.runtime.cli import OneLineParser, run_tool
 from services.runtime.config import replace
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -173,7 +172,7 @@ def report_text(result: dict, budget: int, budget_source: str, cmd: str, model_c
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m research.studies.pid_tune", description=__doc__.split("\n\n")[0])
+    p = OneLineParser(prog="python -m research.studies.pid_tune", description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, default=None, help="default runs/pid_tune (with --quick runs/pid_tune-quick)")
     budget = p.add_mutually_exclusive_group()
     budget.add_argument("--budget-frames", type=int, help="B_PID in simulated frames")

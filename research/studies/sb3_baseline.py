@@ -10,7 +10,6 @@ What it runs and writes, in detail: research/README.md (sb3_baseline).
 """
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -23,7 +22,7 @@ from research.studies.experiments import EVAL_SEED0
 from research.studies.statistics import column
 from services.dqn.config import ROBOT_DQN_DEFAULTS, DqnConfig, shipped_policy
 from services.dqn.core import ControllerConfig
-from services.runtime.cli import run_tool
+from services.runtime.cli import OneLineParser, run_tool
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -78,7 +77,7 @@ def train(algo: str, timesteps: int, history: int, seed: int):
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m research.studies.sb3_baseline", description=__doc__.split("\n\n")[0])
+    p = OneLineParser(prog="python -m research.studies.sb3_baseline", description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, default=None,
                    help="output folder (default: runs/sb3, with --quick runs/sb3-quick; the recorded run: --out results/sb3)")
     p.add_argument("--algos", nargs="+", default=["dqn", "ppo"], choices=("dqn", "ppo"))

@@ -19,7 +19,6 @@ snapshot already on disk is reused (an interrupted run resumes).
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import sys
@@ -34,7 +33,7 @@ from research.studies.benchmark import batched_continuing_trials, selected_polic
 from research.studies.experiments import rel
 from research.studies.model_changes import MODEL_CHANGES, changed_world
 from research.studies.statistics import t_interval
-from services.runtime.cli import run_tool
+from services.runtime.cli import OneLineParser, run_tool
 from services.runtime.config import param
 from services.runtime.modelfile import sha256_of
 
@@ -380,7 +379,7 @@ def plot(results: dict, path: Path) -> None:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m research.studies.study2", description=__doc__.split("\n\n")[0])
+    p = OneLineParser(prog="python -m research.studies.study2", description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, default=None, help="default runs/study2 (with --quick runs/study2-quick)")
     p.add_argument("--conditions", nargs="+", choices=tuple(MODEL_CHANGES), default=list(MODEL_CHANGES))
     p.add_argument("--quick", action="store_true", help="toy sizes (QUICK), for CI")

@@ -24,7 +24,6 @@ on disk with the same settings is reused (an interrupted run resumes), one with 
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
@@ -41,7 +40,7 @@ from research.studies.experiments import rel
 from research.studies.statistics import bootstrap_ci, t_interval, wilson_ci
 from services.detector import DEFAULT_WEIGHTS
 from services.runtime import channels as ch
-from services.runtime.cli import run_tool
+from services.runtime.cli import OneLineParser, run_tool
 from services.runtime.config import param
 from services.runtime.modelfile import sha256_of
 
@@ -526,7 +525,7 @@ def run(cfg: Study3Config, out: Path, workers: int, render: bool, render_eval: s
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m research.studies.study3", description=__doc__.split("\n\n")[0])
+    p = OneLineParser(prog="python -m research.studies.study3", description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, default=None, help="default runs/study3 (with --quick runs/study3-quick)")
     p.add_argument("--quick", action="store_true", help="toy sizes (QUICK), for CI")
     p.add_argument("--workers", type=int, default=2, help="processes training and evaluating side by side")

@@ -10,7 +10,6 @@ DQN service acts from it with ``--onnx FILE`` (services.dqn.onnx_policy, onnxrun
 """
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -19,7 +18,7 @@ import torch
 
 from services.dqn.agent import DoubleDqnAgent, QNetwork
 from services.dqn.onnx_policy import FORMAT, INPUT, OUTPUTS
-from services.runtime.cli import run_tool
+from services.runtime.cli import OneLineParser, run_tool
 from services.runtime.modelfile import ModelFileError, write_checksum
 
 OPSET = 17
@@ -52,7 +51,7 @@ def export(policy: Path, out: Path) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m services.dqn.export", description=__doc__.split("\n\n")[0])
+    p = OneLineParser(prog="python -m services.dqn.export", description=__doc__.split("\n\n")[0])
     p.add_argument("--policy", type=Path, required=True, help="DQN checkpoint (.pt)")
     p.add_argument("--out", type=Path, required=True, help="ONNX file to write")
     ns = p.parse_args(argv)

@@ -15,6 +15,7 @@ from services.dqn.reward import RewardConfig
 from services.launcher.stack import resolve_policy
 from services.mux.core import MuxConfig, MuxCore
 from services.runtime import channels as ch
+from services.runtime.cli import OneLineParser
 from services.runtime.config import at_least
 from sim.params import FLIPPERS, CameraParams, SwimmerParams
 
@@ -198,6 +199,6 @@ def markdown_rows() -> list[str]:
 
 
 if __name__ == "__main__":
-    argparse.ArgumentParser(prog="python -m services.launcher.processes",
+    OneLineParser(prog="python -m services.launcher.processes",
                             description="Prints the README's table of services and their channels.").parse_args()
     print("\n".join(["| service | module | in | out |", "|---|---|---|---|", *markdown_rows()]))

@@ -13,6 +13,7 @@ import time
 
 from services.runtime.bus import Bus
 from services.runtime.channels import decode_any
+from services.runtime.cli import OneLineParser
 
 _BIG_BYTES = 64
 
@@ -29,7 +30,7 @@ def to_plain(msg):
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m services.tools.echo", description=__doc__.split("\n\n")[0],
+    parser = OneLineParser(prog="python -m services.tools.echo", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("channel", help="channel name or regex")
     parser.add_argument("--count", type=int, default=0, help="stop after N messages (0: run until Ctrl-C)")

@@ -16,6 +16,7 @@ from collections import defaultdict
 
 from services.runtime.bus import Bus
 from services.runtime.channels import CHANNELS
+from services.runtime.cli import OneLineParser
 
 FAST_FACTOR = 3.0
 """A rate above FAST_FACTOR x the registry's is flagged."""
@@ -31,7 +32,7 @@ def rate_line(chan: str, rate_hz: float, mean_bytes: float) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m services.tools.hz", description=__doc__.split("\n\n")[0],
+    parser = OneLineParser(prog="python -m services.tools.hz", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("pattern", nargs="?", default=".*", help="channel regex (all channels by default)")
     parser.add_argument("--window-s", type=float, default=1.0, help="averaging window [s]")

@@ -25,7 +25,7 @@ from pathlib import Path
 import lcm
 
 from services.runtime import channels as ch
-from services.runtime.cli import missing_file
+from services.runtime.cli import OneLineParser, missing_file
 
 
 def message_utime(data: bytes) -> int | None:
@@ -108,7 +108,7 @@ def play(log_path: Path, url: str | None, channels: str, speed: float, pace: str
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m services.tools.play", description=__doc__.split("\n\n")[0],
+    parser = OneLineParser(prog="python -m services.tools.play", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("log", type=Path, help="an lcm-log file")
     parser.add_argument("--channels", default=".*", help="regex of the channels to play")

@@ -9,7 +9,6 @@ color or yolo) or a robot run. A run with the oracle backend records detections,
 """
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -21,7 +20,7 @@ import aquatrack
 from services.detector.core import pixel_state
 from services.detector.sort import box_from
 from services.runtime import channels as ch
-from services.runtime.cli import missing_file, run_tool
+from services.runtime.cli import OneLineParser, missing_file, run_tool
 from services.runtime.config import HelpFormatter
 from services.runtime.errors import InputError
 from services.runtime.messages import decode_image
@@ -76,7 +75,7 @@ def read_log(path: Path, max_frames: int) -> tuple[list, dict[str, dict[int, obj
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m services.tools.record_video", description=__doc__,
+    parser = OneLineParser(prog="python -m services.tools.record_video", description=__doc__,
                                      formatter_class=HelpFormatter)
     parser.add_argument("log", type=Path, help="lcm-log file")
     parser.add_argument("--out", type=Path, required=True, help="output .mp4 or .gif")

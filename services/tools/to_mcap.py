@@ -19,7 +19,6 @@ aquatrack type (LCM's own LCM_SELF_TEST, a foreign or corrupt packet) is counted
 """
 from __future__ import annotations
 
-import argparse
 import base64
 import json
 import sys
@@ -31,7 +30,7 @@ from mcap.writer import CompressionType, Writer
 
 import aquatrack
 from services.runtime.channels import CHANNELS, decode_any
-from services.runtime.cli import missing_file, run_tool
+from services.runtime.cli import OneLineParser, missing_file, run_tool
 from sim.params import CameraParams
 
 LCM_TO_JSON = {"int8_t": "integer", "int16_t": "integer", "int32_t": "integer", "int64_t": "integer",
@@ -234,7 +233,7 @@ def skipped_text(skipped_channels: dict[str, int]) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m services.tools.to_mcap", description=__doc__.split("\n\n")[0])
+    p = OneLineParser(prog="python -m services.tools.to_mcap", description=__doc__.split("\n\n")[0])
     p.add_argument("log", type=Path, help="lcm-log to convert")
     p.add_argument("-o", "--out", type=Path, default=None, help="MCAP file to write (default: LOG with .mcap)")
     ns = p.parse_args(argv)

@@ -20,6 +20,7 @@ import numpy as np
 
 import aquatrack
 from services.runtime import channels as ch
+from services.runtime.cli import OneLineParser
 
 URL = "udpm://239.255.76.67:7690?ttl=0&recv_buf_size=8388608"
 
@@ -114,7 +115,7 @@ def run_pair(impl: str, kind: str, count: int, rate_hz: float) -> dict:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+    parser = OneLineParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--role", choices=("main", "send", "receive"), default="main")
     parser.add_argument("--impl", choices=("bare", "runtime"), default="bare")

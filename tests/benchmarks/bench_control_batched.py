@@ -16,7 +16,6 @@ import os
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-import argparse  # noqa: E402
 import json  # noqa: E402
 import time  # noqa: E402
 
@@ -27,6 +26,7 @@ from research.engine.control import BatchControl, ControlConfig  # noqa: E402
 from research.harness.inprocess import StackConfig  # noqa: E402
 from services.dqn.agent import DoubleDqnAgent  # noqa: E402
 from services.dqn.core import ControllerConfig  # noqa: E402
+from services.runtime.cli import OneLineParser  # noqa: E402
 from tests.research.engine.test_control import FRAME_US, H, W, scalar_stacks  # noqa: E402
 
 
@@ -105,7 +105,7 @@ def scalar_fps(cfg: StackConfig, agent, n: int, frames: int, warmup: int = 20) -
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = OneLineParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer frames (a smoke run)")
     ns = parser.parse_args()
     torch.set_num_threads(1)

@@ -12,7 +12,6 @@ Medians over the rounds. Issue 24 item 3 asks >= 1,400 gradient steps/s (2,000 t
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import statistics
@@ -24,6 +23,7 @@ import torch
 from research.engine.learner import HAVE_MKL, FusedLearner
 from services.dqn.agent import DoubleDqnAgent
 from services.dqn.config import ROBOT_DQN_DEFAULTS, DqnConfig
+from services.runtime.cli import OneLineParser
 
 N_ACTIONS = (9, 9)
 
@@ -58,7 +58,7 @@ def timed(fn, batches, steps: int) -> float:
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = OneLineParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--rounds", type=int, default=8, help="interleaved rounds (baseline, fused, matmul each)")
     p.add_argument("--steps", type=int, default=300, help="gradient steps per block")
     p.add_argument("--history", type=int, default=20, help="history H: the state has 6 H inputs")

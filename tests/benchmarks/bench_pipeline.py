@@ -33,6 +33,7 @@ from research.harness.inprocess import InProcessStack, StackConfig
 from services.mux.core import MuxConfig
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
+from services.runtime.cli import OneLineParser
 
 
 def launcher(frames: int, *extra: str) -> dict:
@@ -108,7 +109,7 @@ def in_process_fps(frames: int) -> float:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+    parser = OneLineParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--frames", type=int, default=3000)
     parser.add_argument("--repeats", type=int, default=3,

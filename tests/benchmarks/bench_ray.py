@@ -8,7 +8,6 @@ Prints both wall times, the overhead of Ray as a share of the local wall time, a
 """
 from __future__ import annotations
 
-import argparse
 import subprocess
 import sys
 import tempfile
@@ -16,6 +15,7 @@ import time
 from pathlib import Path
 
 from research.jobs import init_ray
+from services.runtime.cli import OneLineParser
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -39,7 +39,7 @@ def ray_start_s() -> float:
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = OneLineParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--trials", type=int, default=1)
     p.add_argument("--frames", type=int, default=300)
     ns = p.parse_args()

@@ -17,6 +17,7 @@ import time
 import pybullet
 
 import aquatrack
+from services.runtime.cli import OneLineParser
 from sim.core import SimConfig, SimCore, WorldParams
 from sim.params import HYDRO_MODELS, SwimmerParams
 
@@ -49,7 +50,7 @@ def bare_pybullet(steps: int) -> float:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+    parser = OneLineParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--frames", type=int, default=3000)
     ns = parser.parse_args()

@@ -9,7 +9,6 @@ frames (least squares). Target: flat (growth well under 1 MB per 10,000 frames) 
 """
 from __future__ import annotations
 
-import argparse
 import subprocess
 import sys
 import tempfile
@@ -19,11 +18,12 @@ import numpy as np
 
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
+from services.runtime.cli import OneLineParser
 from tests.benchmarks.bench_pipeline import rss_mb
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = OneLineParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--frames", type=int, default=45000)
     p.add_argument("--every-s", type=float, default=10.0)
     ns = p.parse_args()

@@ -17,6 +17,7 @@ import numpy as np
 
 from research.detector.mot import CLASSIC_DEFAULTS, load_detections
 from services.detector.sort import Sort, SortConfig
+from services.runtime.cli import OneLineParser
 from tests.benchmarks.reference_sort import PerTrackSort
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -37,7 +38,7 @@ def frames_per_s(make, sequences) -> float:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+    parser = OneLineParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--mot-dir", type=Path, default=ROOT.parent / "shared" / "data" / "mot15-det")
     ns = parser.parse_args()

@@ -13,7 +13,6 @@ learner step (sample included) on a full replay. Target: >= 1,400 env frames/s w
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
@@ -32,6 +31,7 @@ from services.dqn.config import ROBOT_DQN_DEFAULTS
 from services.dqn.core import ControllerConfig
 from services.mux.core import MuxConfig
 from services.pid.core import PidConfig
+from services.runtime.cli import OneLineParser
 
 DQN = DqnConfig(**{**ROBOT_DQN_DEFAULTS, "learning_rate": 1e-4, "batch_size": 50, "train_every": 1})
 
@@ -86,7 +86,7 @@ def breakdown(n: int, frames: int, start: Path, controller: ControllerConfig) ->
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = OneLineParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--frames", type=int, default=6000, help="env frames per measurement")
     p.add_argument("--sizes", type=int, nargs="+", default=[8, 32, 64], help="batched envs N")
     p.add_argument("--history", type=int, default=20)

@@ -18,7 +18,6 @@ import os
 for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-import argparse  # noqa: E402
 import json  # noqa: E402
 import time  # noqa: E402
 
@@ -26,6 +25,7 @@ import numpy as np  # noqa: E402
 
 import aquatrack  # noqa: E402
 from research.engine.twin import BatchedWorld  # noqa: E402
+from services.runtime.cli import OneLineParser  # noqa: E402
 from sim.core import SimConfig, SimCore, WorldParams  # noqa: E402
 from sim.dynamics import JIT  # noqa: E402
 
@@ -104,7 +104,7 @@ def greedy_fps(n: int, frames: int) -> float:
 
 
 def main(argv=None) -> dict:
-    parser = argparse.ArgumentParser(prog="python -m tests.benchmarks.bench_twin", description=__doc__)
+    parser = OneLineParser(prog="python -m tests.benchmarks.bench_twin", description=__doc__)
     parser.add_argument("--frames", type=int, default=2000, help="frames of SimCore; the twin runs about "
                         "max(20, frames * 64 / N) frames per size")
     parser.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 256, 1024])

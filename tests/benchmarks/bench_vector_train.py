@@ -21,7 +21,6 @@
 """
 from __future__ import annotations
 
-import argparse
 import json
 import multiprocessing
 import os
@@ -43,6 +42,7 @@ from services.dqn.config import ROBOT_DQN_DEFAULTS
 from services.dqn.core import ControllerConfig, DqnCore
 from services.mux.core import MuxConfig
 from services.pid.core import PidConfig
+from services.runtime.cli import OneLineParser
 
 SINGLE = {"envs": 1, "batch_size": 50, "train_every": 1}
 VECTOR = {"envs": 8, "batch_size": 50, "train_every": 1}
@@ -168,7 +168,7 @@ def learning(out: Path, history: int, seeds: list[int], trials: int, frames: int
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = OneLineParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--frames", type=int, default=8000, help="env frames per speed measurement")
     p.add_argument("--history", type=int, default=20)
     p.add_argument("--learning", action="store_true", help="also compare learning per frame (about 10 minutes)")

@@ -55,7 +55,12 @@ def test_the_biased_annotator_drops_only_degraded_divers_and_leaves_the_frames_a
     degraded = np.array([s.degraded for s in samples])
     in_view = np.array([s.box is not None for s in samples])
     assert degraded.any() and (in_view & ~degraded).any()
-    assert all(s.in_fog for s in samples if s.degraded)  # a degraded diver is one in the weakened half
+    for s in samples:  # degraded: the box centre in a half that has blur or noise (FOG_REGIONS: left_half = x < W/2)
+        region, width = s.camera.fog_region, s.camera.width_px
+        centre = None if s.box is None else (s.box[0] + s.box[2]) / 2
+        weakened = region in ("left_half", "right_half") and (s.camera.fog_blur_sigma_px > 0 or s.camera.fog_noise_std_dn > 0)
+        in_it = centre is not None and (centre < width / 2 if region == "left_half" else centre >= width / 2)
+        assert s.degraded == (weakened and in_it), (region, centre)
     rgb = np.stack([s.rgb for s in samples])
     for p in (0.0, 0.5, 1.0):
         images, masks, boxes, dropped = build_dataset(frames, seed, degrade=True, annotation_miss=p)
@@ -70,3 +75,14 @@ def test_the_biased_annotator_drops_only_degraded_divers_and_leaves_the_frames_a
             assert dropped == 0
         if p == 1.0:
             assert np.array_equal(lost, degraded)
+
+
+@pytest.mark.parametrize("argv, says", [(["--annotation-miss", "1.5"], "a probability, in [0, 1]"),
+                                        (["--annotation-miss", "0.5"], "it needs --degrade")])
+def test_a_bad_annotation_miss_is_one_line_before_anything_renders(argv, says, capsys):
+    from research.detector.train_cnn import main
+
+    with pytest.raises(SystemExit) as end:
+        main([*argv, "--out", "/nonexistent/x.pt"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert end.value.code == 2 and len(err) == 1 and says in err[0], err

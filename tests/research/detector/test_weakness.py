@@ -1,5 +1,5 @@
-"""Study 3's weakness measurement (research.detector.calibrate --weakness): the mirrored region, the Wilson
-interval against its closed form, the bearings on each side, and the plan's choice rule."""
+"""Study 3's weakness measurement (research.detector.calibrate --weakness): the mirrored region, the bearings on
+each side, the centre bands, and the plan's choice rule."""
 from __future__ import annotations
 
 import math
