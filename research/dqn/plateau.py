@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from research import loss_events as le
-from research.engine.levels import level_world
+from research.engine.levels import BENCHMARK2_TRAINING_LEVELS, level_world
 from research.engine.trials import batched_continuing_trials
 
 VALIDATION_SETS = (("L0", tuple(range(800, 805))), ("L6", tuple(range(805, 810))))
@@ -39,15 +39,28 @@ def control_objective(records: list[dict]) -> tuple[int, int, int, float]:
     return (*events, -reward)
 
 
-def validate(policy, history: int, frames: int = VALIDATION_FRAMES) -> dict:
-    """The validation set's trials of a greedy policy (a checkpoint path): the objective, its parts per level
-    and the frames simulated."""
+def benchmark2_validation_sets(levels: tuple[str, ...]) -> tuple[tuple[str, tuple[int, ...]], ...]:
+    """results/benchmark2/PLAN.md section 7's validation set on ``levels``: the 100 trials on seeds 40,800 + j,
+    trial j at level j mod len(levels)."""
+    return tuple((lv, tuple(40_800 + j for j in range(100) if j % len(levels) == k)) for k, lv in enumerate(levels))
+
+
+VALIDATION_DESIGNS = {"benchmark": (VALIDATION_SETS, objective),
+                      "benchmark2": (benchmark2_validation_sets(BENCHMARK2_TRAINING_LEVELS), control_objective)}
+"""Validation set and objective by benchmark: the first (L0 and L6, all causes) and the second (L0 and C5+2,
+the control-caused objective; results/benchmark2/PLAN.md section 7)."""
+
+
+def validate(policy, history: int, frames: int = VALIDATION_FRAMES, design: str = "benchmark") -> dict:
+    """The validation set's trials of a greedy policy (a checkpoint path) under ``design``
+    (VALIDATION_DESIGNS): the objective, its parts per level and the frames simulated."""
+    sets, rank = VALIDATION_DESIGNS[design]
     records, per_level = [], {}
-    for level, seeds in VALIDATION_SETS:
+    for level, seeds in sets:
         level_records = batched_continuing_trials(policy, history, seeds, frames, world=level_world(level))
-        per_level[level] = list(objective(level_records))
+        per_level[level] = list(rank(level_records))
         records += level_records
-    return {"objective": list(objective(records)), "per_level": per_level, "validation_frames": frames * len(records)}
+    return {"objective": list(rank(records)), "per_level": per_level, "validation_frames": frames * len(records)}
 
 
 def validate_pids(pids: list, frames: int = VALIDATION_FRAMES, model_change: str | None = None,

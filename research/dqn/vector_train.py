@@ -23,6 +23,7 @@ from research.dqn import plateau
 from research.engine.control import BatchControl, ControlConfig
 from research.engine.evaluate import EngineUnsupported
 from research.engine.learner import LEARNERS, learner_for
+from research.engine.levels import ALL_LEVELS, level_world
 from research.engine.stack import ClosedLoop
 from research.engine.twin import BatchedWorld
 from research.gains import pre_search_pid
@@ -82,6 +83,14 @@ class TrainerConfig:
                                         "checkpoints without improvement; stage3.pt is the best one [frames]; 0: "
                                         "one block, no validation")
     patience: int = param(2, "checkpoints without improvement on the best that end stage 3 [count] (PLAN.md section 8)")
+    validation: str = param("benchmark", "validation set and objective of training to plateau: the first benchmark's "
+                                         "or the second's (research.dqn.plateau VALIDATION_DESIGNS)",
+                            choices=tuple(plateau.VALIDATION_DESIGNS))
+    budget_frames: int = param(0, "the run's budget, every stage's frames and the validation's together [frames]: "
+                                  "stage 3 runs no block whose training and validation would pass it; 0: no budget")
+    levels: tuple[str, ...] = param(("L0",), "difficulty levels of the training stacks in turn, stack i at level "
+                                              "i mod len (research/engine/levels.py); on the batched engine each "
+                                              "level's stacks step as one batch")
     plateau_validation_frames: int = param(plateau.VALIDATION_FRAMES, "frames of each validation trial of training to "
                                                                   "plateau [frames]")
     replay_size: int = param(DqnConfig.replay_size, "replay capacity of stages 2 and 3 [transitions]")
@@ -201,16 +210,59 @@ class BatchedStacks:
         """Nothing to release (VectorStacks' interface)."""
 
 
+class LevelBatches:
+    """BatchedStacks for stacks at several levels: one batch per level (a batch shares its diver, camera and
+    oracle), all learning through one agent, stepped one after the other each frame. The stacks keep their
+    indices (episodes' ``stack``); acting and learning interleave by batch, so the transitions are those of
+    VectorStacks up to the order in which the batches store and learn."""
+
+    def __init__(self, configs: list[StackConfig], agent: DoubleDqnAgent):
+        self.agent, self.n = agent, len(configs)
+        groups: list[list[int]] = []
+        for i, cfg in enumerate(configs):
+            group = next((g for g in groups if same_world(configs[g[0]], cfg)), None)
+            if group is None:
+                groups.append([i])
+            else:
+                group.append(i)
+        self.groups = groups
+        self.batches = [BatchedStacks([configs[i] for i in g], agent) for g in groups]
+        self.episodes: list[dict] = []
+        self.frames = 0
+        self.steps = 0
+        self.last_lost = np.zeros(self.n, bool)
+
+    def step(self) -> None:
+        for rows, batch in zip(self.groups, self.batches):
+            batch.step()
+            self.last_lost[rows] = batch.last_lost
+            self.episodes += [{**e, "stack": rows[e["stack"]]} for e in batch.episodes]
+            batch.episodes.clear()
+        self.frames += self.n
+        self.steps += 1
+
+    def close(self) -> None:
+        """Nothing to release (VectorStacks' interface)."""
+
+
+def same_world(a: StackConfig, b: StackConfig) -> bool:
+    """Whether two stacks' worlds are equal but for the scenario seed (they can share one batch)."""
+    return dataclasses.replace(a.world, sim=replace(a.world.sim, seed=0)) == \
+        dataclasses.replace(b.world, sim=replace(b.world.sim, seed=0))
+
+
 def stacks_for(engine: str, configs: list[StackConfig], agent: DoubleDqnAgent, learn: bool = True,
                log: LearningLog | None = None):
     """The trainer's N stacks on ``engine``. The batched engine learns whenever the schedule makes a phase
-    due (``learn`` False needs a schedule that never does, as stage 1's) and writes no TensorBoard log
-    (``train`` refuses one)."""
+    due (``learn`` False needs a schedule that never does, as stage 1's), writes no TensorBoard log
+    (``train`` refuses one) and steps stacks at several levels as LevelBatches."""
     if engine == "inprocess":
         return VectorStacks(configs, agent, learn, log)
     if not learn and agent.config.learning_starts < STAGE1_NO_LEARNING:
         raise ValueError("the batched engine learns on the agent's schedule: set learning_starts out of reach")
-    return BatchedStacks(configs, agent)
+    if all(same_world(configs[0], cfg) for cfg in configs):
+        return BatchedStacks(configs, agent)
+    return LevelBatches(configs, agent)
 
 
 def agent_for(controller: ControllerConfig, dqn: DqnConfig, checkpoint: Path | None) -> DoubleDqnAgent:
@@ -221,7 +273,7 @@ def agent_for(controller: ControllerConfig, dqn: DqnConfig, checkpoint: Path | N
     return core.agent
 
 
-def run_stage(name: str, vec: VectorStacks | BatchedStacks, frames: int) -> dict:
+def run_stage(name: str, vec: VectorStacks | BatchedStacks | LevelBatches, frames: int) -> dict:
     """Steps ``vec`` until it has run ``frames`` env frames in all; frames_per_s counts this call's."""
     t0, frames0 = time.perf_counter(), vec.frames
     with progress_bar(frames - frames0, name, "frame") as bar:
@@ -241,8 +293,9 @@ def stage_configs(cfg: TrainerConfig, stage: int, controller: ControllerConfig, 
     """The envs of a stage; ``pid`` None: the curriculum's teacher (research/gains.py); ``condition`` None: the
     default world and reward."""
     pid = pid or pre_search_pid()
+    world, reward = condition or (WorldParams(), RewardConfig())
     return [stack_config(controller, dqn, mux, pid, cfg.scenario, TRAIN_SEED_BASE * (cfg.seed + 1) + 100 * stage + i,
-                         condition) for i in range(cfg.envs)]
+                         (level_world(cfg.levels[i % len(cfg.levels)], world), reward)) for i in range(cfg.envs)]
 
 
 def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: int = 3,
@@ -300,7 +353,8 @@ def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: 
         vec = stacks_for(cfg.train_engine, stage_configs(cfg, stage, controller, dqn, mux, condition=condition), agent,
                          log=LearningLog(out / "tensorboard" / f"stage{stage}") if tensorboard else None)
         if stage == 3 and cfg.stage3_block_frames > 0:
-            report["stage3"] = train_to_plateau(cfg, vec, sync, controller, out)
+            spent = sum(report.get(f"stage{k}", {}).get("frames", 0) for k in (1, 2))
+            report["stage3"] = train_to_plateau(cfg, vec, sync, controller, out, spent)
         else:
             report[f"stage{stage}"] = run_stage(f"stage{stage}", vec, frames)
             sync()
@@ -321,25 +375,41 @@ def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: 
     return report
 
 
-def train_to_plateau(cfg: TrainerConfig, vec: VectorStacks | BatchedStacks, sync, controller: ControllerConfig,
-                     out: Path) -> dict:
+def validation_frames(cfg: TrainerConfig) -> int:
+    """Frames of one checkpoint's validation (the design's trials of plateau_validation_frames each)."""
+    sets, _rank = plateau.VALIDATION_DESIGNS[cfg.validation]
+    return cfg.plateau_validation_frames * sum(len(seeds) for _level, seeds in sets)
+
+
+def train_to_plateau(cfg: TrainerConfig, vec: VectorStacks | BatchedStacks | LevelBatches, sync,
+                     controller: ControllerConfig, out: Path, spent_frames: int = 0) -> dict:
     """Stage 3 in blocks of ``stage3_block_frames``: after each block the agent is saved as stage3-<frames>.pt
-    and scored on the validation set (research.dqn.plateau); it stops at the patience rule or at
-    ``stage3_frames``, and stage3.pt becomes the best checkpoint. Returns the stage's report with every block
-    (the validation curve) and the frames simulated, validation included (the budget B_DQN counts both)."""
+    and scored on the validation set (research.dqn.plateau, ``cfg.validation``); it stops at the patience rule,
+    at ``stage3_frames``, or before a block that would take the run (``spent_frames`` before stage 3) past
+    ``budget_frames``, and stage3.pt becomes the best checkpoint. Returns the stage's report with every block
+    (the validation curve) and the frames simulated, validation included (the budget B counts both)."""
     rule, blocks, t0 = plateau.Plateau(cfg.patience), [], time.perf_counter()
-    while not blocks or (vec.frames < cfg.stage3_frames and not rule.stalled):
+    per_block = cfg.stage3_block_frames + validation_frames(cfg)
+
+    def affordable() -> bool:
+        return not cfg.budget_frames or spent_frames + (len(blocks) + 1) * per_block <= cfg.budget_frames
+
+    if not affordable():
+        raise ValueError(f"a budget of {cfg.budget_frames:,} frames leaves no stage-3 block of {per_block:,} "
+                         "(training and validation)")
+    while not blocks or (vec.frames < cfg.stage3_frames and not rule.stalled and affordable()):
         block = run_stage("stage3", vec, min((len(blocks) + 1) * cfg.stage3_block_frames, cfg.stage3_frames))
         sync()
         path = out / f"stage3-{vec.frames}.pt"
         vec.agent.save(path, meta=policy_meta(controller))
-        score = plateau.validate(path, cfg.history, cfg.plateau_validation_frames)
+        score = plateau.validate(path, cfg.history, cfg.plateau_validation_frames, cfg.validation)
         blocks.append({**block, "checkpoint": path.name, **score, "best": rule.add(score["objective"])})
     best = blocks[rule.best]
     shutil.copyfile(out / best["checkpoint"], out / "stage3.pt")
     write_checksum(out / "stage3.pt")
+    stopped = ("frame limit" if vec.frames >= cfg.stage3_frames else "patience" if rule.stalled else "budget")
     return {"frames": vec.frames, "wall_s": round(time.perf_counter() - t0, 1), "updates": vec.agent.updates,
-            "episodes": len(vec.episodes), "stopped": "frame limit" if vec.frames >= cfg.stage3_frames else "patience",
+            "episodes": len(vec.episodes), "stopped": stopped,
             "best_checkpoint": best["checkpoint"], "best_objective": best["objective"],
             "validation_frames": sum(b["validation_frames"] for b in blocks), "blocks": blocks}
 
@@ -382,9 +452,13 @@ def main(argv=None) -> int:
     add_config_args(parser, TrainerConfig)
     ns = parser.parse_args(argv)
     cfg = config_from_args(TrainerConfig, ns)
+    unknown = [lv for lv in cfg.levels if lv not in ALL_LEVELS]
+    if unknown:
+        print(f"vector_train: unknown level(s) {', '.join(unknown)}; known: {', '.join(ALL_LEVELS)}", file=sys.stderr)
+        return 2
     try:
         report = train(cfg, ns.out, ns.tensorboard)
-    except (TensorBoardMissing, EngineUnsupported) as exc:
+    except (TensorBoardMissing, EngineUnsupported, ValueError) as exc:
         print(f"vector_train: {exc}", file=sys.stderr)
         return 2
     print(json.dumps({k: report[k] for k in ("stage1", "pretrain", "stage2", "stage3") if k in report}))

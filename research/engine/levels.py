@@ -56,6 +56,9 @@ CONTROL_LEVEL_NAMES = {"C1": "diver manoeuvre", "C2": "actuation and perception 
                        "C4": "a slower autopilot", "C5": "C1 + C2 + C3"}
 RAISED_LEVELS = {name: fields for k in range(1, RAISE_STEPS + 1) for name, fields in control_levels(k).items()}
 ALL_LEVELS = {**LEVELS, **CONTROL_LEVELS, **RAISED_LEVELS}
+BENCHMARK2_TRAINING_LEVELS = ("L0", "C5+2")
+"""results/benchmark2/PLAN.md, its dated section on the qualifying level: L0 and the one level that qualified,
+every arm's training distribution."""
 
 
 def level_world(level: str, base=None):

@@ -10,16 +10,25 @@ control-caused at least 6 per hour). Output under runs/benchmark2 unless --out s
 
 Writes OUT/pilot.json (every trial's record and the per-level figures) and OUT/report.md; a later run with the
 same gains and sizes reuses OUT/pilot.json's trials (resumable).
+
+``paper-dqn``: section 6's arm 2, the paper-faithful DQN, one training to plateau per training seed (PAPER_ARM,
+the dated section of PLAN.md that fixes it), each under OUT/seed<S>; resumable seed by seed and stage by stage
+(an interrupted stage 3 starts again from stage2.pt). Writes OUT/arm.json and OUT/report.md.
+
+    .venv/bin/python -m research.studies.benchmark2 paper-dqn --out results/benchmark2/dqn-paper --workers 2
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import time
 from pathlib import Path
 
 from research import loss_events as le
-from research.engine.levels import CONTROL_LEVEL_NAMES, CONTROL_LEVELS, RAISE_STEPS, control_levels, level_world
+from research.dqn.vector_train import TrainerConfig, train
+from research.engine.levels import (BENCHMARK2_TRAINING_LEVELS, CONTROL_LEVEL_NAMES, CONTROL_LEVELS, RAISE_STEPS,
+                                    control_levels, level_world)
 from research.engine.trials import batched_continuing_trials
 from research.studies.pid_tune import GAINS
 from services.pid.core import TUNED_GAINS_FILE, PidConfig, gains_of
@@ -37,6 +46,21 @@ QUALIFYING_RATE = 6.0
 """PLAN.md section 4: a level qualifies at 6 or more control-caused 250-frame loss events per hour."""
 PILOT_LEVELS = ("L0", *CONTROL_LEVELS)
 PRIMARY = "250"
+ARM_BUDGET_FRAMES = 80_000_000
+"""PLAN.md section 6: B, every arm's frames of training, tuning, screening and validation together."""
+ARM_SEEDS = tuple(range(10, 20))
+"""PLAN.md's dated section on the DQN arms: each learned arm's 10 training seeds."""
+PAPER_ARM = TrainerConfig(history=20, stage1_frames=20_000, pretrain_steps=20_000, stage2_frames=60_000,
+                          stage3_frames=ARM_BUDGET_FRAMES // len(ARM_SEEDS), stage3_block_frames=1_000_000, patience=3,
+                          validation="benchmark2", budget_frames=ARM_BUDGET_FRAMES // len(ARM_SEEDS),
+                          levels=BENCHMARK2_TRAINING_LEVELS)
+"""PLAN.md section 6's arm 2 as its dated section fixes it: the first benchmark's curriculum and DQN (gamma 0.95,
+replay 2,000, the pre-search PID as the teacher, 8 stacks) on L0 and C5+2 in turn, stage 3 in blocks of 1 M
+frames, each checkpoint validated on the 100 x 9,000-frame set (control-caused objective), patience 3, B / 10 =
+8 M frames per seed, validation included."""
+QUICK_ARM = replace(PAPER_ARM, envs=2, stage1_frames=200, pretrain_steps=20, stage2_frames=400, stage3_frames=2_000,
+                    stage3_block_frames=400, plateau_validation_frames=20, budget_frames=6_000)
+"""--quick: the arm's procedure at toy sizes (two blocks), to check a setup; its figures mean nothing."""
 
 
 def level_figures(records: list[dict]) -> dict:
@@ -123,6 +147,61 @@ def pilot(ns) -> int:
     return 0
 
 
+def train_seed(job: tuple[TrainerConfig, str]) -> dict:
+    """One seed of a DQN arm (a worker process): its plateau run's best checkpoint, objective and costs."""
+    cfg, out = job
+    t0, cpu0 = time.perf_counter(), time.process_time()
+    report = train(cfg, Path(out))
+    s3 = report["stage3"]
+    frames = sum(report[f"stage{k}"]["frames"] for k in (1, 2)) + s3["frames"] + s3["validation_frames"]
+    return {"seed": cfg.seed, "out": out, "best_checkpoint": s3["best_checkpoint"], "best_objective": s3["best_objective"],
+            "stopped": s3["stopped"], "curve": [[b["frames"], b["objective"]] for b in s3["blocks"]],
+            "frames_simulated": frames, "wall_s_this_run": round(time.perf_counter() - t0, 1),
+            "cpu_s_this_run": round(time.process_time() - cpu0, 1)}
+
+
+def dqn_arm_report(runs: list[dict], cfg: TrainerConfig, cmd: str) -> str:
+    lines = ["# Benchmark 2, the paper-faithful DQN arm (PLAN.md section 6, arm 2)", "", f"- command: `{cmd}`",
+             f"- per seed (its seed the row's): `{json.dumps({k: v for k, v in dataclasses.asdict(cfg).items() if k != 'seed'})}`",
+             "- objective (lower is better, in this order): control-caused 250-, 100-, 20-frame loss events in the "
+             f"100 validation trials of {cfg.plateau_validation_frames:,} frames (L0 and C5+2), then minus the mean "
+             "immediate reward", "",
+             "| seed | stopped | best checkpoint | objective | validation curve (stage-3 frames: control-caused 250-frame events) | frames simulated |",
+             "|---|---|---|---|---|---|"]
+    for r in runs:
+        o = r["best_objective"]
+        curve = ", ".join(f"{f:,}: {obj[0]}" for f, obj in r["curve"])
+        lines.append(f"| {r['seed']} | {r['stopped']} | {r['best_checkpoint']} | {o[0]}, {o[1]}, {o[2]}, {o[3]:.4f} | "
+                     f"{curve} | {r['frames_simulated']:,} |")
+    total = sum(r["frames_simulated"] for r in runs)
+    cpu = sum(r["cpu_s_this_run"] for r in runs)
+    per_seed = [r["best_objective"][0] for r in runs]
+    lines += ["", f"Frames simulated by the arm: {total:,} of B = {ARM_BUDGET_FRAMES:,}. Mean per-seed validation "
+              f"objective (control-caused 250-frame events in 10 h): {sum(per_seed) / len(per_seed):.2f} over "
+              f"{len(runs)} seeds. CPU time of this invocation's training (seeds trained before it not counted): {cpu:,.0f} s.", ""]
+    return "\n".join(lines)
+
+
+def paper_dqn(ns) -> int:
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    base = QUICK_ARM if ns.quick else PAPER_ARM
+    out = ns.out or ROOT / "runs" / ("benchmark2-dqn-quick" if ns.quick else "benchmark2-dqn-paper")
+    jobs = [(replace(base, seed=s), str(out / f"seed{s}")) for s in ns.seeds]
+    runs = []
+    with ProcessPoolExecutor(ns.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        for run in pool.map(train_seed, jobs):
+            runs.append(run)
+            print(json.dumps({k: run[k] for k in ("seed", "best_checkpoint", "best_objective", "stopped")}), flush=True)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "arm.json").write_text(json.dumps({"config": dataclasses.asdict(base), "runs": runs}, indent=1))
+    cmd = "python -m research.studies.benchmark2 " + " ".join(ns.argv)
+    (out / "report.md").write_text(dqn_arm_report(runs, base, cmd))
+    print(f"benchmark2: {len(runs)} seeds; report {out / 'report.md'}")
+    return 0
+
+
 def main(argv=None) -> int:
     p = OneLineParser(prog="python -m research.studies.benchmark2", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -134,10 +213,16 @@ def main(argv=None) -> int:
     q.add_argument("--quick", action="store_true", help="toy sizes: L0 and C5, 2 trials x 2,000 frames")
     q.add_argument("--raise-step", type=int, choices=range(1, RAISE_STEPS + 1), default=0,
                    help="PLAN.md section 4's raising rule: the candidates raised this many steps (C1+K ... C5+K)")
+    d = sub.add_parser("paper-dqn", help="PLAN.md section 6 arm 2: the paper-faithful DQN, one plateau run per seed")
+    d.add_argument("--seeds", type=int, nargs="+", default=list(ARM_SEEDS), help="training seeds (default 10-19)")
+    d.add_argument("--workers", type=int, default=1, help="seeds trained side by side (one core each)")
+    d.add_argument("--out", type=Path, default=None,
+                   help="default runs/benchmark2-dqn-paper (with --quick runs/benchmark2-dqn-quick)")
+    d.add_argument("--quick", action="store_true", help="toy sizes (QUICK_ARM): checks the setup in a minute")
     argv = sys.argv[1:] if argv is None else list(argv)
     ns = p.parse_args(argv)
     ns.argv = argv
-    return pilot(ns)
+    return pilot(ns) if ns.command == "pilot" else paper_dqn(ns)
 
 
 if __name__ == "__main__":

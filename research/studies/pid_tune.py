@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from research.dqn import plateau
-from research.engine.levels import CONTROL_LEVELS, level_world
+from research.engine.levels import BENCHMARK2_TRAINING_LEVELS, CONTROL_LEVELS, level_world
 from research.engine.model_changes import MODEL_CHANGES, changed_world
 from research.engine.trials import batched_continuing_trials
 from research.gains import GRID_SEARCH_BEST, pre_search_pid
@@ -61,12 +61,8 @@ class Design:
 def benchmark2_design(levels: tuple[str, ...]) -> Design:
     """results/benchmark2/PLAN.md's search on ``levels`` in turn: screening seeds 41,000 + j, the 100 validation
     trials of 9,000 frames (10 h) on seeds 40,800 + j at level j mod len(levels), the control-caused objective."""
-    return Design(levels, 41_000, tuple((lv, tuple(40_800 + j for j in range(100) if j % len(levels) == k))
-                                        for k, lv in enumerate(levels)), plateau.control_objective)
+    return Design(levels, 41_000, plateau.benchmark2_validation_sets(levels), plateau.control_objective)
 
-
-BENCHMARK2_TRAINING_LEVELS = ("L0", "C5+2")
-"""results/benchmark2/PLAN.md, its dated section on the qualifying level: L0 and the one level that qualified."""
 DESIGNS = {
     "benchmark": Design(("L0", "L6"), SCREEN_SEED0, plateau.VALIDATION_SETS),
     "benchmark2-pilot": benchmark2_design(("L0", *CONTROL_LEVELS)),

@@ -161,3 +161,68 @@ def test_tensorboard_needs_the_in_process_engine(tmp_path, capsys):
     assert main(["--out", str(tmp_path), "--tensorboard"]) == 2
     assert "--train-engine inprocess" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())  # refused before any stage ran
+
+
+def test_training_stacks_take_the_levels_in_turn():
+    """--levels L0 C5+2: stack i at level i mod 2, the scenario seeds as without levels."""
+    from research.engine.levels import level_world
+    from sim.core import WorldParams
+
+    controller, dqn = ControllerConfig(history=5, training=True, stage=3), DqnConfig(**ROBOT_DQN_DEFAULTS)
+    plain = stage_configs(TrainerConfig(envs=4, seed=2), 3, controller, dqn, MuxConfig(mode="rl_only"))
+    mixed = stage_configs(TrainerConfig(envs=4, seed=2, levels=("L0", "C5+2")), 3, controller, dqn,
+                          MuxConfig(mode="rl_only"))
+    for i, (a, b) in enumerate(zip(plain, mixed)):
+        assert a.world.sim.seed == b.world.sim.seed
+        expected = level_world(("L0", "C5+2")[i % 2], WorldParams())
+        assert dataclasses.replace(b.world, sim=expected.sim) == expected
+    assert mixed[1].world.swimmer.transport_delay_s == 0.9 and mixed[0].world.swimmer.transport_delay_s != 0.9
+
+
+def test_stacks_at_two_levels_step_as_one_batch_per_level():
+    """LevelBatches (L0 and C5+2 in turn, the PID driving, nothing learned): each level's stacks run as that
+    level's BatchedStacks alone, with the stacks' own indices in the episodes and the lost flags."""
+    from research.dqn.vector_train import STAGE1_NO_LEARNING, LevelBatches, stacks_for
+    from research.gains import pre_search_pid
+
+    controller = ControllerConfig(history=5, training=True, stage=1)
+    dqn = DqnConfig(**{**ROBOT_DQN_DEFAULTS, "learning_starts": STAGE1_NO_LEARNING, "replay_size": 10_000})
+    cfg = TrainerConfig(envs=4, seed=2, levels=("L0", "C5+2"))
+    configs = [dataclasses.replace(c, lost_limit_frames=20)
+               for c in stage_configs(cfg, 1, controller, dqn, MuxConfig(mode="pid_only"), pre_search_pid(random_setpoints=True))]
+    agent = agent_for(controller, dqn, None)
+    mixed = stacks_for("batched", configs, agent, learn=False)
+    assert isinstance(mixed, LevelBatches) and mixed.groups == [[0, 2], [1, 3]]
+    lost = []
+    for _ in range(400):
+        mixed.step()
+        lost.append(mixed.last_lost.copy())
+    lost = np.array(lost)
+    alone_rewards = []
+    for rows in mixed.groups:
+        alone_agent = agent_for(controller, dqn, None)
+        alone = BatchedStacks([configs[i] for i in rows], alone_agent)
+        alone_lost = []
+        for _ in range(400):
+            alone.step()
+            alone_lost.append(alone.last_lost.copy())
+        assert np.array_equal(np.array(alone_lost), lost[:, rows])
+        assert [(rows[e["stack"]], e["first_frame"], e["tracking_length"]) for e in alone.episodes] == \
+            [(e["stack"], e["first_frame"], e["tracking_length"]) for e in mixed.episodes if e["stack"] in rows]
+        alone_rewards.append(memory(alone_agent)["rewards"])
+    assert mixed.frames == 1600 and len(mixed.episodes) >= 1
+    assert np.array_equal(np.sort(memory(agent)["rewards"]), np.sort(np.concatenate(alone_rewards)))
+    assert not np.array_equal(lost[:, 0], lost[:, 1])  # the two levels are different worlds
+
+
+def test_stage_3_stops_at_the_budget(tmp_path):
+    """--budget-frames: stages 1 and 2 (300 + 600 frames) and two blocks of 300 training frames with their
+    validation (10 trials x 100 frames each) fit 3,500 frames, a third block does not: stage 3 stops there."""
+    cfg = TrainerConfig(history=5, envs=3, seed=1, learning_rate=1e-3, stage1_frames=300, pretrain_steps=20,
+                        stage2_frames=600, stage3_frames=30_000, stage3_block_frames=300, patience=10,
+                        plateau_validation_frames=100, budget_frames=3_500)
+    s3 = train(cfg, tmp_path)["stage3"]
+    assert s3["stopped"] == "budget" and len(s3["blocks"]) == 2 and s3["frames"] == 600
+    assert 300 + 600 + s3["frames"] + s3["validation_frames"] == 3_500
+    with pytest.raises(ValueError, match="leaves no stage-3 block"):
+        train(dataclasses.replace(cfg, budget_frames=2_000), tmp_path / "poor")
