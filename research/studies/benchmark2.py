@@ -27,8 +27,14 @@ from pathlib import Path
 
 from research import loss_events as le
 from research.dqn.vector_train import TrainerConfig, train
-from research.engine.levels import (BENCHMARK2_TRAINING_LEVELS, CONTROL_LEVEL_NAMES, CONTROL_LEVELS, RAISE_STEPS,
-                                    control_levels, level_world)
+from research.engine.levels import (
+    BENCHMARK2_TRAINING_LEVELS,
+    CONTROL_LEVEL_NAMES,
+    CONTROL_LEVELS,
+    RAISE_STEPS,
+    control_levels,
+    level_world,
+)
 from research.engine.trials import batched_continuing_trials
 from research.studies.pid_tune import GAINS
 from services.pid.core import TUNED_GAINS_FILE, PidConfig, gains_of
@@ -161,12 +167,14 @@ def train_seed(job: tuple[TrainerConfig, str]) -> dict:
 
 
 def dqn_arm_report(runs: list[dict], cfg: TrainerConfig, cmd: str) -> str:
+    settings = json.dumps({k: v for k, v in dataclasses.asdict(cfg).items() if k != "seed"})
     lines = ["# Benchmark 2, the paper-faithful DQN arm (PLAN.md section 6, arm 2)", "", f"- command: `{cmd}`",
-             f"- per seed (its seed the row's): `{json.dumps({k: v for k, v in dataclasses.asdict(cfg).items() if k != 'seed'})}`",
+             f"- per seed (its seed the row's): `{settings}`",
              "- objective (lower is better, in this order): control-caused 250-, 100-, 20-frame loss events in the "
              f"100 validation trials of {cfg.plateau_validation_frames:,} frames (L0 and C5+2), then minus the mean "
              "immediate reward", "",
-             "| seed | stopped | best checkpoint | objective | validation curve (stage-3 frames: control-caused 250-frame events) | frames simulated |",
+             "| seed | stopped | best checkpoint | objective | validation curve (stage-3 frames: control-caused "
+             "250-frame events) | frames simulated |",
              "|---|---|---|---|---|---|"]
     for r in runs:
         o = r["best_objective"]
@@ -178,7 +186,8 @@ def dqn_arm_report(runs: list[dict], cfg: TrainerConfig, cmd: str) -> str:
     per_seed = [r["best_objective"][0] for r in runs]
     lines += ["", f"Frames simulated by the arm: {total:,} of B = {ARM_BUDGET_FRAMES:,}. Mean per-seed validation "
               f"objective (control-caused 250-frame events in 10 h): {sum(per_seed) / len(per_seed):.2f} over "
-              f"{len(runs)} seeds. CPU time of this invocation's training (seeds trained before it not counted): {cpu:,.0f} s.", ""]
+              f"{len(runs)} seeds. CPU time of this invocation's training (seeds trained before it not counted): "
+              f"{cpu:,.0f} s.", ""]
     return "\n".join(lines)
 
 

@@ -25,24 +25,16 @@ import sys
 import time
 from pathlib import Path
 
-import lcm
 from mcap.writer import CompressionType, Writer
 
 import aquatrack
-from services.runtime.channels import CHANNELS, decode_any
+from services.ros2.mapping import CAMERA_MOUNT_M, CAMERA_ROTATION_XYZW
 from services.runtime.cli import OneLineParser, missing_file, run_tool
-from sim.params import CameraParams
+from services.tools.lcmlog import DecodedLog, skipped_text
 
 LCM_TO_JSON = {"int8_t": "integer", "int16_t": "integer", "int32_t": "integer", "int64_t": "integer",
                "byte": "integer", "float": "number", "double": "number", "boolean": "boolean", "string": "string"}
 WORLD_FRAME, ROBOT_FRAME, CAMERA_FRAME = "world", "robot", "camera"
-CAMERA_MOUNT_M = (CameraParams().mount_x_m, 0.0, 0.0)
-"""Camera position in the robot frame (x forward, y left, z up) [m]: the simulated robot's mount."""
-CAMERA_ROTATION_XYZW = (-0.5, 0.5, -0.5, 0.5)
-"""Robot from camera optical frame: the optical z (the viewing direction) is the robot's x (forward), the
-optical x (image right) the robot's -y, the optical y (image down) the robot's -z."""
-KNOWN_FOREIGN = {"LCM_SELF_TEST": "LCM's own multicast self-test"}
-"""Channels with packets of no aquatrack type that LCM itself sends, named in the summary line."""
 TARGET_RGBA = (0.1, 0.9, 0.2, 1.0)
 DETECTION_RGBA = (1.0, 0.6, 0.0, 1.0)
 
@@ -193,43 +185,17 @@ def foxglove_views(channel: str, msg) -> list[tuple[str, object]]:
 
 
 def convert(log_path: Path, out_path: Path) -> dict:
-    """Writes out_path; returns {"channels": {channel: messages}} of the LCM topics, the skipped packet
-    count ("skipped"), the skipped packets per channel ("skipped_channels"), and where the log stopped
-    being readable ("readable_to_byte" of "log_bytes": equal for an intact log)."""
-    counts: dict[str, int] = {}
-    skipped: dict[str, int] = {}
-    log = lcm.EventLog(str(log_path), "r")
-    reached = 0  # the end of the last whole event
+    """Writes out_path; returns services.tools.lcmlog's summary of the log: messages per LCM channel, the
+    skipped packets in all and per channel, and where the log stopped being readable."""
+    log = DecodedLog(log_path)
     with open(out_path, "wb") as out:
         exporter = McapExporter(out)
-        for event in log:
-            reached = log.tell()
-            spec = CHANNELS.get(event.channel)
-            try:
-                msg = spec.msg_type.decode(event.data) if spec else decode_any(event.data)
-            except Exception:  # lcm-gen raises ValueError or struct.error on foreign bytes
-                skipped[event.channel] = skipped.get(event.channel, 0) + 1
-                continue
-            t_ns = int(event.timestamp) * 1000
-            exporter.write_lcm(event.channel, msg, t_ns)
-            counts[event.channel] = counts.get(event.channel, 0) + 1
-            for topic, view in foxglove_views(event.channel, msg):
+        for channel, msg, t_ns in log:
+            exporter.write_lcm(channel, msg, t_ns)
+            for topic, view in foxglove_views(channel, msg):
                 exporter.write_proto(topic, view, t_ns)
         exporter.finish()
-    size = log.size()
-    log.close()
-    return {"channels": counts, "skipped": sum(skipped.values()), "skipped_channels": skipped,
-            "readable_to_byte": reached, "log_bytes": size}
-
-
-def skipped_text(skipped_channels: dict[str, int]) -> str:
-    """'6 packets of no aquatrack type skipped (LCM_SELF_TEST: 6, LCM's own multicast self-test)'."""
-    total = sum(skipped_channels.values())
-    if not total:
-        return "no packet skipped"
-    parts = [f"{name}: {n}" + (f", {KNOWN_FOREIGN[name]}" if name in KNOWN_FOREIGN else "")
-             for name, n in sorted(skipped_channels.items(), key=lambda item: (-item[1], item[0]))]
-    return f"{total} packet{'s' if total != 1 else ''} of no aquatrack type skipped ({'; '.join(parts)})"
+    return log.summary()
 
 
 def main(argv=None) -> int:

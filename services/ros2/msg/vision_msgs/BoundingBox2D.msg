@@ -1,0 +1,4 @@
+# vision_msgs 4.x (ros-perception/vision_msgs, branch ros2; the Humble and Jazzy releases): not in rosbags' typestores nor on PyPI
+vision_msgs/Pose2D center
+float64 size_x
+float64 size_y

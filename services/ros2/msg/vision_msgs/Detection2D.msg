@@ -1,0 +1,5 @@
+# vision_msgs 4.x (ros-perception/vision_msgs, branch ros2; the Humble and Jazzy releases): not in rosbags' typestores nor on PyPI
+std_msgs/Header header
+vision_msgs/ObjectHypothesisWithPose[] results
+vision_msgs/BoundingBox2D bbox
+string id
