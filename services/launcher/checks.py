@@ -16,8 +16,12 @@ from pathlib import Path
 from services.launcher.dryrun import DryRunError, LogScan, pick_backend, scan_log
 from services.launcher.processes import PROCESSES, Process, service_args
 from services.launcher.stack import policy_steps, resolve_policy
+from services.ros2.types import Ros2Missing
+from services.runtime import channels as ch
 from services.runtime.bus import BusKeyError, read_key
 from services.runtime.modelfile import ModelFileError, verify_file
+from services.tools import from_rosbag
+from services.tools.from_rosbag import is_bag
 
 
 class UsageError(ValueError):
@@ -38,6 +42,8 @@ class Checked:
     """The dry run's frame channel (None: no dry run)."""
     log_scan: LogScan | None
     """The dry run's log, read through (where it is damaged)."""
+    bag_inputs: dict | None
+    """A ROS 2 bag dry run: what services.tools.from_rosbag took from the bag (None otherwise)."""
     policy: Path | None
     policy_steps: int
     """The policy's training steps (0: none loaded)."""
@@ -96,14 +102,18 @@ def check_backend(backend: str, detector: dict) -> None:
         raise UsageError(f"--backend {backend}: {exc}") from None
 
 
-def check_replay(ns: argparse.Namespace) -> tuple[str | None, LogScan | None]:
-    """The dry run's frame channel (choosing the backend the log needs) and its log read through;
-    (None, None) without --replay."""
+def check_replay(ns: argparse.Namespace) -> tuple[str | None, LogScan | None, dict | None]:
+    """The dry run's frame channel (choosing the backend the log needs), its log read through and, for a ROS 2
+    bag, what its conversion into an lcm-log of the stack's inputs took (ns.replay then names that log);
+    (None, None, None) without --replay."""
     if ns.replay is None:
-        return None, None
+        return None, None, None
     if ns.target != "robot":
         raise UsageError("--replay is a dry run of the robot stack: use it with --target robot")
-    if ns.replay.is_dir():
+    bag_inputs = None
+    if is_bag(ns.replay):
+        bag_inputs = replay_bag(ns)
+    elif ns.replay.is_dir():
         raise UsageError(f"dry run: {ns.replay}: is a folder, not an lcm-log (e.g. runs/<run>/run.lcmlog)")
     try:
         ns.backend, frame_channel = pick_backend(ns.replay, ns.backend)
@@ -114,7 +124,28 @@ def check_replay(ns: argparse.Namespace) -> tuple[str | None, LogScan | None]:
     if damage and not ns.accept_damaged_log:
         raise UsageError(f"dry run: {ns.replay} {damage}; --accept-damaged-log plays the "
                          f"{scan.readable[frame_channel]} frames before it")
-    return frame_channel, scan
+    return frame_channel, scan, bag_inputs
+
+
+def replay_bag(ns: argparse.Namespace) -> dict:
+    """Converts the dry run's ROS 2 bag into a temporary lcm-log of the stack's inputs (removed at exit), which
+    ns.replay names from then on; one line for a bag the stack cannot take."""
+    import atexit
+    import shutil
+    import tempfile
+
+    folder = Path(tempfile.mkdtemp(prefix="aquatrack-bag-"))
+    atexit.register(shutil.rmtree, folder, True)
+    try:
+        inputs = from_rosbag.convert(ns.replay, folder / "inputs.lcmlog", ns.bag_camera_topic, ns.bag_depth_topic,
+                                     ns.bag_state_topic)
+    except (from_rosbag.BagError, Ros2Missing) as exc:
+        raise UsageError(str(exc)) from None
+    if not inputs.written[ch.CAMERA_IMAGE]:
+        raise UsageError(f"dry run: {ns.replay}: no frame of {inputs.camera_topic} could be read ({inputs.line()})")
+    print(f"launcher: {inputs.line()}", flush=True)
+    ns.replay = folder / "inputs.lcmlog"
+    return inputs.summary()
 
 
 class _ParseError(Exception):
@@ -157,7 +188,7 @@ def parse_service_args(process: Process, args: list[str]) -> dict:
 def check_before_start(ns: argparse.Namespace) -> Checked:
     """Every check, in the order a user fixes them; fills in the backend and the report folder."""
     check_numbers(ns)
-    frame_channel, log_scan = check_replay(ns)
+    frame_channel, log_scan, bag_inputs = check_replay(ns)
     if ns.backend is None:
         ns.backend = "oracle" if ns.target == "sim" else "cnn"
     ns.report_dir = ns.report_dir or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
@@ -178,4 +209,4 @@ def check_before_start(ns: argparse.Namespace) -> Checked:
         wanted = [p for p in wanted if p.name != "camera"]
     resolved = {p.name: parse_service_args(p, args[p.name]) for p in wanted}
     check_backend(ns.backend, resolved["detector"])
-    return Checked(wanted, args, resolved, frame_channel, log_scan, policy, steps)
+    return Checked(wanted, args, resolved, frame_channel, log_scan, bag_inputs, policy, steps)

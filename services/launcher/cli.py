@@ -86,7 +86,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="robot: OpenCV camera source (device index, URL, file); not given: the camera service's default")
     p.add_argument("--replay", type=Path, default=None,
                    help="robot dry run: play this lcm-log's frames (CAMERA_IMAGE or ORACLE_DETECTIONS) and DEPTH "
-                        "instead of the camera, paced by message time; ends with it")
+                        "instead of the camera, paced by message time; ends with it. A ROS 2 bag (a folder with "
+                        "metadata.yaml, or an .mcap / .db3 file) is taken as its camera, depth and odometry topics")
+    p.add_argument("--bag-camera-topic", default=None,
+                   help="dry run of a ROS 2 bag: its Image or CompressedImage topic (default: /camera/image_raw/compressed, "
+                        "else /camera/image_raw)")
+    p.add_argument("--bag-depth-topic", default="/depth/pressure",
+                   help="dry run of a ROS 2 bag: its sensor_msgs/FluidPressure topic, into DEPTH")
+    p.add_argument("--bag-state-topic", default="/odom", help="dry run of a ROS 2 bag: its nav_msgs/Odometry topic, "
+                                                              "into ROBOT_STATE")
     p.add_argument("--replay-speed", type=float, default=1.0,
                    help="dry run: playback speed by message time (1: as recorded in simulated time; 0: as fast as "
                         "the stack answers; at any speed each frame waits for its ROBOT_CMD, up to 1 s)")

@@ -142,8 +142,8 @@ def pick_backend(path: Path, requested: str | None) -> tuple[str, str]:
 class DryRunMonitor:
     """Counts what the replayed stack sends the robot (wall clock: the stack's own timing)."""
 
-    def __init__(self, bus, frame_channel: str, log_path: Path, scan: LogScan):
-        self.frame_channel, self.log_path, self.scan = frame_channel, log_path, scan
+    def __init__(self, bus, frame_channel: str, log_path: Path, scan: LogScan, bag_inputs: dict | None = None):
+        self.frame_channel, self.log_path, self.scan, self.bag_inputs = frame_channel, log_path, scan, bag_inputs
         self.frames_in_log = self.scan.readable[frame_channel] + self.scan.lost[frame_channel]
         self.arrived: dict[int, float] = {}
         self.latencies_ms: list[float] = []
@@ -159,7 +159,8 @@ class DryRunMonitor:
 
     def player_command(self, url: str, speed: float) -> list[str]:
         return [sys.executable, "-m", "services.tools.play", str(self.log_path), "--lcm-url", url, "--channels",
-                f"^({self.frame_channel}|{ch.DEPTH})$", "--speed", str(speed), "--answer", ch.ROBOT_CMD, "--json"]
+                f"^({self.frame_channel}|{ch.DEPTH}|{ch.ROBOT_STATE})$", "--speed", str(speed), "--answer", ch.ROBOT_CMD,
+                "--json"]
 
     def take_player_output(self, text: str | None) -> None:
         lines = [line for line in (text or "").splitlines() if line.startswith("{")]
@@ -208,7 +209,7 @@ class DryRunMonitor:
                 "robot_cmd_hz": (self.commands - 1) / span if span > 0 else 0.0,
                 "frame_to_cmd_latency_ms_median": float(np.median(lat)) if len(lat) else None,
                 "frame_to_cmd_latency_ms_p99": float(np.percentile(lat, 99)) if len(lat) else None,
-                "mux_reasons": dict(self.reasons.most_common(6))}
+                "mux_reasons": dict(self.reasons.most_common(6)), "ros2_bag": self.bag_inputs}
 
 
 def dry_run_verdict(d: dict, accept_damaged_log: bool) -> list[str]:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from services.launcher.metrics import HIST_EDGES, TrialMetrics
 from services.runtime.channels import BLOCK_FRAMES
+from services.tools.from_rosbag import bag_line
 
 MUX_SOURCES = {"dqn": "the DQN drove", "pid": "the PID drove (pid_only, or the outer region in shared mode)",
                "spiral": "the spiral search, looking for a lost target", "random": "the shield's random "
@@ -102,6 +103,7 @@ def write_report(report_dir: Path, summary: dict, metrics: TrialMetrics) -> None
                         f"{dry['frames_unanswered']} without a ROBOT_CMD; {dry['frames_per_s']:.1f} frames/s "
                         f"(x{dry['real_time_factor']:.1f} real time)",
                         *([f"- **damaged log**: {dry['log_damage']}"] if dry["log_damage"] else []),
+                        *([f"- from the {bag_line(dry['ros2_bag'])}"] if dry.get("ros2_bag") else []),
                         f"- ROBOT_CMD: {dry['robot_cmd_count']} commands, {dry['robot_cmd_hz']:.1f} Hz",
                         f"- frame -> ROBOT_CMD latency: median {latency:.1f} ms, p99 "
                         f"{dry['frame_to_cmd_latency_ms_p99']:.1f} ms" if latency is not None else

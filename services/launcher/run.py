@@ -104,7 +104,8 @@ class StackRun:
                                            preexec_fn=owned_by_launcher)
         self.watch = RunWatch(self.bus, self.ns, self.supervisor, self.logger)
         self.watch.stopping.extend(self.signals)  # a signal that came while the run was being set up
-        self.monitor = (DryRunMonitor(self.bus, self.checked.frame_channel, self.ns.replay, self.checked.log_scan)
+        self.monitor = (DryRunMonitor(self.bus, self.checked.frame_channel, self.ns.replay, self.checked.log_scan,
+                                      self.checked.bag_inputs)
                         if self.checked.frame_channel else None)
         log.info("report folder %s; services %s", self.report_dir, [c.proc.name for c in self.children])
         log.info("run: %s", ", ".join(f"{k} {v}" for k, v in self.config.items() if v not in (None, [], "")))
@@ -253,7 +254,8 @@ def print_summary(report_dir: Path, summary: dict, config: dict) -> None:
               f"{d['frames_in_log']} frames in the log, {d['frames_unanswered']} without a ROBOT_CMD; "
               f"{d['frames_per_s']:.1f} frames/s (x{d['real_time_factor']:.1f} real time); ROBOT_CMD "
               f"{d['robot_cmd_hz']:.1f} Hz, latency median {d['frame_to_cmd_latency_ms_median'] or float('nan'):.1f} ms; "
-              f"mux reasons {d['mux_reasons']}" + (f"; damaged log: {d['log_damage']}" if d["log_damage"] else ""))
+              f"mux reasons {d['mux_reasons']}" + (f"; damaged log: {d['log_damage']}" if d["log_damage"] else "")
+              + (f"; from the ROS 2 bag {d['ros2_bag']['bag']}" if d.get("ros2_bag") else ""))
     print(BENCHMARK_RANKING)
     if summary["stopped_early"]:
         print(f"stopped early ({summary['stopped_early']}): the figures cover the frames run until then")
