@@ -8,6 +8,7 @@
 #   deploy/start-sim.sh --mode pid_only --frames 9000 --seed 3
 #   deploy/start-sim.sh --backend cnn --fog-region left --confidence-weight 1.0
 #   deploy/start-sim.sh --faulty-flipper right_rear --clock realtime
+#   deploy/start-sim.sh --foxglove          # watch it live in Foxglove: ws://127.0.0.1:8765
 #   deploy/start-sim.sh --help              # every flag
 #
 # Creates .venv on first use. The report lands in runs/<date-time>/ (summary.md, summary.json,
@@ -29,4 +30,41 @@ for arg in "$@"; do
     fi
 done
 export AQUATRACK_ALLOW_TTL0=1
-exec "$root/deploy/isolated-bus.sh" "$root/.venv/bin/python" -S -m services.launcher --target sim --bus-auth "$@"
+# --foxglove [PORT]: the live server runs inside the private namespace; a relay on this side listens on the
+# host's 127.0.0.1:PORT and reaches it through a Unix socket (services/tools/relay.py), seen from both sides
+fox_port=""
+args=("$@")
+for i in "${!args[@]}"; do
+    if [ "${args[$i]}" = "--foxglove" ]; then
+        next="${args[$((i + 1))]:-}"
+        if [[ "$next" =~ ^[0-9]+$ ]]; then fox_port=$next; else fox_port=8765; fi
+    elif [[ "${args[$i]}" == --foxglove=* ]]; then
+        fox_port=${args[$i]#--foxglove=}
+    fi
+done
+# a relay only where the run gets a namespace of its own (as deploy/isolated-bus.sh decides): already inside
+# one, or on the host network (ttl=0), the server's port is this side's
+if [ "${AQUATRACK_ISOLATED:-0}" = 1 ] || ! { unshare -n true 2>/dev/null || unshare -rn true 2>/dev/null; }; then
+    [ -n "$fox_port" ] && echo "start-sim: live in Foxglove at ws://127.0.0.1:$fox_port (Open connection > Foxglove WebSocket)"
+    fox_port=""
+fi
+if [ -z "$fox_port" ]; then
+    exec "$root/deploy/isolated-bus.sh" "$root/.venv/bin/python" -S -m services.launcher --target sim --bus-auth "$@"
+fi
+sock_dir=$(mktemp -d -t aquatrack-foxglove-XXXXXX)
+export AQUATRACK_FOXGLOVE_SOCKET="$sock_dir/live.sock"
+"$root/.venv/bin/python" -m services.tools.relay --tcp "127.0.0.1:$fox_port" --unix "$AQUATRACK_FOXGLOVE_SOCKET" \
+    --listen tcp &
+relay=$!
+trap 'kill "$relay" 2>/dev/null; wait "$relay" 2>/dev/null; rm -rf "$sock_dir"' EXIT
+trap 'kill -INT "$launcher" 2>/dev/null' INT
+trap 'kill -TERM "$launcher" 2>/dev/null' TERM
+echo "start-sim: live in Foxglove at ws://127.0.0.1:$fox_port (Open connection > Foxglove WebSocket)"
+"$root/deploy/isolated-bus.sh" "$root/.venv/bin/python" -S -m services.launcher --target sim --bus-auth "$@" &
+launcher=$!
+status=0
+wait "$launcher" || status=$?
+while kill -0 "$launcher" 2>/dev/null; do  # a trapped signal interrupted the wait: wait for the launcher's end
+    wait "$launcher" || status=$?
+done
+exit "$status"

@@ -57,6 +57,11 @@ def check_numbers(ns: argparse.Namespace) -> None:
     for flag, ok, valid in rules:
         if not ok:
             raise UsageError(f"{flag} {getattr(ns, flag[2:].replace('-', '_'))}: must be {valid}")
+    if ns.ros2_in and not ns.ros2_bridge:
+        raise UsageError("--ros2-in is the bridge's input side: use it with --ros2-bridge")
+    if ns.ros2_in and (ns.target == "sim" or ns.replay is not None):
+        raise UsageError("--ros2-in takes a ROS 2 driver's camera, state and depth: on the robot, without --replay "
+                         "(the simulator or the log publishes them here)")
 
 
 def check_report_dir(path: Path) -> None:
@@ -204,7 +209,8 @@ def check_before_start(ns: argparse.Namespace) -> Checked:
         args = service_args(ns)
     except KeyError as exc:
         raise UsageError(exc.args[0]) from None
-    wanted = [p for p in PROCESSES if (p.sim if ns.target == "sim" else p.robot)]
+    wanted = [p for p in PROCESSES if (p.sim if ns.target == "sim" else p.robot)
+              and (p.asked is None or getattr(ns, p.asked))]
     if ns.replay is not None:
         wanted = [p for p in wanted if p.name != "camera"]
     resolved = {p.name: parse_service_args(p, args[p.name]) for p in wanted}

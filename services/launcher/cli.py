@@ -88,6 +88,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="robot dry run: play this lcm-log's frames (CAMERA_IMAGE or ORACLE_DETECTIONS) and DEPTH "
                         "instead of the camera, paced by message time; ends with it. A ROS 2 bag (a folder with "
                         "metadata.yaml, or an .mcap / .db3 file) is taken as its camera, depth and odometry topics")
+    p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="serve the live bus on a Foxglove WebSocket (services.tools.foxglove_live) on PORT (8765 if "
+                        "not given), on localhost; deploy/start-sim.sh makes it reachable from the host")
+    p.add_argument("--ros2-bridge", action="store_true",
+                   help="also start the ROS 2 bridge (services.bridge): ROBOT_CMD, TRACKS and ROBOT_STATE on ROS 2 "
+                        "topics over Cyclone DDS, within the run's network (inside the private namespace in a "
+                        "simulation); it holds no bus key")
+    p.add_argument("--ros2-in", action="store_true",
+                   help="with --ros2-bridge: the bridge also takes a ROS 2 driver's camera, odometry and depth "
+                        "topics into the stack (its --camera-topic etc.: --extra bridge:--camera-topic=/cam)")
     p.add_argument("--bag-camera-topic", default=None,
                    help="dry run of a ROS 2 bag: its Image or CompressedImage topic (default: /camera/image_raw/compressed, "
                         "else /camera/image_raw)")

@@ -92,6 +92,10 @@ class Process:
     """Started by deploy/start-sim.sh."""
     robot: bool = True
     """Started by deploy/start-robot.sh."""
+    asked: str | None = None
+    """Started only when the launcher's flag of this name (a bool in its namespace) is set."""
+    keyless: bool = False
+    """Never given the bus key (it cannot sign: the ROS 2 bridge)."""
 
     def variant(self, args: list[str] | tuple[str, ...]) -> Variant:
         """The variant that the last selecting flag in these arguments picks (``--flag value`` or
@@ -143,6 +147,10 @@ def mux_args(ns: argparse.Namespace) -> list[str]:
             + (["--tracks-timeout-s", "0"] if sim_waits else []))
 
 
+def bridge_args(ns: argparse.Namespace) -> list[str]:
+    return ["--ros-in", "true"] if ns.ros2_in else []
+
+
 PROCESSES: tuple[Process, ...] = (
     Process("camera", "services.camera", (Variant((), (), (ch.CAMERA_IMAGE,), None),),
             lambda ns: [] if ns.camera_source is None else ["--source", ns.camera_source], sim=False),
@@ -165,6 +173,11 @@ PROCESSES: tuple[Process, ...] = (
             lambda ns: []),
     Process("mux", "services.mux", (Variant((), (ch.TRACKS, *MuxCore.INPUTS), (ch.ROBOT_CMD, ch.MUX_STATUS), ch.TRACKS),),
             mux_args),
+    Process("bridge", "services.bridge", (
+        Variant((), (ch.ROBOT_CMD, ch.TRACKS, ch.ROBOT_STATE), (), None),
+        Variant(("--ros-in", "true"), (ch.ROBOT_CMD, ch.TRACKS, ch.ROBOT_STATE),
+                (ch.CAMERA_IMAGE, ch.ROBOT_STATE, ch.DEPTH), None)),
+            bridge_args, asked="ros2_bridge", keyless=True),
 )
 
 
@@ -193,7 +206,8 @@ def markdown_rows() -> list[str]:
         lists = [pick(v) for v in p.variants]
         if len(set(lists)) == 1:
             return ", ".join(lists[0]) or "(none)"
-        return " or ".join(f"{', '.join(names)} (`{' '.join(v.args)}`)" for v, names in zip(p.variants, lists))
+        return " or ".join(f"{', '.join(names) or '(none)'} ({f'`{chr(32).join(v.args)}`' if v.args else 'default'})"
+                           for v, names in zip(p.variants, lists))
 
     return [f"| {p.name} | `{p.module}` | {channels(p, lambda v: v.inputs)} | {channels(p, lambda v: v.outputs)} |"
             for p in PROCESSES]

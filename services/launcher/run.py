@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import shutil
 import signal
 import subprocess
@@ -65,6 +66,23 @@ def logger_command(url: str, path: Path) -> list[str]:
     return [str(binary), "-q", "-f", "-l", url, str(path)]
 
 
+FOXGLOVE_SOCKET_ENV = "AQUATRACK_FOXGLOVE_SOCKET"
+"""Set by deploy/start-sim.sh --foxglove: the Unix socket through which the host reaches the namespace's server."""
+
+
+def foxglove_viewers(port: int, url: str, key_file: Path | None) -> list[subprocess.Popen]:
+    """services.tools.foxglove_live on localhost:PORT with the run's key, and, where deploy/start-sim.sh relays
+    the host's port into the run's network namespace, the relay's inner side (its Unix socket to that port)."""
+    key = ["--bus-key-file", str(key_file)] if key_file is not None else []
+    viewers = [subprocess.Popen([sys.executable, "-m", "services.tools.foxglove_live", "--port", str(port),
+                                 "--lcm-url", url, *key], preexec_fn=owned_by_launcher, stdout=subprocess.DEVNULL)]
+    socket = os.environ.get(FOXGLOVE_SOCKET_ENV)
+    if socket:
+        viewers.append(subprocess.Popen([sys.executable, "-m", "services.tools.relay", "--tcp", f"127.0.0.1:{port}",
+                                         "--unix", socket, "--listen", "unix"], preexec_fn=owned_by_launcher))
+    return viewers
+
+
 class StackRun:
     def __init__(self, ns: argparse.Namespace, checked: Checked, argv: list[str]):
         self.ns, self.checked, self.argv = ns, checked, argv
@@ -77,6 +95,8 @@ class StackRun:
         self.signals: list[str] = []
         self.player: subprocess.Popen | None = None
         self.logger: subprocess.Popen | None = None
+        self.viewers: list[subprocess.Popen] = []
+        """foxglove_live and, inside a namespace, its relay to the host (--foxglove)."""
         self.failure: StartupFailure | None = None
         self.t0 = time.monotonic()
 
@@ -95,13 +115,16 @@ class StackRun:
             self.key_file = write_key(self.key_dir / "bus.key")
         self.bus = Bus(self.ns.lcm_url, read_key(self.key_file))
         key_args = ["--bus-key-file", str(self.key_file)] if self.key_file is not None else []
-        self.children = [Child(p, self.checked.args[p.name] + key_args) for p in self.checked.processes]
+        self.children = [Child(p, self.checked.args[p.name] + ([] if p.keyless else key_args))
+                         for p in self.checked.processes]
         self.supervisor = Supervisor(self.children, self.bus.url, self.report_dir, self.ns.watchdog_s)
         self.supervisor.may_fail = {"dqn"} if self.ns.target == "robot" else set()
         self.bus.subscribe(ch.HEARTBEAT, self.supervisor.on_heartbeat)
         if not self.ns.no_record:
             self.logger = subprocess.Popen(logger_command(self.bus.url, self.report_dir / "run.lcmlog"),
                                            preexec_fn=owned_by_launcher)
+        if self.ns.foxglove is not None:
+            self.viewers = foxglove_viewers(self.ns.foxglove, self.bus.url, self.key_file)
         self.watch = RunWatch(self.bus, self.ns, self.supervisor, self.logger)
         self.watch.stopping.extend(self.signals)  # a signal that came while the run was being set up
         self.monitor = (DryRunMonitor(self.bus, self.checked.frame_channel, self.ns.replay, self.checked.log_scan,
@@ -186,6 +209,12 @@ class StackRun:
                 self.player.terminate()
             self.monitor.take_player_output(self.player.communicate()[0])
         self.supervisor.stop_all()
+        for viewer in self.viewers:
+            viewer.terminate()
+            try:
+                viewer.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                viewer.kill()
         if self.logger is not None:
             stop_logger(self.logger, self.bus, sum(c.restarts for c in self.children), self.t0)
         if self.key_dir is not None:
