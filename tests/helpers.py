@@ -91,6 +91,8 @@ def valid_message(channel: str, seq: int):
         msg.command = msg.COMMAND_SET_FAULTS  # rendering simulator falls behind and the kernel drops packets)
     if channel == ch.ROBOT_CMD:
         msg.frame_seq = -1  # not frame-driven: a lockstep simulator applies it without stepping
+    if channel == ch.ROBOT_STATE:
+        msg.orientation_xyzw = [0.0, 0.0, 0.0, 1.0]  # a rotation (the zero quaternion is none)
     return msg
 
 

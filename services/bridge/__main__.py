@@ -11,10 +11,11 @@ import logging
 import os
 from pathlib import Path
 
-from services.bridge.core import INPUT_CHANNELS, BridgeConfig, InputGate, check_config
+from services.bridge.core import INPUT_CHANNELS, BridgeConfig, InputGate, check_config, out_channels
 from services.ros2 import mapping
 from services.ros2.types import Ros2Missing, typestore
 from services.runtime.bus import Bus, wall_us
+from services.runtime.errors import InputError
 from services.runtime.service import ServiceRunner, bus_from_args, parse_config, run_service, service_parser
 
 NAME = "bridge"
@@ -34,7 +35,7 @@ class DdsSide:
             from cyclonedds.domain import DomainParticipant
         except ImportError:
             raise Ros2Missing("the ROS 2 bridge needs cyclonedds: pip install -e '.[ros2]'") from None
-        self.cfg, self.participant = cfg, DomainParticipant(cfg.domain_id)
+        self.cfg, self.participant, self.store = cfg, DomainParticipant(cfg.domain_id), typestore(cfg.distro)
         self.out_qos = Qos(Policy.Reliability.Reliable(max_blocking_time=100_000_000), Policy.History.KeepLast(cfg.out_depth))
         reliability = (Policy.Reliability.BestEffort if cfg.in_reliability == "best_effort"
                        else Policy.Reliability.Reliable(max_blocking_time=100_000_000))
@@ -49,15 +50,19 @@ class DdsSide:
 
         return Topic(self.participant, wire_topic(name), dds_type(msgtype, self.cfg.distro))
 
-    def write(self, topic: str, ros) -> None:
+    def writer(self, topic: str):
+        """The topic's writer, made on first use."""
         from cyclonedds.pub import DataWriter
-
-        from services.ros2.dds import to_dds
 
         if topic not in self.writers:
             self.writers[topic] = DataWriter(self.participant, self._topic(topic, mapping.TOPICS[topic].msgtype),
                                              qos=self.out_qos)
-        self.writers[topic].write(to_dds(ros, self.cfg.distro))
+        return self.writers[topic]
+
+    def write(self, topic: str, ros) -> None:
+        from services.ros2.dds import write_cdr
+
+        write_cdr(self.writer(topic), bytes(self.store.serialize_cdr(ros, ros.__msgtype__)))
         self.written[topic] = self.written.get(topic, 0) + 1
 
     def reader(self, topic: str, msgtype: str):
@@ -74,11 +79,17 @@ def build(bus: Bus, cfg: BridgeConfig) -> ServiceRunner:
 
     def relay(channel: str):
         def on_message(msg) -> None:
-            for topic, ros in mapping.to_ros(channel, msg, store):
+            try:
+                pairs = mapping.to_ros(channel, msg, store)
+            except mapping.MappingError as exc:  # counted and dropped by the bus, as any refused input
+                raise InputError(f"no ROS 2 message for it: {exc}") from None
+            for topic, ros in pairs:
                 dds.write(topic, ros)
         return on_message
 
-    for channel in cfg.out_channels:
+    for channel in out_channels(cfg):
+        for topic in (t for t, spec in mapping.TOPICS.items() if spec.channel == channel):
+            dds.writer(topic)  # made before the first message, so that discovery has matched the readers by then
         bus.subscribe(channel, relay(channel))
     if cfg.ros_in:
         from services.ros2.dds import from_dds

@@ -21,7 +21,8 @@ OUT_DEFAULT = (ch.ROBOT_CMD, ch.TRACKS, ch.ROBOT_STATE)
 @dataclass(frozen=True)
 class BridgeConfig:
     out_channels: tuple[str, ...] = param(OUT_DEFAULT, "LCM channels published on ROS 2, on their topics of "
-                                                        "services/ros2/mapping.py's table")
+                                                        "services/ros2/mapping.py's table; with --ros-in, those it "
+                                                        "takes in are not sent back out (they came from ROS 2)")
     ros_in: bool = param(False, "also take a ROS 2 driver's camera, odometry and depth topics into CAMERA_IMAGE, "
                                 "ROBOT_STATE and DEPTH (off: the bridge publishes nothing on LCM)")
     camera_topic: str = param("/camera/image_raw", "ROS 2 camera topic read with --ros-in")
@@ -43,6 +44,11 @@ def input_topics(cfg: BridgeConfig) -> dict[str, tuple[str, str]]:
     camera = "sensor_msgs/msg/CompressedImage" if cfg.camera_compressed else "sensor_msgs/msg/Image"
     return {cfg.camera_topic: (camera, ch.CAMERA_IMAGE), cfg.state_topic: ("nav_msgs/msg/Odometry", ch.ROBOT_STATE),
             cfg.depth_topic: ("sensor_msgs/msg/FluidPressure", ch.DEPTH)}
+
+
+def out_channels(cfg: BridgeConfig) -> tuple[str, ...]:
+    """The LCM channels sent out: with ros_in, not the inputs (no loop through the bridge's own topics)."""
+    return tuple(c for c in cfg.out_channels if not (cfg.ros_in and c in INPUT_CHANNELS))
 
 
 def check_config(cfg: BridgeConfig) -> None:

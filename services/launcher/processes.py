@@ -175,8 +175,7 @@ PROCESSES: tuple[Process, ...] = (
             mux_args),
     Process("bridge", "services.bridge", (
         Variant((), (ch.ROBOT_CMD, ch.TRACKS, ch.ROBOT_STATE), (), None),
-        Variant(("--ros-in", "true"), (ch.ROBOT_CMD, ch.TRACKS, ch.ROBOT_STATE),
-                (ch.CAMERA_IMAGE, ch.ROBOT_STATE, ch.DEPTH), None)),
+        Variant(("--ros-in", "true"), (ch.ROBOT_CMD, ch.TRACKS), (ch.CAMERA_IMAGE, ch.ROBOT_STATE, ch.DEPTH), None)),
             bridge_args, asked="ros2_bridge", keyless=True),
 )
 

@@ -71,3 +71,19 @@ def to_dds(ros, distro: str = "jazzy"):
 def from_dds(sample, msgtype: str, distro: str = "jazzy"):
     """The rosbags message of a Cyclone sample (through its CDR bytes)."""
     return typestore(distro).deserialize_cdr(sample.serialize(), msgtype)
+
+
+def write_cdr(writer, cdr: bytes) -> None:
+    """Writes rosbags' CDR bytes of a message as the sample of ``writer`` (a Cyclone DataWriter of its type):
+    the bytes DataWriter.write would make from the sample (its own serialisation, padded to 4 bytes), without
+    building the sample first. Types with XCDR2 (none of ROS 2's) go through the sample."""
+    from cyclonedds._clayer import ddspy_write
+
+    if writer._use_version_2:
+        writer.write(writer.data_type.deserialize(cdr))
+        return
+    ret = ddspy_write(writer._ref, cdr.ljust((len(cdr) + 3) & ~3, b"\0"))
+    if ret < 0:
+        from cyclonedds.core import DDSException
+
+        raise DDSException(ret, f"while writing a sample in {writer!r}")

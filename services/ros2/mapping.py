@@ -211,9 +211,16 @@ def camera_info(store, utime: int, width: int, height: int, conv: Ros2Convention
         roi=store.types["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
 
 
+def _unit_quaternion(xyzw) -> Rotation:
+    norm = math.sqrt(sum(float(v) ** 2 for v in xyzw))
+    if not 0.99 < norm < 1.01:
+        raise MappingError(f"an orientation quaternion of norm {norm:.3g}")
+    return Rotation.from_quat(xyzw)
+
+
 def _state(msg, store, conv):
     t = store.types
-    rot = Rotation.from_quat(msg.orientation_xyzw)
+    rot = _unit_quaternion(msg.orientation_xyzw)
     v_body = rot.inv().apply(msg.linear_velocity_m_s)
     point = t["geometry_msgs/msg/Point"](**dict(zip("xyz", (float(v) for v in msg.position_m))))
     pose = t["geometry_msgs/msg/Pose"](position=point, orientation=_quat(store, msg.orientation_xyzw))
@@ -388,10 +395,8 @@ def state_from_odometry(ros):
     v, w = ros.twist.twist.linear, ros.twist.twist.angular
     values = (p.x, p.y, p.z, q.x, q.y, q.z, q.w, v.x, v.y, v.z, w.x, w.y, w.z)
     _finite(*values)
+    rot = _unit_quaternion([q.x, q.y, q.z, q.w])
     norm = math.sqrt(q.x ** 2 + q.y ** 2 + q.z ** 2 + q.w ** 2)
-    if not 0.99 < norm < 1.01:
-        raise MappingError(f"an orientation quaternion of norm {norm:.3g}")
-    rot = Rotation.from_quat([q.x, q.y, q.z, q.w])
     msg = aquatrack.robot_state_t()
     msg.utime, msg.source = utime_of(ros.header), aquatrack.robot_state_t.SOURCE_DVL
     msg.position_m, msg.orientation_xyzw = [p.x, p.y, p.z], [v / norm for v in (q.x, q.y, q.z, q.w)]
