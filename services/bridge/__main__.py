@@ -92,6 +92,8 @@ def build(bus: Bus, cfg: BridgeConfig) -> ServiceRunner:
             dds.writer(topic)  # made before the first message, so that discovery has matched the readers by then
         bus.subscribe(channel, relay(channel))
     if cfg.ros_in:
+        from cyclonedds.internal import InvalidSample
+
         from services.ros2.dds import from_dds
 
         gate = InputGate(cfg)
@@ -105,6 +107,8 @@ def build(bus: Bus, cfg: BridgeConfig) -> ServiceRunner:
                     bus.counters.decode_errors += 1
                     continue
                 for sample in samples:
+                    if isinstance(sample, InvalidSample):  # a writer's dispose or end: no data
+                        continue
                     taken = gate.take(topic, from_dds(sample, msgtype, cfg.distro), wall_us())
                     if taken is None:
                         bus.counters.dropped += 1
