@@ -85,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--camera-source", default=None,
                    help="robot: OpenCV camera source (device index, URL, file); not given: the camera service's default")
     p.add_argument("--replay", type=Path, default=None,
-                   help="robot dry run: play this lcm-log's frames (CAMERA_IMAGE or ORACLE_DETECTIONS) and DEPTH "
+                   help="robot dry run: play this lcm-log's frames (CAMERA_IMAGE or ORACLE_DETECTIONS), DEPTH and ROBOT_STATE "
                         "instead of the camera, paced by message time; ends with it. A ROS 2 bag (a folder with "
                         "metadata.yaml, or an .mcap / .db3 file) is taken as its camera, depth and odometry topics")
     p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",

@@ -110,3 +110,10 @@ def test_bags_the_stack_cannot_take_are_refused_in_one_line(cnn_log, tmp_path):
     fake.write_bytes(b"not a bag at all")
     r = run([sys.executable, "-m", "services.tools.from_rosbag", str(fake), "-o", str(tmp_path / "y.lcmlog")])
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "not a readable ROS 2 bag" in r.stderr
+
+
+@pytest.mark.parametrize("args, says", [(["--ros2-in"], "use it with --ros2-bridge"),
+                                         (["--ros2-bridge", "--ros2-in"], "on the robot, without --replay")])
+def test_the_bridges_input_side_only_where_a_driver_publishes(args, says):
+    r = run([sys.executable, "-m", "services.launcher", *args, "--frames", "10"])
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and says in r.stderr, r.stderr
