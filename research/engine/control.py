@@ -494,6 +494,11 @@ class BatchDqn:
     def act(self, lost, target_state, reward):
         """(actions (N, 2), -1 where lost; yaw, pitch proposals (N,); valid (N,)). ``reward`` (N,): r_k, the
         sum of the frame's reward terms (lost penalty where lost), which training stores."""
+        return self.choose(lost, self.states(lost, target_state, reward))
+
+    def states(self, lost, target_state, reward) -> np.ndarray:
+        """The frame's history states of the envs that see the target (training: the transitions they complete
+        stored first); ``act``'s first half."""
         training = self.config.training
         if training:
             chained = self.prev_valid.copy()  # a chain runs into this frame: DqnCore's _prev
@@ -501,15 +506,29 @@ class BatchDqn:
         states = self.observe(lost, target_state)
         if training:
             self._store(chained, prev_states, lost, states, reward)
+        return states
+
+    def choose(self, lost, states, external=None):
+        """``act``'s second half: the policy's actions on ``states``, or ``external`` ones: (N, 2) rate levels
+        (int) or (N, 2) yaw and pitch rates [rad/s] (float, clipped to the rate limits), rows where lost ignored
+        (research/engine/vector_env.py)."""
         actions = np.full((len(lost), 2), -1, np.int64)
-        if len(states):
-            if training:
-                actions[~lost] = self.policy.act_batch(states, self.policy.epsilon())[0]
-            else:
-                qs = (self.policy.q_values_for(np.flatnonzero(~lost), states) if isinstance(self.policy, PolicyPerEnv)
-                      else self.policy.q_values(states))
-                actions[~lost] = np.stack([np.asarray(q).argmax(axis=1) for q in qs], axis=1)
         visible = ~lost
+        if external is not None and np.asarray(external).dtype.kind == "f":
+            rates = np.asarray(external, float)
+            yaw = np.where(visible, np.clip(rates[:, 0], -self.config.yaw_rate_max_rad_s, self.config.yaw_rate_max_rad_s), 0.0)
+            pitch = np.where(visible, np.clip(rates[:, 1], -self.config.pitch_rate_max_rad_s,
+                                              self.config.pitch_rate_max_rad_s), 0.0)
+            return actions, yaw, pitch, visible
+        if external is not None:
+            actions[visible] = np.asarray(external, np.int64)[visible]
+        elif len(states):
+            if self.config.training:
+                actions[visible] = self.policy.act_batch(states, self.policy.epsilon())[0]
+            else:
+                qs = (self.policy.q_values_for(np.flatnonzero(visible), states) if isinstance(self.policy, PolicyPerEnv)
+                      else self.policy.q_values(states))
+                actions[visible] = np.stack([np.asarray(q).argmax(axis=1) for q in qs], axis=1)
         yaw = np.where(visible, self.yaw_levels[np.maximum(actions[:, 0], 0)], 0.0)
         pitch = np.where(visible, self.pitch_levels[np.maximum(actions[:, 1], 0)], 0.0)
         return actions, yaw, pitch, visible
@@ -707,6 +726,24 @@ class ControlStep:
     """Where lost_now: the seed to restart that env's scenario with (lost_target.reset_seed); else -1."""
 
 
+@dataclass
+class Perception:
+    """The first half of a frame (BatchControl.perceive): what the controllers saw, before any decision."""
+    target: np.ndarray
+    lost: np.ndarray
+    target_id: np.ndarray
+    pid: tuple
+    """speed, yaw, pitch, valid of the PID."""
+    spiral: tuple
+    """yaw, pitch, valid of the spiral search."""
+    reward_yaw: np.ndarray
+    reward_pitch: np.ndarray
+    states: np.ndarray | None
+    """The DQN's history states of the envs that see the target (env order); None without a DQN."""
+    depth_m: np.ndarray
+    depth_fresh: np.ndarray
+
+
 class BatchControl:
     """The in-process stack's control side for N envs: per frame, detections -> tracker -> PID, spiral,
     DQN -> mux -> command, the DQN's learning (``controller.training``), then the metrics and the
@@ -739,21 +776,36 @@ class BatchControl:
         """One frame of every env: ``dets`` (N, D, 5) detection rows [px] (NaN rows: none; see
         ``detections_from_target``), ``utime`` (N,) [us], ``depth_m`` (N,) the depth the mux guards
         (None: 0), ``depth_fresh`` (N,) whether that depth is fresh (None: all, as in lockstep)."""
+        return self.decide(self.perceive(dets, utime, depth_m, depth_fresh))
+
+    def perceive(self, dets, utime, depth_m=None, depth_fresh=None) -> Perception:
+        """``step``'s first half: tracker, PID, spiral, the frame's reward and the DQN's states."""
         n = self.n
         utime = np.asarray(utime, np.int64)
         depth_m = np.zeros(n) if depth_m is None else np.asarray(depth_m, float)
         depth_fresh = np.ones(n, bool) if depth_fresh is None else np.asarray(depth_fresh, bool)
         target, lost, target_id = self.tracker.step(dets)
-        pid_speed, pid_yaw, pid_pitch, pid_valid = self.pid.step(lost, target, utime)
-        spiral_yaw, spiral_pitch, spiral_valid = self.spiral.step(lost, target, utime)
+        pid = self.pid.step(lost, target, utime)
+        spiral = self.spiral.step(lost, target, utime)
         reward_yaw, reward_pitch = reward_term_arrays(target[:, 0], target[:, 1], target[:, 4], lost, self.config.reward)
+        states = self.dqn.states(lost, target, reward_yaw + reward_pitch) if self.dqn is not None else None
+        return Perception(target, lost, target_id, pid, spiral, reward_yaw, reward_pitch, states, depth_m, depth_fresh)
+
+    def decide(self, p: Perception, external=None) -> ControlStep:
+        """``step``'s second half: the DQN's proposal (its policy's, or ``external`` actions: BatchDqn.choose),
+        the mux, the DQN's learning, the metrics and the lost-target rule."""
+        n = self.n
+        target, lost = p.target, p.lost
+        pid_speed, pid_yaw, pid_pitch, pid_valid = p.pid
+        spiral_yaw, spiral_pitch, spiral_valid = p.spiral
+        reward_yaw, reward_pitch = p.reward_yaw, p.reward_pitch
         if self.dqn is not None:
-            actions, dqn_yaw, dqn_pitch, dqn_valid = self.dqn.act(lost, target, reward_yaw + reward_pitch)
+            actions, dqn_yaw, dqn_pitch, dqn_valid = self.dqn.choose(lost, p.states, external)
         else:
             actions, dqn_yaw, dqn_pitch, dqn_valid = np.full((n, 2), -1), np.zeros(n), np.zeros(n), np.zeros(n, bool)
         source, flags, speed, yaw, pitch, heave, margin = self.mux.decide(
             lost, target, (pid_yaw, pid_pitch, pid_valid, pid_valid, pid_speed), (spiral_yaw, spiral_pitch, spiral_valid),
-            (dqn_yaw, dqn_pitch, dqn_valid), depth_m, depth_fresh)
+            (dqn_yaw, dqn_pitch, dqn_valid), p.depth_m, p.depth_fresh)
         if self.dqn is not None:
             self.dqn.after_command(pid_speed, pid_valid, speed, yaw, pitch)
             self.dqn.learn()
@@ -766,6 +818,7 @@ class BatchControl:
             seeds[lost_now] = reset_seed(self.seeds, self.resets)[lost_now]
             self.resets += lost_now
             self.metrics.reset(lost_now)
+        target_id = p.target_id
         return ControlStep(target, lost, target_id, pid_speed, pid_yaw, pid_pitch, pid_valid, spiral_yaw, spiral_pitch,
                            actions, dqn_yaw, dqn_pitch, reward_yaw, reward_pitch, source, flags, margin, speed, yaw,
                            pitch, heave, lost_now, seeds)

@@ -32,12 +32,24 @@ class ClosedLoop:
         self.world, self.control, self.on_lost = world, control, on_lost
 
     def step(self):
+        obs, perception = self.perceive()
+        return obs, self.act(perception)
+
+    def perceive(self):
+        """A frame's first half: the view, the detections and what the controllers make of them
+        (BatchControl.perceive); returns (view, perception)."""
         world = self.world
         obs = world.observe()
-        out = self.control.step(padded(world.detect(obs.view)), world.utime, -obs.position_m[:, 2])
+        return obs, self.control.perceive(padded(world.detect(obs.view)), world.utime, -obs.position_m[:, 2])
+
+    def act(self, perception, external=None):
+        """The frame's second half: the decision (the DQN's policy, or ``external`` actions: BatchDqn.choose),
+        the worlds stepped with its commands, the lost-target rule."""
+        world = self.world
+        out = self.control.decide(perception, external)
         n = len(out.speed)
         world.step(np.column_stack([out.speed, np.zeros(n), out.pitch, out.yaw, out.heave]))
         if self.on_lost == "reset" and out.lost_now.any():
             rows = np.flatnonzero(out.lost_now)
             world.reset(out.reset_seeds[rows], rows)
-        return obs, out
+        return out

@@ -22,6 +22,7 @@ from scipy import integrate, optimize, special
 
 from services.dqn.reward import RewardConfig
 
+
 def expected_reward(h: float, sigma: float, weight: float, confidence: float, factor: float,
                     mu: float = RewardConfig().mu) -> float:
     """R(h) of the module docstring: the centring term's expectation by adaptive quadrature over the normal
