@@ -68,3 +68,14 @@ def pytest_collection_modifyitems(config, items):
 @pytest.fixture
 def regen_replay(request):
     return request.config.getoption("--regen-replay") or os.environ.get("AQUATRACK_REGEN_REPLAY") == "1"
+
+
+@pytest.fixture
+def one_torch_thread():
+    """torch on one thread for the test (as the trainers and the engine run), restored after it."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

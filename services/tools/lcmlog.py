@@ -56,3 +56,18 @@ def skipped_text(skipped_channels: dict[str, int]) -> str:
     parts = [f"{name}: {n}" + (f", {KNOWN_FOREIGN[name]}" if name in KNOWN_FOREIGN else "")
              for name, n in sorted(skipped_channels.items(), key=lambda item: (-item[1], item[0]))]
     return f"{total} packet{'s' if total != 1 else ''} of no aquatrack type skipped ({'; '.join(parts)})"
+
+
+def unreadable(path: Path, summary: dict) -> str | None:
+    """The one line for a file with no readable event at all (not an lcm-log), else None."""
+    if summary["readable_to_byte"] == 0 and summary["log_bytes"] > 0:
+        return f"{path}: not an lcm-log (no readable event in {summary['log_bytes']} bytes)"
+    return None
+
+
+def damaged(path: Path, summary: dict) -> str | None:
+    """The one line for a log that stops being readable before its end, else None."""
+    if summary["readable_to_byte"] < summary["log_bytes"]:
+        return (f"{path}: unreadable from byte {summary['readable_to_byte']} of {summary['log_bytes']}: converted what "
+                "comes before")
+    return None

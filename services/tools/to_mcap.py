@@ -30,7 +30,7 @@ from mcap.writer import CompressionType, Writer
 import aquatrack
 from services.ros2.mapping import CAMERA_MOUNT_M, CAMERA_ROTATION_XYZW
 from services.runtime.cli import OneLineParser, missing_file, run_tool
-from services.tools.lcmlog import DecodedLog, skipped_text
+from services.tools.lcmlog import DecodedLog, damaged, skipped_text, unreadable
 
 LCM_TO_JSON = {"int8_t": "integer", "int16_t": "integer", "int32_t": "integer", "int64_t": "integer",
                "byte": "integer", "float": "number", "double": "number", "boolean": "boolean", "string": "string"}
@@ -214,17 +214,16 @@ def main(argv=None) -> int:
         print(f"to_mcap: {ns.log}: cannot read as an lcm-log ({exc})", file=sys.stderr)
         return 2
     wall = time.perf_counter() - t0
-    if result["readable_to_byte"] == 0 and result["log_bytes"] > 0:
+    if unreadable(ns.log, result):
         out.unlink(missing_ok=True)
-        print(f"to_mcap: {ns.log}: not an lcm-log (no readable event in {result['log_bytes']} bytes)", file=sys.stderr)
+        print(f"to_mcap: {unreadable(ns.log, result)}", file=sys.stderr)
         return 2
     size_mb = ns.log.stat().st_size / 1e6
     print(f"{out}: {sum(result['channels'].values())} messages on {len(result['channels'])} channels, "
           f"{skipped_text(result['skipped_channels'])}; {size_mb:.1f} MB of lcm-log in {wall:.1f} s "
           f"({size_mb / max(wall, 1e-9):.1f} MB/s)")
-    if result["readable_to_byte"] < result["log_bytes"]:
-        print(f"to_mcap: {ns.log}: unreadable from byte {result['readable_to_byte']} of {result['log_bytes']}: "
-              f"converted what comes before", file=sys.stderr)
+    if damaged(ns.log, result):
+        print(f"to_mcap: {damaged(ns.log, result)}", file=sys.stderr)
         return 1
     return 0
 

@@ -11,6 +11,7 @@ mapped; packets of no aquatrack type are counted and skipped, as by to_mcap.
 """
 from __future__ import annotations
 
+import shutil
 import sys
 import time
 from collections import Counter
@@ -19,7 +20,7 @@ from pathlib import Path
 from services.ros2 import mapping
 from services.ros2.types import DISTROS, Ros2Missing, typestore
 from services.runtime.cli import OneLineParser, missing_file, run_tool
-from services.tools.lcmlog import DecodedLog, skipped_text
+from services.tools.lcmlog import DecodedLog, damaged, skipped_text, unreadable
 
 STORAGES = ("mcap", "sqlite3")
 TF_STATIC = "/tf_static"
@@ -83,16 +84,16 @@ def main(argv=None) -> int:
     except (OSError, ValueError) as exc:  # not an lcm-log at all
         print(f"to_rosbag: {ns.log}: cannot read as an lcm-log ({exc})", file=sys.stderr)
         return 2
-    if result["readable_to_byte"] == 0 and result["log_bytes"] > 0:
-        print(f"to_rosbag: {ns.log}: not an lcm-log (no readable event in {result['log_bytes']} bytes)", file=sys.stderr)
+    if unreadable(ns.log, result):
+        shutil.rmtree(out, ignore_errors=True)
+        print(f"to_rosbag: {unreadable(ns.log, result)}", file=sys.stderr)
         return 2
     skipped = ", ".join(f"{c}: {n}" for c, n in sorted(result["not_mapped"].items())) or "none"
     print(f"{out} ({ns.storage}, ROS 2 {ns.distro}): {sum(result['topics'].values())} messages on "
           f"{len(result['topics'])} topics from {sum(result['channels'].values())} LCM messages; channels without a "
           f"topic: {skipped}; {skipped_text(result['skipped_channels'])}; {time.perf_counter() - t0:.1f} s")
-    if result["readable_to_byte"] < result["log_bytes"]:
-        print(f"to_rosbag: {ns.log}: unreadable from byte {result['readable_to_byte']} of {result['log_bytes']}: "
-              f"converted what comes before", file=sys.stderr)
+    if damaged(ns.log, result):
+        print(f"to_rosbag: {damaged(ns.log, result)}", file=sys.stderr)
         return 1
     return 0
 

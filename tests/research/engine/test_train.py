@@ -12,7 +12,6 @@ import dataclasses
 
 import numpy as np
 import pytest
-import torch
 
 from research.dqn.vector_train import BatchedStacks, TrainerConfig, VectorStacks, agent_for, stage_configs, train
 from research.engine.learner import learner_for
@@ -25,12 +24,7 @@ from tests.helpers import assert_float32_close
 FIELDS = ("states", "actions", "rewards", "next_states", "dones")
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def memory(agent) -> dict:

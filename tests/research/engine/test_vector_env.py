@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 
 from research.engine.control import BatchControl, ControlConfig
 from research.engine.evaluate import trial_config
@@ -19,12 +18,7 @@ from services.dqn.config import shipped_policy
 FRAMES, SEEDS = 2500, [3, 4, 5, 6]
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def engine_frames(policy, world):
