@@ -10,6 +10,7 @@ import subprocess
 import sys
 import time
 from collections import Counter
+from pathlib import Path
 
 import cv2
 import lcm
@@ -226,3 +227,33 @@ def test_the_dds_types_serialise_as_rosbags_does():
             assert sample.serialize() == cdr, topic
             assert bytes(STORE.serialize_cdr(from_dds(sample, ros.__msgtype__), ros.__msgtype__)) == cdr
     assert type(to_dds(ros)).__idl_typename__ == "sensor_msgs::msg::dds_::FluidPressure_"
+
+
+def test_the_launcher_starts_the_bridge_keyless_on_a_signed_bus(tmp_path, domain):
+    """deploy/start-sim.sh's stack with --ros2-bridge (the bus signed, --bus-auth): the bridge runs without the
+    key (its command line, read from /proc while it runs) and a ROS 2 reader sees the run's commands on /cmd_vel."""
+    dp = participant(0)
+    cmd = reader(dp, "/cmd_vel", "geometry_msgs/msg/TwistStamped")
+    run = subprocess.Popen([sys.executable, "-m", "services.launcher", "--target", "sim", "--bus-auth", "--ros2-bridge",
+                            "--frames", "400", "--clock", "realtime", "--mode", "pid_only", "--quiet", "--no-record",
+                            "--report-dir", str(tmp_path / "run")], cwd=ROOT, env=dict(os.environ, **CYCLONE),
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    taken, bridge_args, mux_args = 0, None, None
+    t_end = time.monotonic() + 120
+    while run.poll() is None and time.monotonic() < t_end:
+        taken += len(cmd.take(N=100))
+        for proc in Path("/proc").glob("[0-9]*/cmdline"):
+            try:
+                args = proc.read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"services.bridge" in args:
+                bridge_args = args
+            elif b"services.mux" in args:
+                mux_args = args
+        time.sleep(0.05)
+    out = run.communicate(timeout=60)[0]
+    assert run.returncode == 0, out[-1500:]
+    assert bridge_args is not None and b"--bus-key-file" not in bridge_args
+    assert mux_args is not None and b"--bus-key-file" in mux_args  # the run was signed
+    assert taken >= 200, (taken, out[-1500:])  # 400 frames at 25 Hz: the reader joined within the first 8 s
