@@ -242,10 +242,12 @@ def test_the_launcher_starts_the_bridge_keyless_on_a_signed_bus(tmp_path, domain
     t_end = time.monotonic() + 120
     while run.poll() is None and time.monotonic() < t_end:
         taken += len(cmd.take(N=100))
-        for proc in Path("/proc").glob("[0-9]*/cmdline"):
-            try:
-                args = proc.read_bytes().split(b"\0")
-            except OSError:
+        for proc in Path("/proc").glob("[0-9]*"):
+            try:  # the launcher's own children only (other runs may share this machine)
+                if int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1]) != run.pid:
+                    continue
+                args = (proc / "cmdline").read_bytes().split(b"\0")
+            except (OSError, ValueError, IndexError):
                 continue
             if b"services.bridge" in args:
                 bridge_args = args
