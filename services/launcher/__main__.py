@@ -4,7 +4,7 @@ Python without its site packages (-S), so that a signal during their import (the
 start) meets this handler, not the interpreter's fatal error; they are added once it is in place."""
 import sys
 
-from services.runtime.cli import exit_at_once_on_signal
+from services.runtime.early_signals import exit_at_once_on_signal
 
 if __name__ == "__main__":
     exit_at_once_on_signal("launcher")

@@ -4,8 +4,6 @@ still shows its traceback: only the input errors below are caught."""
 from __future__ import annotations
 
 import argparse
-import os
-import signal
 import sys
 from collections.abc import Callable
 
@@ -23,20 +21,6 @@ class OneLineParser(argparse.ArgumentParser):
     def error(self, message: str):
         name = self.prog.split()[-1].split(".")[-1]  # "python -m services.pid" -> "pid"
         self.exit(2, f"{name}: {message} (see --help)\n")
-
-
-def exit_at_once_on_signal(prog: str) -> None:
-    """Until a run has begun (imports and checks: nothing started, nothing to report), SIGINT, SIGTERM or
-    SIGHUP ends the process at once with one line and status 128 + its number (130, 143, 129), not a
-    traceback from the import it interrupted. The run installs its own handlers once it has something to stop."""
-    stderr = os.dup(2)  # the terminal's stderr, even while a check points fd 2 at /dev/null (an import's C banner)
-
-    def handler(signum, _frame):
-        os.write(stderr, f"{prog}: stopped by {signal.Signals(signum).name} while starting; nothing had started\n".encode())
-        os._exit(128 + signum)
-
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        signal.signal(sig, handler)
 
 
 class UsageError(ValueError):

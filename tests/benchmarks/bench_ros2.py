@@ -11,7 +11,6 @@
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import subprocess
@@ -24,6 +23,7 @@ from pathlib import Path
 from services.launcher.supervisor import cpu_seconds
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
+from services.runtime.cli import OneLineParser
 from tests.helpers import valid_message
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -134,7 +134,7 @@ def foxglove_rows(seconds: float) -> list[str]:
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(prog="python -m tests.benchmarks.bench_ros2", description=__doc__.split("\n\n")[0])
+    p = OneLineParser(prog="python -m tests.benchmarks.bench_ros2", description=__doc__.split("\n\n")[0])
     p.add_argument("--frames", type=int, default=1500)
     p.add_argument("--seconds", type=float, default=10.0)
     ns = p.parse_args()

@@ -9,11 +9,12 @@ SB3's defaults but n_steps so that a rollout holds 2,048 frames) on AquaTrack-v0
 """
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
 import torch
+
+from services.runtime.cli import OneLineParser
 
 
 def vector_fps(envs: int, frames: int) -> float:
@@ -38,7 +39,7 @@ def ppo_fps(env, timesteps: int, n_steps: int) -> float:
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(prog="python -m tests.benchmarks.bench_vector_env", description=__doc__.split("\n\n")[0])
+    p = OneLineParser(prog="python -m tests.benchmarks.bench_vector_env", description=__doc__.split("\n\n")[0])
     p.add_argument("--timesteps", type=int, default=20_000)
     p.add_argument("--envs", type=int, default=64)
     ns = p.parse_args()
