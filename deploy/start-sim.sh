@@ -56,9 +56,10 @@ export AQUATRACK_FOXGLOVE_SOCKET="$sock_dir/live.sock"
 "$root/.venv/bin/python" -m services.tools.relay --tcp "127.0.0.1:$fox_port" --unix "$AQUATRACK_FOXGLOVE_SOCKET" \
     --listen tcp &
 relay=$!
+launcher=""
 trap 'kill "$relay" 2>/dev/null; wait "$relay" 2>/dev/null; rm -rf "$sock_dir"' EXIT
-trap 'kill -INT "$launcher" 2>/dev/null' INT
-trap 'kill -TERM "$launcher" 2>/dev/null' TERM
+trap '[ -n "$launcher" ] && kill -INT "$launcher" 2>/dev/null; [ -n "$launcher" ] || exit 130' INT
+trap '[ -n "$launcher" ] && kill -TERM "$launcher" 2>/dev/null; [ -n "$launcher" ] || exit 143' TERM
 echo "start-sim: live in Foxglove at ws://127.0.0.1:$fox_port (Open connection > Foxglove WebSocket)"
 "$root/deploy/isolated-bus.sh" "$root/.venv/bin/python" -S -m services.launcher --target sim --bus-auth "$@" &
 launcher=$!

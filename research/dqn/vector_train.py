@@ -303,7 +303,9 @@ def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: 
     """Runs the stages not yet done under ``out``, up to ``last_stage`` (1: stage 1 and pre-training only, 2:
     stop after shared control); returns the report (also written to out/train.json). ``tensorboard``: event
     files of stages 2 and 3 under out/tensorboard/. ``condition``: the world and reward of stages 2 and 3 (a
-    study's arm; stage 1, the teacher's data, stays in the default world, so that arms can share it)."""
+    study's arm; stage 1, the teacher's data, stays out of it, so that arms can share it: the default world at
+    ``cfg.levels``, as every stage)."""
+    check_budget(cfg)
     if tensorboard and cfg.train_engine != "inprocess":
         raise EngineUnsupported("--tensorboard needs --train-engine inprocess: the batched engine keeps no per-frame "
                                 "learner statistics")
@@ -375,6 +377,22 @@ def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: 
     return report
 
 
+class BudgetError(ValueError):
+    """A budget that leaves stage 3 no block; the message is the one line to print."""
+
+
+def check_budget(cfg: TrainerConfig, spent_frames: int | None = None, blocks: int = 0) -> None:
+    """BudgetError unless the run (``spent_frames`` before stage 3: None, stages 1 and 2 as configured) affords
+    stage 3's next block with its validation (``blocks`` already run)."""
+    if not cfg.budget_frames or not cfg.stage3_block_frames:
+        return
+    spent = cfg.stage1_frames + cfg.stage2_frames if spent_frames is None else spent_frames
+    per_block = cfg.stage3_block_frames + validation_frames(cfg)
+    if spent + (blocks + 1) * per_block > cfg.budget_frames:
+        raise BudgetError(f"a budget of {cfg.budget_frames:,} frames leaves no stage-3 block of {per_block:,} "
+                          "(training and validation)")
+
+
 def validation_frames(cfg: TrainerConfig) -> int:
     """Frames of one checkpoint's validation (the design's trials of plateau_validation_frames each)."""
     sets, _rank = plateau.VALIDATION_DESIGNS[cfg.validation]
@@ -389,14 +407,15 @@ def train_to_plateau(cfg: TrainerConfig, vec: VectorStacks | BatchedStacks | Lev
     ``budget_frames``, and stage3.pt becomes the best checkpoint. Returns the stage's report with every block
     (the validation curve) and the frames simulated, validation included (the budget B counts both)."""
     rule, blocks, t0 = plateau.Plateau(cfg.patience), [], time.perf_counter()
-    per_block = cfg.stage3_block_frames + validation_frames(cfg)
 
     def affordable() -> bool:
-        return not cfg.budget_frames or spent_frames + (len(blocks) + 1) * per_block <= cfg.budget_frames
+        try:
+            check_budget(cfg, spent_frames, len(blocks))
+        except BudgetError:
+            return False
+        return True
 
-    if not affordable():
-        raise ValueError(f"a budget of {cfg.budget_frames:,} frames leaves no stage-3 block of {per_block:,} "
-                         "(training and validation)")
+    check_budget(cfg, spent_frames)
     while not blocks or (vec.frames < cfg.stage3_frames and not rule.stalled and affordable()):
         block = run_stage("stage3", vec, min((len(blocks) + 1) * cfg.stage3_block_frames, cfg.stage3_frames))
         sync()
@@ -458,7 +477,7 @@ def main(argv=None) -> int:
         return 2
     try:
         report = train(cfg, ns.out, ns.tensorboard)
-    except (TensorBoardMissing, EngineUnsupported, ValueError) as exc:
+    except (TensorBoardMissing, EngineUnsupported, BudgetError) as exc:
         print(f"vector_train: {exc}", file=sys.stderr)
         return 2
     print(json.dumps({k: report[k] for k in ("stage1", "pretrain", "stage2", "stage3") if k in report}))

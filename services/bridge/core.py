@@ -33,8 +33,8 @@ class BridgeConfig:
                                                "best effort)", choices=("best_effort", "reliable"))
     in_depth: int = param(5, "QoS history depth of the topics read [messages]", minimum=1)
     out_depth: int = param(10, "QoS history depth of the topics written (reliable, keep last) [messages]", minimum=1)
-    max_age_s: float = param(1.0, "an input stamped longer ago than this on the bridge's wall clock is stale and "
-                                  "dropped; 0: no age check (a driver on simulated time) [s]", minimum=0.0)
+    max_age_s: float = param(1.0, "an input stamped longer ago (or further ahead) than this on the bridge's wall "
+                                  "clock is dropped; 0: no age check (a driver on simulated time) [s]", minimum=0.0)
     distro: str = param("jazzy", "ROS 2 distribution of the message types", choices=DISTROS)
     domain_id: int = param(0, "DDS domain (ROS_DOMAIN_ID)", minimum=0)
 
@@ -92,6 +92,8 @@ class InputGate:
             return self._drop(topic, "stamp not after the last one")
         if self.cfg.max_age_s and now_us - msg.utime > self.cfg.max_age_s * 1e6:
             return self._drop(topic, f"stale: stamped {(now_us - msg.utime) / 1e6:.2f} s ago")
+        if self.cfg.max_age_s and msg.utime - now_us > self.cfg.max_age_s * 1e6:  # else it would block what follows
+            return self._drop(topic, f"from the future: stamped {(msg.utime - now_us) / 1e6:.2f} s ahead")
         self.last_utime[topic] = msg.utime
         if channel == ch.CAMERA_IMAGE:
             self.frames += 1

@@ -211,7 +211,7 @@ def check_before_start(ns: argparse.Namespace) -> Checked:
         raise UsageError(exc.args[0]) from None
     wanted = [p for p in PROCESSES if (p.sim if ns.target == "sim" else p.robot)
               and (p.asked is None or getattr(ns, p.asked))]
-    if ns.replay is not None:
+    if ns.replay is not None or ns.ros2_in:  # the log, or the bridge from a ROS 2 driver, brings the frames
         wanted = [p for p in wanted if p.name != "camera"]
     resolved = {p.name: parse_service_args(p, args[p.name]) for p in wanted}
     check_backend(ns.backend, resolved["detector"])

@@ -188,6 +188,8 @@ def to_ros(channel: str, msg, store, conv: Ros2Conventions = CONVENTIONS) -> lis
 
 def _image(msg, store, conv):
     t = store.types
+    if msg.encoding not in IMAGE_TOPIC:
+        raise MappingError(f"image encoding {msg.encoding} (known: {sorted(IMAGE_TOPIC)})")
     h = header(store, msg.utime, conv.camera_frame)
     data = np.frombuffer(bytes(msg.data), np.uint8).copy()
     if msg.encoding == aquatrack.image_t.ENCODING_JPEG:
@@ -448,7 +450,10 @@ def tracks_from_ros(tracks, target, frame_seq: int, width: int, height: int, fra
         msg.target_id, msg.target_state, msg.target_box = -1, [0.0] * 5, [0.0] * 4
     else:
         cx, cy, w, h = _box(target)
-        msg.target_id = int(target.id)
+        try:
+            msg.target_id = int(target.id)
+        except ValueError:
+            raise MappingError(f"target id {target.id!r} is not an integer") from None
         msg.target_state = state_of_box(cx, cy, w, h, _score(target)[1], width, height)
         msg.target_box = [cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2]
     msg.frames_lost = frames_lost
@@ -491,7 +496,10 @@ def heartbeat_from_ros(ros):
             setattr(msg, k, type(getattr(msg, k))(values[k]))
     except (KeyError, ValueError) as exc:
         raise MappingError(f"a heartbeat without a readable {exc}") from None
-    missed = {k.removeprefix("missed:"): int(v) for k, v in values.items() if k.startswith("missed:")}
+    try:
+        missed = {k.removeprefix("missed:"): int(v) for k, v in values.items() if k.startswith("missed:")}
+    except ValueError as exc:
+        raise MappingError(f"a heartbeat with an unreadable missed count ({exc})") from None
     msg.missed_channel, msg.missed_on_channel = list(missed), list(missed.values())
     msg.n_missed_channels = len(missed)
     return msg

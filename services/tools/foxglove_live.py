@@ -139,8 +139,9 @@ def serve(bus: Bus, host: str, port: int, max_rate_hz: float, stop: threading.Ev
         while not stop.is_set():
             live.sync_subscriptions()
             if bus.handle(0.01):
-                while bus.handle(0.0):  # drain what came: only the latest of each channel is kept
-                    pass
+                for _ in range(2000):  # drain what came (bounded): only the latest of each channel is kept
+                    if not bus.handle(0.0):
+                        break
             live.flush(time.monotonic())
     finally:
         server.stop()

@@ -6,7 +6,8 @@ PlotJuggler without the stack.
 
 Every mapped LCM channel becomes the ROS 2 topics of services/ros2/mapping.py's table (types of the chosen
 distro, Jazzy by default), stamped from the messages' utime, at the lcm-log's event times; /tf_static holds the
-camera mount (base_link -> camera_optical). SIM_CONTROL and LEARNER_STATS have no topic and are counted as not
+camera mount (base_link -> camera_optical), written first. A message with no ROS 2 form (a non-unit quaternion, an
+unknown encoding) is counted by reason and dropped. SIM_CONTROL and LEARNER_STATS have no topic and are counted as not
 mapped; packets of no aquatrack type are counted and skipped, as by to_mcap.
 """
 from __future__ import annotations
@@ -29,12 +30,13 @@ TF_STATIC = "/tf_static"
 def convert(log_path: Path, out: Path, storage: str = "mcap", distro: str = "jazzy",
             conv: mapping.Ros2Conventions = mapping.CONVENTIONS) -> dict:
     """Writes the bag folder ``out``; returns the log's summary (services.tools.lcmlog) with the messages per
-    topic ("topics") and the LCM messages of channels without a topic ("not_mapped")."""
+    topic ("topics"), the LCM messages of channels without a topic ("not_mapped") and those that have no ROS 2
+    form, counted by reason ("dropped")."""
     from rosbags.convert.converter import LATCH
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     store = typestore(distro)
-    log, topics, not_mapped = DecodedLog(log_path), Counter(), Counter()
+    log, topics, not_mapped, dropped = DecodedLog(log_path), Counter(), Counter(), Counter()
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     with Writer(out, version=9, storage_plugin=plugin) as writer:
         connections: dict[str, object] = {}
@@ -47,17 +49,21 @@ def convert(log_path: Path, out: Path, storage: str = "mcap", distro: str = "jaz
             topics[topic] += 1
 
         for channel, msg, t_ns in log:
-            pairs = mapping.to_ros(channel, msg, store, conv)
+            if TF_STATIC not in connections:  # the camera mount, once, before anything that is in its frame
+                mount = store.types["tf2_msgs/msg/TFMessage"](transforms=[mapping.transform(
+                    store, getattr(msg, "utime", t_ns // 1000), conv.body_frame, conv.camera_frame,
+                    mapping.CAMERA_MOUNT_M, mapping.CAMERA_ROTATION_XYZW)])
+                write(TF_STATIC, "tf2_msgs/msg/TFMessage", mount, t_ns)
+            try:
+                pairs = mapping.to_ros(channel, msg, store, conv)
+            except mapping.MappingError as exc:  # a recorded packet with no ROS 2 form (a non-unit quaternion...)
+                dropped[f"{channel}: {str(exc)[:60]}"] += 1
+                continue
             if not pairs:
                 not_mapped[channel] += 1
-            if pairs and channel == mapping.ch.CAMERA_IMAGE and TF_STATIC not in connections:
-                mount = store.types["tf2_msgs/msg/TFMessage"](transforms=[mapping.transform(
-                    store, msg.utime, conv.body_frame, conv.camera_frame, mapping.CAMERA_MOUNT_M,
-                    mapping.CAMERA_ROTATION_XYZW)])
-                write(TF_STATIC, "tf2_msgs/msg/TFMessage", mount, t_ns)
             for topic, ros in pairs:
                 write(topic, mapping.TOPICS[topic].msgtype, ros, t_ns)
-    return {**log.summary(), "topics": dict(topics), "not_mapped": dict(not_mapped)}
+    return {**log.summary(), "topics": dict(topics), "not_mapped": dict(not_mapped), "dropped": dict(dropped)}
 
 
 def main(argv=None) -> int:
@@ -82,6 +88,7 @@ def main(argv=None) -> int:
         print(f"to_rosbag: {exc}", file=sys.stderr)
         return 2
     except (OSError, ValueError) as exc:  # not an lcm-log at all
+        shutil.rmtree(out, ignore_errors=True)
         print(f"to_rosbag: {ns.log}: cannot read as an lcm-log ({exc})", file=sys.stderr)
         return 2
     if unreadable(ns.log, result):
@@ -91,7 +98,9 @@ def main(argv=None) -> int:
     skipped = ", ".join(f"{c}: {n}" for c, n in sorted(result["not_mapped"].items())) or "none"
     print(f"{out} ({ns.storage}, ROS 2 {ns.distro}): {sum(result['topics'].values())} messages on "
           f"{len(result['topics'])} topics from {sum(result['channels'].values())} LCM messages; channels without a "
-          f"topic: {skipped}; {skipped_text(result['skipped_channels'])}; {time.perf_counter() - t0:.1f} s")
+          f"topic: {skipped}; {skipped_text(result['skipped_channels'])}; "
+          + (f"dropped without a ROS 2 form: {result['dropped']}; " if result["dropped"] else "")
+          + f"{time.perf_counter() - t0:.1f} s")
     if damaged(ns.log, result):
         print(f"to_rosbag: {damaged(ns.log, result)}", file=sys.stderr)
         return 1

@@ -28,8 +28,9 @@ def test_start_sim_serves_the_live_bus_to_a_foxglove_client_on_the_host(tmp_path
     makes a namespace of its own, nested in the tests' one, and relays the port out of it)."""
     port = free_port()
     env = {k: v for k, v in os.environ.items() if not (nested and k in ("AQUATRACK_ISOLATED", "LCM_DEFAULT_URL"))}
-    run = subprocess.Popen([str(ROOT / "deploy" / "start-sim.sh"), "--foxglove", str(port), "--frames", "3000",
-                            "--mode", "pid_only", "--quiet", "--no-record", "--report-dir", str(tmp_path / "run")],
+    run = subprocess.Popen([str(ROOT / "deploy" / "start-sim.sh"), "--foxglove", str(port), "--frames", "500",
+                            "--clock", "realtime", "--mode", "pid_only", "--quiet", "--no-record", "--report-dir",
+                            str(tmp_path / "run")],
                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     received, info, last = 0, None, None
     try:

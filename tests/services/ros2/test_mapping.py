@@ -206,3 +206,23 @@ def test_humble_is_selectable_and_an_unknown_distro_refused():
     assert "vision_msgs/msg/Detection2DArray" in typestore("humble").types
     with pytest.raises(ValueError, match="unknown ROS 2 distro"):
         typestore("rolling")
+
+
+def test_the_bridges_gate_drops_stale_future_and_repeated_stamps():
+    from services.bridge.core import BridgeConfig, InputGate
+
+    gate = InputGate(BridgeConfig(ros_in=True))
+    now = 1_000_000_000_000
+    d = aquatrack.depth_t()
+    d.valid, d.depth_m = True, 1.0
+
+    def pressure(utime):
+        d.utime = utime
+        return dict(m.to_ros(ch.DEPTH, d, STORE))["/depth/pressure"]
+
+    assert gate.take("/depth/pressure", pressure(now - 2_000_000), now) is None  # 2 s old
+    assert gate.take("/depth/pressure", pressure(now + 5_000_000_000), now) is None  # a stamp far in the future
+    taken = gate.take("/depth/pressure", pressure(now - 10_000), now)
+    assert taken is not None and taken[0] == ch.DEPTH and taken[1].depth_m == pytest.approx(1.0)
+    assert gate.take("/depth/pressure", pressure(now - 10_000), now) is None  # not after the last one
+    assert sum(gate.dropped.values()) == 3 and len(gate.dropped) == 3

@@ -72,3 +72,20 @@ def test_the_command_line_refuses_an_existing_folder_and_a_missing_log(tmp_path)
     garbage.write_bytes(b"\x00" * 1000)
     r = subprocess.run([*cmd, str(garbage), "-o", str(tmp_path / "g")], cwd=ROOT, capture_output=True, text=True)
     assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+
+
+def test_a_recorded_message_without_a_ros2_form_is_counted_and_dropped(tmp_path):
+    """A ROBOT_STATE with the zero quaternion (no rotation) among valid ones: counted by reason, the rest written."""
+    import lcm
+
+    import aquatrack
+
+    log = lcm.EventLog(str(tmp_path / "run.lcmlog"), "w", overwrite=True)
+    for k, q in enumerate(([0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0])):
+        s = aquatrack.robot_state_t()
+        s.utime, s.orientation_xyzw = 1_000 * (k + 1), q
+        log.write_event(s.utime, ch.ROBOT_STATE, s.encode())
+    log.close()
+    result = convert(tmp_path / "run.lcmlog", tmp_path / "bag")
+    assert result["topics"]["/odom"] == 2 and sum(result["dropped"].values()) == 1
+    assert Counter(topic for topic, _t, _m in read_bag(tmp_path / "bag"))["/odom"] == 2
