@@ -16,6 +16,10 @@
 # The real run uses the robot's own LCM network (LCM_DEFAULT_URL, default udpm ttl=0: this host only);
 # a dry run happens in a private network namespace, like the simulator, wherever --dry-run stands.
 set -euo pipefail
+# a signal before the launcher runs (set-up, argument handling) ends the script at once with 128 + its number,
+# whatever the child it interrupted did with it; the launcher, exec'd below, handles its own from its first line
+trap 'exit 130' INT
+trap 'exit 143' TERM
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
 

@@ -14,6 +14,10 @@
 # Creates .venv on first use. The report lands in runs/<date-time>/ (summary.md, summary.json,
 # summary.png, run.lcmlog, one log file per service) unless --report-dir says otherwise.
 set -euo pipefail
+# a signal before the launcher runs (set-up, argument handling) ends the script at once with 128 + its number,
+# whatever the child it interrupted did with it; the launcher, exec'd below, handles its own from its first line
+trap 'exit 130' INT
+trap 'exit 143' TERM
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
 "$root/deploy/setup-env.sh"
