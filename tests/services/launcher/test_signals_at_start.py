@@ -40,7 +40,12 @@ def start_and_signal(name: str, after_s: float, report: os.PathLike) -> dict:
         os.killpg(proc.pid, sig)
     else:
         proc.send_signal(sig)
-    out, err = proc.communicate(timeout=60)
+    try:
+        out, err = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:  # the signal was lost: end the stack, so that it cannot disturb later tests
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, err = proc.communicate()
+        err += f"\n(not stopped by {name} at {after_s} s within 60 s: killed)"
     deadline = time.monotonic() + 5.0  # children get SIGTERM from the launcher or when it dies: a moment to end
     while session_processes(proc.pid) and time.monotonic() < deadline:
         time.sleep(0.1)
