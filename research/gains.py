@@ -22,6 +22,19 @@ def pre_search_pid(**fields) -> PidConfig:
     return replace(PidConfig(), **PRE_SEARCH_GAINS, **fields)
 
 
+TEACHERS = ("pre-search", "installed")
+"""The curriculum's teachers (research.dqn.vector_train --teacher): the pre-search gains, the paper arm's and every
+committed policy's, or the installed tuned gains (services/pid/gains.json with its provenance: PidConfig's
+defaults), results/benchmark2/PLAN.md's "tuned PID as the curriculum's teacher"."""
+
+
+def teacher_pid(teacher: str, **fields) -> PidConfig:
+    """The PidConfig of the curriculum's ``teacher`` (TEACHERS), with ``fields``."""
+    if teacher not in TEACHERS:
+        raise ValueError(f"teacher {teacher!r}: one of {', '.join(TEACHERS)}")
+    return pre_search_pid(**fields) if teacher == "pre-search" else replace(PidConfig(), **fields)
+
+
 def pid_service_flags(gains: dict) -> list[str]:
     """The launcher's ``--extra pid:--name=value`` arguments that make the PID service run ``gains``."""
     return [part for name, value in gains.items() for part in ("--extra", f"pid:--{name.replace('_', '-')}={value}")]

@@ -39,16 +39,19 @@ def control_objective(records: list[dict]) -> tuple[int, int, int, float]:
     return (*events, -reward)
 
 
-def benchmark2_validation_sets(levels: tuple[str, ...]) -> tuple[tuple[str, tuple[int, ...]], ...]:
-    """results/benchmark2/PLAN.md section 7's validation set on ``levels``: the 100 trials on seeds 40,800 + j,
-    trial j at level j mod len(levels)."""
-    return tuple((lv, tuple(40_800 + j for j in range(100) if j % len(levels) == k)) for k, lv in enumerate(levels))
+def benchmark2_validation_sets(levels: tuple[str, ...], trials: int = 100) -> tuple[tuple[str, tuple[int, ...]], ...]:
+    """results/benchmark2/PLAN.md section 7's validation set on ``levels``: the ``trials`` trials on seeds
+    40,800 + j, trial j at level j mod len(levels) (100: section 7's 10 hours; 20: the best-shot screen's 2)."""
+    return tuple((lv, tuple(40_800 + j for j in range(trials) if j % len(levels) == k)) for k, lv in enumerate(levels))
 
 
 VALIDATION_DESIGNS = {"benchmark": (VALIDATION_SETS, objective),
-                      "benchmark2": (benchmark2_validation_sets(BENCHMARK2_TRAINING_LEVELS), control_objective)}
-"""Validation set and objective by benchmark: the first (L0 and L6, all causes) and the second (L0 and C5+2,
-the control-caused objective; results/benchmark2/PLAN.md section 7)."""
+                      "benchmark2": (benchmark2_validation_sets(BENCHMARK2_TRAINING_LEVELS), control_objective),
+                      "benchmark2-screen": (benchmark2_validation_sets(BENCHMARK2_TRAINING_LEVELS, 20),
+                                            control_objective)}
+"""Validation set and objective by benchmark: the first (L0 and L6, all causes), the second (L0 and C5+2, the
+control-caused objective; results/benchmark2/PLAN.md section 7) and the second's best-shot screen (its first 20
+trials, 2 hours; PLAN.md section 6, arm 3)."""
 
 
 def validate(policy, history: int, frames: int = VALIDATION_FRAMES, design: str = "benchmark") -> dict:

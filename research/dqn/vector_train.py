@@ -26,10 +26,10 @@ from research.engine.learner import LEARNERS, learner_for
 from research.engine.levels import ALL_LEVELS, level_world
 from research.engine.stack import ClosedLoop
 from research.engine.twin import BatchedWorld
-from research.gains import pre_search_pid
+from research.gains import TEACHERS, teacher_pid
 from research.harness.inprocess import InProcessStack, StackConfig
 from services.dqn.agent import DoubleDqnAgent, DqnConfig
-from services.dqn.config import ROBOT_DQN_DEFAULTS
+from services.dqn.config import ROBOT_DQN_DEFAULTS, network_of
 from services.dqn.core import ControllerConfig, DqnCore, policy_meta
 from services.dqn.reward import RewardConfig
 from services.dqn.tensorboard import LearningLog, TensorBoardMissing
@@ -94,6 +94,14 @@ class TrainerConfig:
     plateau_validation_frames: int = param(plateau.VALIDATION_FRAMES, "frames of each validation trial of training to "
                                                                   "plateau [frames]")
     replay_size: int = param(DqnConfig.replay_size, "replay capacity of stages 2 and 3 [transitions]")
+    n_step: int = param(DqnConfig.n_step, "n of the n-step returns every stage stores (services/dqn/config.py) [steps]")
+    dueling: bool = param(DqnConfig.dueling, "dueling heads with one shared state value (services/dqn/config.py); the "
+                                             "policy then needs --dueling true where it is loaded")
+    teacher: str = param("pre-search", "the PID of stages 1 and 2 (research/gains.py TEACHERS): the pre-search gains or "
+                                       "the installed tuned ones", choices=TEACHERS)
+    polyak_window_updates: int = param(0, "stage 3's checkpoints act with a Polyak average of the learning net, "
+                                          "theta_A <- theta_A + (theta_C - theta_A) / this after every gradient step "
+                                          "(from the stage-2 weights), in place of the net itself [steps]; 0: the net")
     scenario: str = param(DEFAULT_SCENARIO, "diver scenario of the training stacks")
     learner: str = param("fused", "gradient step: fused (research/engine/learner.py, one compiled call, the same "
                                   "update to float32 rounding) or torch (the agent's eager update)",
@@ -290,9 +298,9 @@ def run_stage(name: str, vec: VectorStacks | BatchedStacks | LevelBatches, frame
 
 def stage_configs(cfg: TrainerConfig, stage: int, controller: ControllerConfig, dqn: DqnConfig, mux: MuxConfig,
                   pid: PidConfig | None = None, condition: Condition | None = None) -> list[StackConfig]:
-    """The envs of a stage; ``pid`` None: the curriculum's teacher (research/gains.py); ``condition`` None: the
-    default world and reward."""
-    pid = pid or pre_search_pid()
+    """The envs of a stage; ``pid`` None: the curriculum's teacher (research/gains.py, ``cfg.teacher``);
+    ``condition`` None: the default world and reward."""
+    pid = pid or teacher_pid(cfg.teacher)
     world, reward = condition or (WorldParams(), RewardConfig())
     return [stack_config(controller, dqn, mux, pid, cfg.scenario, TRAIN_SEED_BASE * (cfg.seed + 1) + 100 * stage + i,
                          (level_world(cfg.levels[i % len(cfg.levels)], world), reward)) for i in range(cfg.envs)]
@@ -314,7 +322,7 @@ def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: 
     dqn = DqnConfig(**{**ROBOT_DQN_DEFAULTS, "learning_rate": cfg.learning_rate, "batch_size": cfg.batch_size,
                        "train_every": cfg.train_every, "gradient_steps": cfg.gradient_steps, "seed": cfg.seed,
                        "gamma": cfg.gamma, "hidden_sizes": cfg.hidden_sizes,
-                       "replay_size": cfg.replay_size})
+                       "replay_size": cfg.replay_size, "n_step": cfg.n_step, "dueling": cfg.dueling})
     report_path = out / "train.json"
     report = json.loads(report_path.read_text()) if report_path.is_file() else {}
     report["config"] = dataclasses.asdict(cfg)
@@ -328,7 +336,7 @@ def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: 
         collect = replace(dqn, replay_size=STAGE1_REPLAY_SIZE, learning_starts=STAGE1_NO_LEARNING)  # keep all, learn later
         agent = agent_for(controller, collect, None)
         vec = stacks_for(cfg.train_engine, stage_configs(cfg, 1, controller, collect, MuxConfig(mode="pid_only"),
-                                                   pre_search_pid(random_setpoints=True)), agent, learn=False)
+                                                   teacher_pid(cfg.teacher, random_setpoints=True)), agent, learn=False)
         report["stage1"] = run_stage("stage1", vec, cfg.stage1_frames)
         episodes += [{"stage": 1, **e} for e in vec.episodes]
         vec.close()
@@ -407,6 +415,7 @@ def train_to_plateau(cfg: TrainerConfig, vec: VectorStacks | BatchedStacks | Lev
     ``budget_frames``, and stage3.pt becomes the best checkpoint. Returns the stage's report with every block
     (the validation curve) and the frames simulated, validation included (the budget B counts both)."""
     rule, blocks, t0 = plateau.Plateau(cfg.patience), [], time.perf_counter()
+    average = PolyakAverage(vec.agent, cfg.polyak_window_updates) if cfg.polyak_window_updates > 0 else None
 
     def affordable() -> bool:
         try:
@@ -420,7 +429,10 @@ def train_to_plateau(cfg: TrainerConfig, vec: VectorStacks | BatchedStacks | Lev
         block = run_stage("stage3", vec, min((len(blocks) + 1) * cfg.stage3_block_frames, cfg.stage3_frames))
         sync()
         path = out / f"stage3-{vec.frames}.pt"
-        vec.agent.save(path, meta=policy_meta(controller))
+        if average is None:
+            vec.agent.save(path, meta=policy_meta(controller))
+        else:
+            average.save(path, meta=policy_meta(controller))
         score = plateau.validate(path, cfg.history, cfg.plateau_validation_frames, cfg.validation)
         blocks.append({**block, "checkpoint": path.name, **score, "best": rule.add(score["objective"])})
     best = blocks[rule.best]
@@ -433,6 +445,35 @@ def train_to_plateau(cfg: TrainerConfig, vec: VectorStacks | BatchedStacks | Lev
             "validation_frames": sum(b["validation_frames"] for b in blocks), "blocks": blocks}
 
 
+class PolyakAverage:
+    """A Polyak average of the agent's learning net (TrainerConfig.polyak_window_updates): installed around the
+    agent's gradient step, it moves theta_A toward theta_C by 1 / window after every step; ``save`` writes a
+    checkpoint whose acting net (q_current) is theta_A, the rest (target net, Adam state, counts) the agent's.
+    Such a checkpoint is a policy to run greedily, not one to go on learning from."""
+
+    def __init__(self, agent: DoubleDqnAgent, window: int):
+        self.agent, self.weight, self.step = agent, 1.0 / window, agent.update
+        self.average = [p.detach().clone() for p in agent.current_params]
+        agent.update = self
+
+    def __call__(self, memory, batch_size: int) -> float:
+        loss = self.step(memory, batch_size)
+        with torch.no_grad():
+            torch._foreach_lerp_(self.average, self.agent.current_params, self.weight)
+        return loss
+
+    def save(self, path: Path, meta: dict) -> None:
+        """The agent's checkpoint with the average as its acting net (the agent's own net left as it was)."""
+        params = self.agent.current_params
+        with torch.no_grad():
+            own = [p.detach().clone() for p in params]
+            torch._foreach_copy_(params, self.average)
+            try:
+                self.agent.save(path, meta={**meta, "acting_net": f"polyak average, window {round(1 / self.weight)}"})
+            finally:
+                torch._foreach_copy_(params, own)
+
+
 VALIDATION_SEED0 = 800
 """Validation seeds VALIDATION_SEED0 + t: policies are chosen on them, never trained or evaluated on."""
 
@@ -442,8 +483,7 @@ def validate(policy: Path, history: int, trials: int, frames: int, seed0: int = 
     on the validation seeds: one TrialMetrics summary each, ended at ``frames`` or at the loss beyond
     recovery."""
     controller = ControllerConfig(history=history, training=False, stage=3)
-    hidden = tuple(DoubleDqnAgent.read_checkpoint(policy)["config"]["hidden_sizes"])  # a sweep's other widths
-    dqn = DqnConfig(**{**ROBOT_DQN_DEFAULTS, "hidden_sizes": hidden})
+    dqn = DqnConfig(**{**ROBOT_DQN_DEFAULTS, **network_of(DoubleDqnAgent.read_checkpoint(policy))})  # a sweep's widths
     return greedy_trials(lambda: agent_for(controller, dqn, policy), history, trials, frames, seed0)
 
 

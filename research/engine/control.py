@@ -487,9 +487,9 @@ class BatchDqn:
         store = self.policy.store
         for j, i in enumerate(np.flatnonzero(chained)):
             if lost[i]:
-                store(prev_states[j], actions[j], reward[i], zeros, True)
+                store(prev_states[j], actions[j], reward[i], zeros, True, env=i)
             else:
-                store(prev_states[j], actions[j], reward[i], states[row_of[i]], False)
+                store(prev_states[j], actions[j], reward[i], states[row_of[i]], False, env=i)
 
     def act(self, lost, target_state, reward):
         """(actions (N, 2), -1 where lost; yaw, pitch proposals (N,); valid (N,)). ``reward`` (N,): r_k, the

@@ -31,7 +31,7 @@ from research.engine.stack import ClosedLoop
 from research.engine.twin import BatchedWorld
 from research.harness.inprocess import InProcessStack, StackConfig
 from services.dqn.agent import DoubleDqnAgent, DqnConfig
-from services.dqn.config import ROBOT_DQN_DEFAULTS
+from services.dqn.config import ROBOT_DQN_DEFAULTS, network_of
 from services.dqn.core import ControllerConfig, DqnCore
 from services.launcher.metrics import SENSITIVITY_LOST_LIMITS, SOURCE_NAMES
 from services.mux.core import MuxConfig
@@ -60,8 +60,7 @@ def load_policy(policy, history: int):
         return policy
     path = Path(policy)
     controller = ControllerConfig(history=history, training=False, stage=3)
-    hidden = tuple(DoubleDqnAgent.read_checkpoint(path)["config"]["hidden_sizes"])
-    dqn = DqnConfig(**{**ROBOT_DQN_DEFAULTS, "hidden_sizes": hidden})
+    dqn = DqnConfig(**{**ROBOT_DQN_DEFAULTS, **network_of(DoubleDqnAgent.read_checkpoint(path))})
     core = DqnCore(controller, dqn, StackConfig().reward)
     core.agent.load(path, expected_meta=core.meta)
     return core.agent

@@ -19,7 +19,7 @@ import numba as nb
 import numpy as np
 import torch
 
-from services.dqn.config import DqnConfig
+from services.dqn.config import DqnConfig, bootstrap_discount
 
 BETA1, BETA2, ADAM_EPS = 0.9, 0.999, 1e-8
 """torch.optim.Adam's defaults, which the agent uses."""
@@ -148,6 +148,73 @@ def _loss_and_head_grads(P, G, dims, head_starts, a, r, d, acts, tacts, dh, gamm
 
 
 @nb.njit(error_model="numpy")
+def _dueling_combine(out, head_starts):
+    """In place, the dueling heads' Q values from the last layer's raw outputs [rows, n_out]: the advantages of
+    each head, then the shared value in the last column; Q_j = (A_j + V) - mean of the head's A."""
+    rows, n_out = out.shape
+    for i in range(rows):
+        v = out[i, n_out - 1]
+        for hd in range(head_starts.shape[0] - 1):
+            lo, hi = head_starts[hd], head_starts[hd + 1]
+            total = np.float32(0.0)
+            for j in range(lo, hi):
+                total += out[i, j]
+            mean = total / np.float32(hi - lo)
+            for j in range(lo, hi):
+                out[i, j] = (out[i, j] + v) - mean
+
+
+@nb.njit(error_model="numpy")
+def _dueling_loss_and_head_grads(P, G, dims, head_starts, a, r, d, acts, tacts, dh, gamma, gout):
+    """``_loss_and_head_grads`` for dueling heads: the chosen Q's gradient g reaches every advantage of its head
+    as g (1[k = a] - 1 / n) and the value as g; the last layer's gradients and dh are then two products with
+    the per-sample output gradients ``gout`` [B, n_out]."""
+    B = a.shape[0]
+    n_layers = dims.shape[0] - 1
+    n_heads = head_starts.shape[0] - 1
+    o_w, o_a = _offsets(dims, n_layers - 1, 2 * B)
+    o_ta = _offsets(dims, n_layers - 1, B)[1]
+    hid, n_out = dims[n_layers - 1], dims[n_layers]
+    q = acts[o_a:o_a + 2 * B * n_out].reshape((2 * B, n_out))
+    tq = tacts[o_ta:o_ta + B * n_out].reshape((B, n_out))
+    h_last = acts[o_a - 2 * B * hid:o_a].reshape((2 * B, hid))[:B]
+    w_head = P[o_w:o_w + n_out * hid].reshape((n_out, hid))
+    gw_head = G[o_w:o_w + n_out * hid].reshape((n_out, hid))
+    gb_head = G[o_w + n_out * hid:o_w + n_out * hid + n_out]
+    gout[:] = 0.0
+    loss = 0.0
+    gamma32 = np.float32(gamma)
+    inv_b = np.float32(1.0) / np.float32(B)
+    for i in range(B):
+        for hd in range(n_heads):
+            lo, hi = head_starts[hd], head_starts[hd + 1]
+            best, best_q = lo, q[B + i, lo]
+            for j in range(lo + 1, hi):
+                if q[B + i, j] > best_q:
+                    best, best_q = j, q[B + i, j]
+            y = r[i] + gamma32 * (np.float32(1.0) - d[i]) * tq[i, best]
+            row = lo + a[i, hd]
+            e = q[i, row] - y
+            if abs(e) < 1.0:
+                loss += 0.5 * e * e / B
+                g = e * inv_b
+            else:
+                loss += (abs(e) - 0.5) / B
+                g = (np.float32(1.0) if e > 0 else np.float32(-1.0)) * inv_b
+            share = g / np.float32(hi - lo)
+            for k in range(lo, hi):
+                gout[i, k] -= share
+            gout[i, row] += g
+            gout[i, n_out - 1] += g
+    _gemm(gout, True, h_last, False, gw_head)
+    for i in range(B):
+        for k in range(n_out):
+            gb_head[k] += gout[i, k]
+    _gemm(gout, False, w_head, False, dh)
+    return loss
+
+
+@nb.njit(error_model="numpy")
 def _backward_trunk(P, G, dims, s, acts, grads, dh):
     """From dh at the last hidden layer down to the first layer's weight gradient."""
     B = s.shape[0]
@@ -207,19 +274,29 @@ def _gather(states, actions, rewards, next_states, dones, idx, x, a, r, d):
 
 
 @nb.njit(error_model="numpy")
-def _fused_step(P, T, G, M, V, dims, head_starts, x, a, r, d, acts, tacts, grads, gamma, lr, t, max_norm, tau, soft):
+def _fused_step(P, T, G, M, V, dims, head_starts, x, a, r, d, acts, tacts, grads, gamma, lr, t, max_norm, tau, soft,
+                dueling, gout):
     """One update in place on the flat parameters P, target T, gradient G, Adam moments M, V.
     dims: [state_dim, hidden..., sum of head sizes]; head_starts: first output column of each head (+ end).
     x [2B, state_dim]: the batch's states, then its next states; acts / tacts / grads: flat workspaces of the
     activations of the current net on x, of the target net on the next states, and of the backward pass.
-    Returns the Huber loss summed over the heads."""
+    ``dueling``: the last layer's outputs are the heads' advantages and the shared value (its last column),
+    ``gout`` [B, n_out] the workspace of their gradients. Returns the Huber loss summed over the heads."""
     B = a.shape[0]
     s, s2 = x[:B], x[B:]
     G[:] = 0.0
     _forward(P, x, dims, acts)  # the current net on the batch and the next states in one pass
     _forward(T, s2, dims, tacts)
     dh = grads[:B * dims[-2]].reshape((B, dims[-2]))
-    loss = _loss_and_head_grads(P, G, dims, head_starts, a, r, d, acts, tacts, dh, gamma)
+    if dueling:
+        n_layers, n_out = dims.shape[0] - 1, dims[-1]
+        o_a = _offsets(dims, n_layers - 1, 2 * B)[1]
+        _dueling_combine(acts[o_a:o_a + 2 * B * n_out].reshape((2 * B, n_out)), head_starts)
+        o_ta = _offsets(dims, n_layers - 1, B)[1]
+        _dueling_combine(tacts[o_ta:o_ta + B * n_out].reshape((B, n_out)), head_starts)
+        loss = _dueling_loss_and_head_grads(P, G, dims, head_starts, a, r, d, acts, tacts, dh, gamma, gout)
+    else:
+        loss = _loss_and_head_grads(P, G, dims, head_starts, a, r, d, acts, tacts, dh, gamma)
     _backward_trunk(P, G, dims, s, acts, grads, dh)
     _clip_adam_soft(P, T, G, M, V, lr, t, max_norm, tau, soft)
     return loss
@@ -237,17 +314,21 @@ class FusedLearner:
         if not config.hidden_sizes:
             raise ValueError("the fused learner needs at least one hidden layer")
         widths = (state_dim, *config.hidden_sizes)
-        self.dims = np.array([*widths, sum(self.n_actions)], np.int64)
+        n_out = sum(self.n_actions) + (1 if config.dueling else 0)
+        self.dims = np.array([*widths, n_out], np.int64)
         self.head_starts = np.cumsum([0, *self.n_actions]).astype(np.int64)
-        # flat layout: W, b of each trunk layer, then the heads' weights stacked [sum n_actions, width], then
-        # their biases; _slices maps each of the agent's parameters (its parameters() order) to its place
+        # flat layout: W, b of each trunk layer, then the heads' weights stacked [sum n_actions, width] (dueling:
+        # the value layer's row after them), then their biases; _slices maps each of the agent's parameters (its
+        # parameters() order: trunk, heads, value) to its place
         self._slices, o = [], 0
         for din, dout in zip(widths[:-1], widths[1:]):
             self._slices += [(o, (dout, din)), (o + dout * din, (dout,))]
             o += dout * din + dout
-        hid, n_out = widths[-1], sum(self.n_actions)
+        hid = widths[-1]
         for start, n in zip(self.head_starts[:-1], self.n_actions):
             self._slices += [(o + int(start) * hid, (n, hid)), (o + n_out * hid + int(start), (n,))]
+        if config.dueling:
+            self._slices += [(o + (n_out - 1) * hid, (1, hid)), (o + n_out * hid + n_out - 1, (1,))]
         self.size = o + n_out * hid + n_out
         self.params, self.target, self.grad, self.exp_avg, self.exp_avg_sq = (np.zeros(self.size, np.float32)
                                                                             for _ in range(5))
@@ -326,6 +407,7 @@ class FusedLearner:
             self._acts = np.zeros(int(2 * batch * widths.sum()), np.float32)
             self._tacts = np.zeros(int(batch * widths.sum()), np.float32)
             self._grads = np.zeros(int(batch * widths[:-1].sum()) + 1, np.float32)
+            self._gout = np.zeros((batch, int(widths[-1])), np.float32)
             self._workspace_batch = batch
 
     def step(self, batch, env_steps: int = 0) -> float:
@@ -353,8 +435,8 @@ class FusedLearner:
         self.updates += 1
         loss = _fused_step(self.params, self.target, self.grad, self.exp_avg, self.exp_avg_sq, self.dims,
                            self.head_starts, self._x, self._a, self._r, self._d, self._acts, self._tacts, self._grads,
-                           c.gamma, self.lr(env_steps), self.adam_steps, c.max_grad_norm, c.tau,
-                           self.updates % c.target_update_every == 0)
+                           bootstrap_discount(c), self.lr(env_steps), self.adam_steps, c.max_grad_norm, c.tau,
+                           self.updates % c.target_update_every == 0, c.dueling, self._gout)
         self.last_loss = float(loss)
         return self.last_loss
 

@@ -16,6 +16,13 @@ the dated section of PLAN.md that fixes it), each under OUT/seed<S>; resumable s
 (an interrupted stage 3 starts again from stage2.pt). Writes OUT/arm.json and OUT/report.md.
 
     .venv/bin/python -m research.studies.benchmark2 paper-dqn --out results/benchmark2/dqn-paper --workers 2
+
+``best-shot-screen``: section 6's arm 3 screen, the configurations of SCREEN (one seed, 1 M frames each with a
+2-hour validation) under OUT/<configuration>, resumable configuration by configuration; writes OUT/screen.json
+and OUT/report.md with the choice once every configuration has run.
+
+    .venv/bin/python -m research.studies.benchmark2 best-shot-screen --out results/benchmark2/best-shot-screen \\
+        --workers 2
 """
 from __future__ import annotations
 
@@ -26,7 +33,7 @@ import time
 from pathlib import Path
 
 from research import loss_events as le
-from research.dqn.vector_train import TrainerConfig, train
+from research.dqn.vector_train import TrainerConfig, train, validation_frames
 from research.engine.levels import (
     BENCHMARK2_TRAINING_LEVELS,
     CONTROL_LEVEL_NAMES,
@@ -67,6 +74,43 @@ frames, each checkpoint validated on the 100 x 9,000-frame set (control-caused o
 QUICK_ARM = replace(PAPER_ARM, envs=2, stage1_frames=200, pretrain_steps=20, stage2_frames=400, stage3_frames=2_000,
                     stage3_block_frames=400, plateau_validation_frames=20, budget_frames=6_000)
 """--quick: the arm's procedure at toy sizes (two blocks), to check a setup; its figures mean nothing."""
+
+SCREEN_SEED = 20
+"""PLAN.md's dated section on the DQN arms: seeds 20-29 are for screens; the best-shot screen's one seed."""
+SCREEN_FRAMES = 1_000_000
+"""PLAN.md section 6, arm 3: each screened configuration's frames, training and its 2-hour validation together."""
+SCREEN_BASE = replace(PAPER_ARM, seed=SCREEN_SEED, stage3_frames=740_000, stage3_block_frames=740_000,
+                      validation="benchmark2-screen", budget_frames=SCREEN_FRAMES)
+"""A screened configuration's run: PAPER_ARM's curriculum, one stage-3 block of 740,000 frames, then the
+20 x 9,000-frame validation (20,000 + 60,000 + 740,000 + 180,000 = SCREEN_FRAMES)."""
+EXPERT = {"teacher": "installed", "gamma": 0.98, "n_step": 3, "replay_size": 100_000, "dueling": True,
+          "polyak_window_updates": 50_000}
+"""The screen's expert configuration (PLAN.md's dated section before the screen): the tuned PID as the teacher,
+gamma 0.98, 3-step returns, a replay of 10^5, dueling heads, checkpoints acting with a Polyak average over
+50,000 steps; one update per frame."""
+SCREEN = {
+    "paper": {},
+    "expert": EXPERT,
+    "expert-gamma0.99": {**EXPERT, "gamma": 0.99},
+    "expert-replay1e6": {**EXPERT, "replay_size": 1_000_000},
+    "expert-1step": {**EXPERT, "n_step": 1},
+    "expert-no-dueling": {**EXPERT, "dueling": False},
+    "expert-no-average": {**EXPERT, "polyak_window_updates": 0},
+    "expert-utd0.25": {**EXPERT, "train_every": 4},
+}
+"""The best-shot screen's 8 configurations (changes to SCREEN_BASE), in the order that breaks ties; "paper" is
+the reference and cannot be chosen (arm 2 is the paper's)."""
+QUICK_SCREEN_BASE = replace(QUICK_ARM, seed=SCREEN_SEED, stage3_frames=400, stage3_block_frames=400,
+                            validation="benchmark2-screen", budget_frames=6_000)
+"""--quick: the screen's procedure at toy sizes, to check a setup; its figures mean nothing."""
+
+
+def screen_choice(rows: list[dict]) -> str:
+    """The best-shot arm's configuration: the lowest validation objective among the screened ones but "paper",
+    ties to the earlier in SCREEN's order."""
+    order = list(SCREEN)
+    candidates = [r for r in rows if r["config"] != "paper"]
+    return min(candidates, key=lambda r: (tuple(r["best_objective"]), order.index(r["config"])))["config"]
 
 
 def level_figures(records: list[dict]) -> dict:
@@ -211,6 +255,57 @@ def paper_dqn(ns) -> int:
     return 0
 
 
+def best_shot_screen(ns) -> int:
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    base = QUICK_SCREEN_BASE if ns.quick else SCREEN_BASE
+    out = ns.out or ROOT / "runs" / ("benchmark2-screen-quick" if ns.quick else "benchmark2-screen")
+    names = ns.configs or list(SCREEN)
+    jobs = [(replace(base, **SCREEN[name]), str(out / name)) for name in names]
+    rows = []
+    with ProcessPoolExecutor(ns.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        for name, run in zip(names, pool.map(train_seed, jobs)):
+            report = json.loads((Path(run["out"]) / "train.json").read_text())
+            rows.append({"config": name, "changes": SCREEN[name], **run,
+                         "stage3_frames_per_s": report["stage3"]["blocks"][0]["frames_per_s"]})
+            print(json.dumps({k: rows[-1][k] for k in ("config", "best_objective", "frames_simulated")}), flush=True)
+    out.mkdir(parents=True, exist_ok=True)
+    complete = set(names) == set(SCREEN)
+    choice = screen_choice(rows) if complete else None
+    (out / "screen.json").write_text(json.dumps({"base": dataclasses.asdict(base), "rows": rows, "choice": choice},
+                                                indent=1))
+    cmd = "python -m research.studies.benchmark2 " + " ".join(ns.argv)
+    (out / "report.md").write_text(screen_report(rows, base, choice, cmd))
+    print(f"benchmark2: screened {len(rows)} configurations; choice {choice}; report {out / 'report.md'}")
+    return 0
+
+
+def screen_report(rows: list[dict], base: TrainerConfig, choice: str | None, cmd: str) -> str:
+    lines = ["# Benchmark 2, the best-shot DQN's screen (PLAN.md section 6, arm 3)", "", f"- command: `{cmd}`",
+             f"- each configuration: seed {base.seed}, {base.budget_frames:,} frames (stages 1-2 "
+             f"{base.stage1_frames + base.stage2_frames:,}, stage 3 {base.stage3_frames:,}, validation "
+             f"{validation_frames(base):,}); the rest as arm 2 (PAPER_ARM)",
+             "- objective (lower is better, in this order): control-caused 250-, 100-, 20-frame loss events in the "
+             f"validation's 20 trials of {base.plateau_validation_frames:,} frames (L0 and C5+2), then minus the "
+             "mean immediate reward; one seed each, so a difference of a few events is within the noise", "",
+             "| configuration | changes to the paper arm | objective | L0 | C5+2 | stage-3 frames/s | CPU s |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        o = r["best_objective"]
+        train_json = json.loads((Path(r["out"]) / "train.json").read_text())
+        per_level = train_json["stage3"]["blocks"][0]["per_level"]
+        changes = ", ".join(f"{k} {v}" for k, v in r["changes"].items()) or "(none: the reference)"
+        lines.append(f"| {r['config']} | {changes} | {o[0]}, {o[1]}, {o[2]}, {o[3]:.4f} | "
+                     f"{per_level['L0'][0]} | {per_level[BENCHMARK2_TRAINING_LEVELS[1]][0]} | "
+                     f"{r['stage3_frames_per_s']:,.0f} | {r['cpu_s_this_run']:,.0f} |")
+    total = sum(r["frames_simulated"] for r in rows)
+    lines += ["", f"Frames simulated by the screen: {total:,} (of the arm's B = {ARM_BUDGET_FRAMES:,}).", "",
+              f"**Choice** (the lowest objective but the reference, ties to the earlier): {choice}" if choice else
+              "**No choice**: the screen has not run every configuration.", ""]
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     p = OneLineParser(prog="python -m research.studies.benchmark2", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -228,10 +323,18 @@ def main(argv=None) -> int:
     d.add_argument("--out", type=Path, default=None,
                    help="default runs/benchmark2-dqn-paper (with --quick runs/benchmark2-dqn-quick)")
     d.add_argument("--quick", action="store_true", help="toy sizes (QUICK_ARM): checks the setup in a minute")
+    b = sub.add_parser("best-shot-screen", help="PLAN.md section 6 arm 3's screen: 8 configurations x 1 seed x 1 M "
+                                                "frames, each validated on 2 hours")
+    b.add_argument("--configs", nargs="+", choices=list(SCREEN), default=None,
+                   help="screen only these (default all; a choice is made only when all have run)")
+    b.add_argument("--workers", type=int, default=1, help="configurations trained side by side (one core each)")
+    b.add_argument("--out", type=Path, default=None,
+                   help="default runs/benchmark2-screen (with --quick runs/benchmark2-screen-quick)")
+    b.add_argument("--quick", action="store_true", help="toy sizes (QUICK_SCREEN_BASE): checks the setup in a minute")
     argv = sys.argv[1:] if argv is None else list(argv)
     ns = p.parse_args(argv)
     ns.argv = argv
-    return pilot(ns) if ns.command == "pilot" else paper_dqn(ns)
+    return {"pilot": pilot, "paper-dqn": paper_dqn, "best-shot-screen": best_shot_screen}[ns.command](ns)
 
 
 if __name__ == "__main__":

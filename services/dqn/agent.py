@@ -18,16 +18,18 @@ import torch.nn.functional as F
 from torch import nn
 
 from services.dqn.acting import epsilon_greedy
-from services.dqn.config import DqnConfig
+from services.dqn.config import DqnConfig, bootstrap_discount, network_of
 from services.runtime.modelfile import ModelFileError, check_finite, verify_file, write_checksum
 
 CHECKPOINT_FORMAT = "aquatrack-dqn-v1"
 
 
 class QNetwork(nn.Module):
-    """state -> [Q_head_0(state, .), Q_head_1(state, .), ...] through a shared ReLU trunk."""
+    """state -> [Q_head_0(state, .), Q_head_1(state, .), ...] through a shared ReLU trunk; ``dueling``: each head
+    gives advantages, Q_d = V + A_d - mean(A_d) with one value layer V shared by the heads (DqnConfig.dueling)."""
 
-    def __init__(self, state_dim: int, n_actions: tuple[int, ...], hidden_sizes: tuple[int, ...]):
+    def __init__(self, state_dim: int, n_actions: tuple[int, ...], hidden_sizes: tuple[int, ...],
+                 dueling: bool = False):
         super().__init__()
         layers, width = [], state_dim
         for h in hidden_sizes:
@@ -35,10 +37,15 @@ class QNetwork(nn.Module):
             width = h
         self.trunk = nn.Sequential(*layers)
         self.heads = nn.ModuleList(nn.Linear(width, n) for n in n_actions)
+        self.value = nn.Linear(width, 1) if dueling else None
 
     def forward(self, state: torch.Tensor) -> list[torch.Tensor]:
         z = self.trunk(state)
-        return [head(z) for head in self.heads]
+        if self.value is None:
+            return [head(z) for head in self.heads]
+        v = self.value(z)
+        advantages = [head(z) for head in self.heads]
+        return [(a + v) - a.mean(dim=1, keepdim=True) for a in advantages]
 
 
 class ReplayMemory:
@@ -85,6 +92,48 @@ class ReplayMemory:
         self.size, self.position = n, n % self.capacity
 
 
+class NStepReturns:
+    """Turns each env's one-step transitions into n-step ones for the replay (DqnConfig.n_step).
+
+    Per env a queue of the last n (s, a, r): when it holds n, the oldest leaves as (s_0, a_0, r_0 + gamma r_1
+    + ... + gamma^(n-1) r_(n-1), s_n, False), bootstrapped with gamma^n; a transition that ends the chain
+    (done) empties the queue, each queued step leaving with its return to the end and done True. A step
+    whose state is not the last one's next state breaks the chain: the queue is dropped unstored (a
+    non-terminal return shorter than n would need its own discount), and counted."""
+
+    def __init__(self, n: int, gamma: float):
+        self.n, self.gamma = n, gamma
+        self.queues: dict[int, list] = {}
+        self.last_next: dict[int, np.ndarray] = {}
+        self.broken_chains = 0
+        """Queues dropped because a chain broke without ending (none in the trainers' stacks)."""
+
+    def add(self, env: int, state, actions, reward: float, next_state, done: bool) -> list[tuple]:
+        """The transitions (s, a, return, s', done) this step completes, oldest first."""
+        queue = self.queues.setdefault(env, [])
+        if queue and not np.array_equal(self.last_next[env], state):
+            self.broken_chains += 1
+            queue.clear()
+        queue.append((state, actions, float(reward)))
+        self.last_next[env] = next_state
+        if done:
+            out = [(s, a, self._return(queue[k:]), next_state, True) for k, (s, a, _r) in enumerate(queue)]
+            queue.clear()
+            return out
+        if len(queue) < self.n:
+            return []
+        s, a, _r = queue[0]
+        out = [(s, a, self._return(queue), next_state, False)]
+        del queue[0]
+        return out
+
+    def _return(self, steps: list) -> float:
+        total = 0.0
+        for _s, _a, r in reversed(steps):
+            total = r + self.gamma * total
+        return total
+
+
 class CheckpointError(ModelFileError):
     """A checkpoint that cannot be loaded: corrupt, another format, or made for another network."""
 
@@ -93,8 +142,8 @@ class DoubleDqnAgent:
     def __init__(self, state_dim: int, n_actions: tuple[int, ...], config: DqnConfig = DqnConfig()):
         self.state_dim, self.n_actions, self.config = state_dim, tuple(n_actions), config
         torch.manual_seed(config.seed)
-        self.q_current = QNetwork(state_dim, self.n_actions, config.hidden_sizes)
-        self.q_target = QNetwork(state_dim, self.n_actions, config.hidden_sizes)
+        self.q_current = QNetwork(state_dim, self.n_actions, config.hidden_sizes, config.dueling)
+        self.q_target = QNetwork(state_dim, self.n_actions, config.hidden_sizes, config.dueling)
         self.q_target.load_state_dict(self.q_current.state_dict())
         # parameter lists taken once: every per-step op below works on whole lists (foreach / fused kernels),
         # since on a CPU the cost per op, not the arithmetic, dominates a network this small
@@ -103,6 +152,8 @@ class DoubleDqnAgent:
         self._optimizer: torch.optim.Adam | None = None
         self._optimizer_state: dict | None = None  # a loaded checkpoint's, until the optimizer is made
         self.memory = ReplayMemory(config.replay_size, state_dim, len(self.n_actions), config.seed)
+        self.n_step = NStepReturns(config.n_step, config.gamma) if config.n_step > 1 else None
+        """n-step returns before the replay (None: one-step, the paper's)."""
         self.rng = np.random.default_rng(config.seed + 1)
         self.steps = 0
         self.updates = 0
@@ -160,14 +211,15 @@ class DoubleDqnAgent:
     # -- learning -------------------------------------------------------------------------------------
     def td_targets(self, rewards: torch.Tensor, next_states: torch.Tensor, dones: torch.Tensor) -> list[torch.Tensor]:
         """Double DQN target per head d (van Hasselt et al. 2016; the paper's update equation):
-        y_d = r + gamma (1 - done) Q_T^d(s', argmax_a Q_C^d(s', a))."""
+        y_d = r + gamma^n (1 - done) Q_T^d(s', argmax_a Q_C^d(s', a)), n = 1 but for n-step returns."""
+        discount = bootstrap_discount(self.config)
         with torch.no_grad():
             next_q_current = self.q_current(next_states)  # the current net chooses the next action ...
             next_q_target = self.q_target(next_states)    # ... and the target net values it
             targets = []
             for q_c, q_t in zip(next_q_current, next_q_target):
                 best_next = q_c.argmax(dim=1, keepdim=True)
-                targets.append(rewards + self.config.gamma * (1.0 - dones) * q_t.gather(1, best_next).squeeze(1))
+                targets.append(rewards + discount * (1.0 - dones) * q_t.gather(1, best_next).squeeze(1))
         return targets
 
     def soft_update(self) -> None:
@@ -207,10 +259,15 @@ class DoubleDqnAgent:
         self.last_loss = loss.item()
         return self.last_loss
 
-    def store(self, state, actions, reward: float, next_state, done: bool) -> None:
-        """Stores one transition (one environment step); every ``train_every`` steps, once the memory
-        holds ``learning_starts``, a learning phase falls due."""
-        self.memory.add(state, actions, reward, next_state, done)
+    def store(self, state, actions, reward: float, next_state, done: bool, env: int = 0) -> None:
+        """Stores one transition (one environment step of env ``env``; with n-step returns the transitions it
+        completes); every ``train_every`` steps, once the memory holds ``learning_starts``, a learning phase
+        falls due."""
+        if self.n_step is None:
+            self.memory.add(state, actions, reward, next_state, done)
+        else:
+            for transition in self.n_step.add(env, state, actions, reward, next_state, done):
+                self.memory.add(*transition)
         self.steps += 1
         c = self.config
         if self.memory.size >= max(c.learning_starts, c.batch_size) and self.steps % c.train_every == 0:
@@ -286,9 +343,13 @@ class DoubleDqnAgent:
         for key, value in (expected_meta or {}).items():
             if payload["meta"].get(key) != value:
                 raise CheckpointError(f"{path}: {key} is {payload['meta'].get(key)!r}, expected {value!r}")
-        if list(payload["config"]["hidden_sizes"]) != list(self.config.hidden_sizes):
-            raise CheckpointError(f"{path}: hidden_sizes {payload['config']['hidden_sizes']}, "
+        made = network_of(payload)
+        if made["hidden_sizes"] != tuple(self.config.hidden_sizes):
+            raise CheckpointError(f"{path}: hidden_sizes {list(made['hidden_sizes'])}, "
                                   f"this agent has {list(self.config.hidden_sizes)}")
+        if made["dueling"] != self.config.dueling:
+            raise CheckpointError(f"{path}: made with dueling {str(made['dueling']).lower()}, this agent has "
+                                  f"dueling {str(self.config.dueling).lower()} (--dueling)")
         check_finite(Path(path), "network", [*payload["q_current"].values(), *payload["q_target"].values()])
         self.q_current.load_state_dict(payload["q_current"])
         self.q_target.load_state_dict(payload["q_target"])

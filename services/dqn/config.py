@@ -18,12 +18,18 @@ decisions/s the shorter horizon learned faster in our runs (results/learning_cur
 class DqnConfig:
     learning_rate: float = param(1e-5, "Adam step size eta [-] (paper: 1e-5)")
     gamma: float = param(0.99, "discount gamma [-] (paper: 0.99)")
+    n_step: int = param(1, "steps n of the return a transition carries, r_k + gamma r_k+1 + ... + gamma^(n-1) r_k+n-1, "
+                             "bootstrapped with gamma^n (Sutton and Barto 2018, section 7.1; Rainbow's n = 3) [steps] "
+                             "(paper: 1)")
     tau: float = param(0.001, "soft target update theta_T <- tau theta_C + (1 - tau) theta_T [-] (paper: 0.001)")
     target_update_every: int = param(1, "learning steps between target updates [steps] (1 with the paper's tau)")
     batch_size: int = param(50, "minibatch size [transitions] (paper: 50)")
     replay_size: int = param(2000, "replay memory capacity [transitions] (paper: 2,000)")
     hidden_sizes: tuple[int, ...] = param((128, 128), "widths of the shared trunk layers [-] (the paper gives none; 128 x 128 "
                                           "for the 6 H inputs keeps the per-frame learning step cheap on a CPU)")
+    dueling: bool = param(False, "dueling heads: Q_d(s, a) = V(s) + A_d(s, a) - mean_a A_d(s, a), one state value V "
+                                 "shared by the heads (the action-branching dueling network, Tavakoli, Pardo and "
+                                 "Kormushev 2018, BDQ) (paper: no)")
     learning_starts: int = param(200, "transitions stored before learning begins [steps]")
     train_every: int = param(1, "environment steps between learning phases [steps]")
     gradient_steps: int = param(1, "gradient steps per learning phase [-]")
@@ -33,6 +39,19 @@ class DqnConfig:
     max_grad_norm: float = param(10.0, "gradient norm clip [-]; 0 disables")
     lr_decay_steps: int = param(0, "environment steps over which the step size falls linearly to 0; 0 keeps it [steps]")
     seed: int = param(0, "seed of torch, exploration and replay sampling [-]")
+
+
+def network_of(payload: dict) -> dict:
+    """The DqnConfig fields of the network a checkpoint (``DoubleDqnAgent.read_checkpoint``) was made with: its
+    trunk widths and whether its heads are dueling (a checkpoint from before that field: not)."""
+    config = payload["config"]
+    return {"hidden_sizes": tuple(config["hidden_sizes"]), "dueling": bool(config.get("dueling", False))}
+
+
+def bootstrap_discount(config: DqnConfig) -> float:
+    """The discount of the bootstrapped value in a stored transition's target: gamma^n (one place, for the
+    agent's torch update and the fused learner)."""
+    return config.gamma ** config.n_step
 
 
 PAPER_HISTORIES = (5, 10, 20, 30)

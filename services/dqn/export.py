@@ -17,6 +17,7 @@ from pathlib import Path
 import torch
 
 from services.dqn.agent import DoubleDqnAgent, QNetwork
+from services.dqn.config import network_of
 from services.dqn.onnx_policy import FORMAT, INPUT, OUTPUTS
 from services.runtime.cli import OneLineParser, run_tool
 from services.runtime.modelfile import ModelFileError, write_checksum
@@ -27,7 +28,8 @@ OPSET = 17
 
 def export(policy: Path, out: Path) -> dict:
     payload = DoubleDqnAgent.read_checkpoint(policy)
-    net = QNetwork(payload["state_dim"], tuple(payload["n_actions"]), tuple(payload["config"]["hidden_sizes"]))
+    shape = network_of(payload)
+    net = QNetwork(payload["state_dim"], tuple(payload["n_actions"]), shape["hidden_sizes"], shape["dueling"])
     net.load_state_dict(payload["q_current"])
     net.eval()
     if len(payload["n_actions"]) != len(OUTPUTS):

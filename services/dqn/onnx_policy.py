@@ -58,7 +58,7 @@ class OnnxPolicy:
         qs = self.q_values(states)
         return epsilon_greedy(qs, self.n_actions, epsilon, self.rng), qs
 
-    def store(self, *_transition) -> None:
+    def store(self, *_transition, **_env) -> None:
         raise RuntimeError("an ONNX policy does not learn: run the DQN service with --training false")
 
     def learn_if_due(self) -> int:

@@ -53,6 +53,10 @@ CONFIGS = {
     # the clip active at every step, a target update every third step, a decaying step size
     "clip, sparse target updates, lr decay": DqnConfig(learning_rate=3e-4, max_grad_norm=0.05, target_update_every=3,
                                                        lr_decay_steps=5000, tau=0.01),
+    # n-step returns: the bootstrap discounted by gamma^3 in both
+    "3-step returns": DqnConfig(learning_rate=1e-4, gamma=0.98, n_step=3),
+    # dueling heads: the shared value and the advantages' mean in the forward pass and the gradients
+    "dueling": DqnConfig(learning_rate=3e-4, gamma=0.98, dueling=True),
 }
 
 

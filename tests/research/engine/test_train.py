@@ -12,6 +12,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+import torch
 
 from research.dqn.vector_train import BatchedStacks, TrainerConfig, VectorStacks, agent_for, stage_configs, train
 from research.engine.learner import learner_for
@@ -220,3 +221,98 @@ def test_stage_3_stops_at_the_budget(tmp_path):
     assert 300 + 600 + s3["frames"] + s3["validation_frames"] == 3_500
     with pytest.raises(ValueError, match="leaves no stage-3 block"):
         train(dataclasses.replace(cfg, budget_frames=2_000), tmp_path / "poor")
+
+
+def three_step_by_hand(one_step: dict, gamma: float) -> set:
+    """The 3-step transitions of a store of one-step ones (several envs interleaved), computed directly: each
+    transition's successor is the one whose state is its next state; a chain ends at done; a window the run
+    ended inside is not stored yet."""
+    rows = range(len(one_step["rewards"]))
+    successor = {one_step["states"][k].tobytes(): k for k in rows}
+    out = set()
+    for k in rows:
+        ret, discount, j = 0.0, 1.0, k
+        for m in range(3):
+            ret += discount * float(one_step["rewards"][j])
+            discount *= gamma
+            done = bool(one_step["dones"][j])
+            if done or m == 2:
+                out.add((one_step["states"][k].tobytes(), tuple(one_step["actions"][k]), round(ret, 4),
+                         one_step["next_states"][j].tobytes(), done))
+                break
+            j = successor.get(one_step["next_states"][j].tobytes())
+            if j is None:
+                break
+    return out
+
+
+def test_the_batched_stacks_store_the_3_step_returns_of_their_one_step_transitions():
+    """Two stacks, the stage-1 teacher driving (so the runs are the same whatever the DQN stores), short loss
+    limits at the hard level so that chains end: the 3-step store is the one-step store's 3-step returns, env by env."""
+    from research.dqn.vector_train import STAGE1_NO_LEARNING
+    from research.gains import pre_search_pid
+
+    controller = ControllerConfig(history=5, training=True, stage=1)
+    stores = {}
+    for n_step in (1, 3):
+        dqn = DqnConfig(**{**ROBOT_DQN_DEFAULTS, "learning_starts": STAGE1_NO_LEARNING, "replay_size": 10_000,
+                           "n_step": n_step})
+        configs = [dataclasses.replace(c, lost_limit_frames=20) for c in
+                   stage_configs(TrainerConfig(envs=2, seed=4, levels=("C5+2",)), 1, controller, dqn, MuxConfig(mode="pid_only"),
+                                 pre_search_pid(random_setpoints=True))]
+        agent = agent_for(controller, dqn, None)
+        stacks = BatchedStacks(configs, agent)
+        for _ in range(1000):
+            stacks.step()
+        stores[n_step] = memory(agent)
+    one, three = stores[1], stores[3]
+    assert one["dones"].sum() >= 2  # chains ended, so the end-of-chain returns are tested too
+    got = {(three["states"][k].tobytes(), tuple(three["actions"][k]), round(float(three["rewards"][k]), 4),
+            three["next_states"][k].tobytes(), bool(three["dones"][k])) for k in range(len(three["rewards"]))}
+    assert got == three_step_by_hand(one, ROBOT_DQN_DEFAULTS["gamma"])
+    assert len(three["rewards"]) == len(one["rewards"]) - 4  # each env's last 2 steps still wait for their third
+
+
+def test_a_polyak_averaged_checkpoint_acts_with_the_average_by_hand(tmp_path):
+    """window 4: after steps that set the net to 1 then 3, the average of a net at 0 is 0.25, then
+    0.25 + (3 - 0.25) / 4; the saved checkpoint acts with it, the agent keeps its own net."""
+    from research.dqn.vector_train import PolyakAverage
+    from services.dqn.agent import DoubleDqnAgent
+
+    agent = DoubleDqnAgent(2, (3, 2), DqnConfig(hidden_sizes=(4,)))
+    with torch.no_grad():
+        for p in agent.current_params:
+            p.zero_()
+    values = iter([1.0, 3.0])
+
+    def step(_memory, _batch):
+        with torch.no_grad():
+            value = next(values)
+            for p in agent.current_params:
+                p.fill_(value)
+        return 0.0
+
+    agent.update = step
+    average = PolyakAverage(agent, 4)
+    agent.update(agent.memory, 1)
+    agent.update(agent.memory, 1)
+    expected = 0.25 + (3.0 - 0.25) / 4
+    average.save(tmp_path / "avg.pt", meta={"history": 1})
+    saved = DoubleDqnAgent(2, (3, 2), DqnConfig(hidden_sizes=(4,)))
+    meta = saved.load(tmp_path / "avg.pt")
+    assert meta["acting_net"] == "polyak average, window 4"
+    for p in saved.current_params:
+        assert torch.allclose(p, torch.full_like(p, expected))
+    for p in agent.current_params:
+        assert torch.equal(p, torch.full_like(p, 3.0))
+
+
+def test_the_teacher_is_the_pre_search_pid_or_the_installed_one():
+    from research.gains import PRE_SEARCH_GAINS
+    from services.pid.core import TUNED_GAINS
+
+    controller, dqn = ControllerConfig(history=5, training=True, stage=2), DqnConfig(**ROBOT_DQN_DEFAULTS)
+    for teacher, gains in (("pre-search", PRE_SEARCH_GAINS), ("installed", TUNED_GAINS)):
+        (cfg,) = stage_configs(TrainerConfig(envs=1, teacher=teacher), 2, controller, dqn, MuxConfig(mode="shared"))
+        assert {k: getattr(cfg.pid, k) for k in gains} == gains
+    assert PRE_SEARCH_GAINS != {k: TUNED_GAINS[k] for k in PRE_SEARCH_GAINS}

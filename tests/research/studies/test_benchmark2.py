@@ -53,3 +53,32 @@ def test_the_raising_rule_steps_every_sized_factor_to_its_bound():
     assert control_levels(3)["C2+3"]["swimmer"]["transport_delay_s"] == 0.9  # at its bound: nothing left to raise
     c5 = level_world("C5+2")
     assert c5.swimmer.transport_delay_s == 0.9 and c5.swimmer.flipper_faulty[5] and c5.diver.turn_rate_max_rad_s == 0.5
+
+
+def test_the_quick_screen_trains_each_configuration_as_it_says(tmp_path):
+    """best-shot-screen --quick with the reference and the expert configuration: each ran its own settings (the
+    expert's 3-step returns, gamma, replay, teacher and averaged checkpoints), no choice before all have run."""
+    import torch
+
+    out = tmp_path / "screen"
+    assert benchmark2.main(["best-shot-screen", "--quick", "--configs", "paper", "expert", "--out", str(out)]) == 0
+    screen = json.loads((out / "screen.json").read_text())
+    assert [r["config"] for r in screen["rows"]] == ["paper", "expert"] and screen["choice"] is None
+    paper, expert = (json.loads((out / name / "train.json").read_text()) for name in ("paper", "expert"))
+    assert (paper["dqn"]["n_step"], paper["dqn"]["gamma"], paper["dqn"]["replay_size"]) == (1, 0.95, 2000)
+    assert (expert["dqn"]["n_step"], expert["dqn"]["gamma"], expert["dqn"]["replay_size"], expert["dqn"]["dueling"]) == \
+        (3, 0.98, 100_000, True)
+    assert (paper["config"]["teacher"], expert["config"]["teacher"]) == ("pre-search", "installed")
+    meta = {name: torch.load(out / name / "stage3.pt", weights_only=True)["meta"] for name in ("paper", "expert")}
+    assert "acting_net" not in meta["paper"] and meta["expert"]["acting_net"] == "polyak average, window 50000"
+    report = (out / "report.md").read_text()
+    assert "| expert | teacher installed, gamma 0.98, n_step 3" in report and "**No choice**" in report
+
+
+def test_the_screen_chooses_the_lowest_objective_but_the_reference_ties_to_the_earlier():
+    rows = [{"config": "paper", "best_objective": [1, 0, 0, -0.9]},
+            {"config": "expert-utd0.25", "best_objective": [3, 4, 5, -0.5]},
+            {"config": "expert-gamma0.99", "best_objective": [3, 4, 5, -0.5]},
+            {"config": "expert", "best_objective": [3, 4, 6, -0.7]}]
+    assert benchmark2.screen_choice(rows) == "expert-gamma0.99"  # tied with utd0.25, earlier in SCREEN
+    assert set(benchmark2.SCREEN) >= {r["config"] for r in rows} and len(benchmark2.SCREEN) <= 8

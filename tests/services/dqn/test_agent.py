@@ -47,6 +47,57 @@ def test_double_dqn_target_by_hand():
     assert yaw_t[0] != pytest.approx(1.0 + 0.9 * 30.0)
 
 
+def test_n_step_target_bootstraps_with_gamma_to_the_n():
+    agent = tiny_agent(gamma=0.9, n_step=3)
+    set_heads(agent, agent.q_current, yaw_q=[[1.0, 5.0, 2.0], [3.0, 0.0, 4.0]], pitch_q=[[0.0, 1.0], [2.0, 1.0]])
+    set_heads(agent, agent.q_target, yaw_q=[[10.0, 20.0, 30.0], [40.0, 50.0, 60.0]], pitch_q=[[7.0, 8.0], [9.0, 6.0]])
+    yaw_t, _pitch_t = agent.td_targets(torch.tensor([1.0]), torch.tensor([[1.0, 0.0]]), torch.tensor([0.0]))
+    assert yaw_t.tolist() == pytest.approx([1.0 + 0.9 ** 3 * 20.0])
+
+
+def test_n_step_returns_by_hand():
+    """Two envs interleaved, n = 3, gamma 0.5: env 0 runs 4 steps then ends (done); env 1 breaks its chain."""
+    agent = tiny_agent(gamma=0.5, n_step=3, replay_size=64)
+    s = [np.array([k, 0.0], np.float32) for k in range(10)]
+    agent.store(s[0], [0, 0], 1.0, s[1], False, env=0)
+    agent.store(s[5], [1, 1], 8.0, s[6], False, env=1)
+    agent.store(s[1], [1, 0], 2.0, s[2], False, env=0)
+    assert agent.memory.size == 0  # nothing holds 3 steps yet
+    agent.store(s[2], [2, 1], 4.0, s[3], False, env=0)
+    # env 0's first 3-step transition: s0, a0, 1 + 0.5 * 2 + 0.25 * 4 = 3, s3, not done
+    assert agent.memory.size == 1
+    assert agent.memory.states[0].tolist() == s[0].tolist() and agent.memory.next_states[0].tolist() == s[3].tolist()
+    assert agent.memory.rewards[0] == pytest.approx(3.0) and agent.memory.dones[0] == 0.0
+    assert agent.memory.actions[0].tolist() == [0, 0]
+    agent.store(s[7], [0, 1], 1.0, s[8], False, env=1)  # env 1: s7 is not s6, its queue is dropped
+    assert agent.n_step.broken_chains == 1
+    agent.store(s[3], [0, 1], 8.0, np.zeros(2, np.float32), True, env=0)
+    # the end flushes env 0's queue (s1, s2, s3) with returns to the end, all done:
+    # s1: 2 + 0.5 * 4 + 0.25 * 8 = 6; s2: 4 + 0.5 * 8 = 8; s3: 8
+    assert agent.memory.size == 4
+    assert agent.memory.rewards[1:4].tolist() == pytest.approx([6.0, 8.0, 8.0])
+    assert agent.memory.dones[1:4].tolist() == [1.0, 1.0, 1.0]
+    assert [row[0] for row in agent.memory.states[1:4].tolist()] == [1.0, 2.0, 3.0]
+    assert agent.steps == 6  # environment steps, not stored transitions, drive the schedule
+
+
+def test_dueling_heads_by_hand(tmp_path):
+    """Q_d = (A_d + V) - mean(A_d): advantages [1, 5, 3] and [2, 0] with V = 10 give [8, 12, 10] and [11, 9]."""
+    agent = tiny_agent(dueling=True)
+    set_heads(agent, agent.q_current, yaw_q=[[1.0, 5.0, 3.0], [0.0, 0.0, 0.0]], pitch_q=[[2.0, 0.0], [0.0, 0.0]])
+    with torch.no_grad():
+        agent.q_current.value.weight.zero_()
+        agent.q_current.value.bias.fill_(10.0)
+    yaw, pitch = agent.q_values(np.array([[1.0, 0.0]], np.float32))
+    assert yaw.tolist() == [[8.0, 12.0, 10.0]] and pitch.tolist() == [[11.0, 9.0]]
+    agent.save(tmp_path / "dueling.pt")
+    with pytest.raises(CheckpointError, match="dueling true, this agent has dueling false"):
+        tiny_agent().load(tmp_path / "dueling.pt")
+    tiny_agent().save(tmp_path / "plain.pt")
+    with pytest.raises(CheckpointError, match="dueling false, this agent has dueling true"):
+        tiny_agent(dueling=True).load(tmp_path / "plain.pt")
+
+
 def test_soft_update_by_hand():
     agent = tiny_agent(tau=0.25)
     with torch.no_grad():

@@ -55,6 +55,16 @@ def test_onnx_q_values_equal_torch_on_100_recorded_states(onnx_file):
     assert policy.steps == agent.steps
 
 
+def test_a_dueling_policy_exports_with_its_value_layer(tmp_path):
+    torch_seeded = DoubleDqnAgent(120, (9, 9), DqnConfig(dueling=True, seed=5))
+    torch_seeded.save(tmp_path / "dueling.pt", meta=policy_meta(ControllerConfig(history=20)))
+    export(tmp_path / "dueling.pt", tmp_path / "dueling.onnx")
+    policy = OnnxPolicy(tmp_path / "dueling.onnx", policy_meta(ControllerConfig(history=20)))
+    states = recorded_states(50)
+    for q_torch, q_onnx in zip(torch_seeded.q_values(states), policy.q_values(states)):
+        assert_float32_close(q_onnx, q_torch)
+
+
 def test_dqn_service_acts_from_onnx_without_torch_as_the_checkpoint_does(onnx_file):
     script = (
         "import json, sys\n"
