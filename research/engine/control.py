@@ -37,6 +37,7 @@ tests/benchmarks/bench_control_batched.py, tests/benchmarks/bench_trainer_batche
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -436,6 +437,9 @@ class PolicyPerEnv:
         return out
 
 
+_BATCHES = itertools.count()
+
+
 class BatchDqn:
     """services.dqn.core.DqnCore for N envs: history states, one Q forward for the envs that see the target,
     argmax per head (first maximal action, as numpy's and torch's argmax).
@@ -448,6 +452,9 @@ class BatchDqn:
 
     def __init__(self, n: int, config: ControllerConfig, reward: RewardConfig, policy):
         self.config, self.reward_cfg, self.policy = config, reward, policy
+        self.chains = next(_BATCHES)
+        """This batch's part of the names of its envs' chains in the agent's store (several batches, one agent:
+        research.dqn.vector_train LevelBatches)."""
         if config.training and not hasattr(policy, "store"):
             raise ValueError("a training BatchDqn needs a DoubleDqnAgent (store, epsilon, act_batch, learn_if_due)")
         if isinstance(policy, PolicyPerEnv) and len(policy.env_policy) != n:
@@ -487,9 +494,9 @@ class BatchDqn:
         store = self.policy.store
         for j, i in enumerate(np.flatnonzero(chained)):
             if lost[i]:
-                store(prev_states[j], actions[j], reward[i], zeros, True, env=i)
+                store(prev_states[j], actions[j], reward[i], zeros, True, env=(self.chains, i))
             else:
-                store(prev_states[j], actions[j], reward[i], states[row_of[i]], False, env=i)
+                store(prev_states[j], actions[j], reward[i], states[row_of[i]], False, env=(self.chains, i))
 
     def act(self, lost, target_state, reward):
         """(actions (N, 2), -1 where lost; yaw, pitch proposals (N,); valid (N,)). ``reward`` (N,): r_k, the

@@ -103,13 +103,14 @@ class NStepReturns:
 
     def __init__(self, n: int, gamma: float):
         self.n, self.gamma = n, gamma
-        self.queues: dict[int, list] = {}
-        self.last_next: dict[int, np.ndarray] = {}
+        self.queues: dict = {}
+        self.last_next: dict = {}
         self.broken_chains = 0
         """Queues dropped because a chain broke without ending (none in the trainers' stacks)."""
 
-    def add(self, env: int, state, actions, reward: float, next_state, done: bool) -> list[tuple]:
-        """The transitions (s, a, return, s', done) this step completes, oldest first."""
+    def add(self, env, state, actions, reward: float, next_state, done: bool) -> list[tuple]:
+        """The transitions (s, a, return, s', done) this step of env ``env`` (any name unique to one env, such as
+        its index) completes, oldest first."""
         queue = self.queues.setdefault(env, [])
         if queue and not np.array_equal(self.last_next[env], state):
             self.broken_chains += 1
@@ -259,8 +260,9 @@ class DoubleDqnAgent:
         self.last_loss = loss.item()
         return self.last_loss
 
-    def store(self, state, actions, reward: float, next_state, done: bool, env: int = 0) -> None:
-        """Stores one transition (one environment step of env ``env``; with n-step returns the transitions it
+    def store(self, state, actions, reward: float, next_state, done: bool, env=0) -> None:
+        """Stores one transition (one environment step of env ``env``, any name unique to one env; with n-step
+        returns the transitions it
         completes); every ``train_every`` steps, once the memory holds ``learning_starts``, a learning phase
         falls due."""
         if self.n_step is None:

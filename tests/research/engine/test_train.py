@@ -246,10 +246,11 @@ def three_step_by_hand(one_step: dict, gamma: float) -> set:
     return out
 
 
-def test_the_batched_stacks_store_the_3_step_returns_of_their_one_step_transitions():
-    """Two stacks, the stage-1 teacher driving (so the runs are the same whatever the DQN stores), short loss
-    limits at the hard level so that chains end: the 3-step store is the one-step store's 3-step returns, env by env."""
-    from research.dqn.vector_train import STAGE1_NO_LEARNING
+def test_the_trainers_stacks_store_the_3_step_returns_of_their_one_step_transitions():
+    """Four stacks at L0 and C5+2 in turn (LevelBatches: two batches, one agent), the stage-1 teacher driving (so
+    the runs are the same whatever the DQN stores), short loss limits so that chains end: the 3-step store is
+    the one-step store's 3-step returns, env by env."""
+    from research.dqn.vector_train import STAGE1_NO_LEARNING, LevelBatches, stacks_for
     from research.gains import pre_search_pid
 
     controller = ControllerConfig(history=5, training=True, stage=1)
@@ -258,19 +259,22 @@ def test_the_batched_stacks_store_the_3_step_returns_of_their_one_step_transitio
         dqn = DqnConfig(**{**ROBOT_DQN_DEFAULTS, "learning_starts": STAGE1_NO_LEARNING, "replay_size": 10_000,
                            "n_step": n_step})
         configs = [dataclasses.replace(c, lost_limit_frames=20) for c in
-                   stage_configs(TrainerConfig(envs=2, seed=4, levels=("C5+2",)), 1, controller, dqn, MuxConfig(mode="pid_only"),
-                                 pre_search_pid(random_setpoints=True))]
+                   stage_configs(TrainerConfig(envs=4, seed=4, levels=("L0", "C5+2")), 1, controller, dqn,
+                                 MuxConfig(mode="pid_only"), pre_search_pid(random_setpoints=True))]
         agent = agent_for(controller, dqn, None)
-        stacks = BatchedStacks(configs, agent)
-        for _ in range(1000):
+        stacks = stacks_for("batched", configs, agent, learn=False)
+        assert isinstance(stacks, LevelBatches)
+        for _ in range(600):
             stacks.step()
         stores[n_step] = memory(agent)
+        if n_step == 3:
+            assert agent.n_step.broken_chains == 0
     one, three = stores[1], stores[3]
     assert one["dones"].sum() >= 2  # chains ended, so the end-of-chain returns are tested too
     got = {(three["states"][k].tobytes(), tuple(three["actions"][k]), round(float(three["rewards"][k]), 4),
             three["next_states"][k].tobytes(), bool(three["dones"][k])) for k in range(len(three["rewards"]))}
     assert got == three_step_by_hand(one, ROBOT_DQN_DEFAULTS["gamma"])
-    assert len(three["rewards"]) == len(one["rewards"]) - 4  # each env's last 2 steps still wait for their third
+    assert len(three["rewards"]) == len(one["rewards"]) - 8  # each env's last 2 steps still wait for their third
 
 
 def test_a_polyak_averaged_checkpoint_acts_with_the_average_by_hand(tmp_path):
