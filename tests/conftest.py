@@ -39,7 +39,7 @@ FULL_SUITE_ONLY = {
     "tests/services/runtime/test_bus_replay.py": "forged and replayed packets on the bus (fault)",
     "tests/services/sim/test_service.py": "the simulator's service on the bus",
     "tests/research/dqn/test_vector_train.py": "training runs",
-    "tests/research/dqn/test_plateau.py": "training to plateau, tiny",
+    "tests/research/engine/test_plateau.py": "training to plateau, tiny",
     "tests/research/engine/test_train.py": "the batched trainer's runs",
     "tests/research/detector/test_train_cnn.py": "the CNN's training",
     "tests/research/test_jobs.py": "the worker pools",

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from research.dqn import plateau
+from research.engine import plateau
 from research.engine.control import BatchControl, ControlConfig
 from research.engine.evaluate import EngineUnsupported
 from research.engine.learner import LEARNERS, learner_for
@@ -78,13 +78,13 @@ class TrainerConfig:
     stage2_frames: int = param(60_000, "shared control, outer margin 20% -> 0, all stacks together [frames]")
     stage3_frames: int = param(120_000, "the DQN alone, learning online, all stacks together [frames]; with "
                                          "--stage3-block-frames the most it runs")
-    stage3_block_frames: int = param(0, "train stage 3 to plateau (research.dqn.plateau): a checkpoint every this "
+    stage3_block_frames: int = param(0, "train stage 3 to plateau (research.engine.plateau): a checkpoint every this "
                                         "many frames, each scored on the validation set, stopping after --patience "
                                         "checkpoints without improvement; stage3.pt is the best one [frames]; 0: "
                                         "one block, no validation")
     patience: int = param(2, "checkpoints without improvement on the best that end stage 3 [count] (PLAN.md section 8)")
     validation: str = param("benchmark", "validation set and objective of training to plateau: the first benchmark's "
-                                         "or the second's (research.dqn.plateau VALIDATION_DESIGNS)",
+                                         "or the second's (research.engine.plateau VALIDATION_DESIGNS)",
                             choices=tuple(plateau.VALIDATION_DESIGNS))
     budget_frames: int = param(0, "the run's budget, every stage's frames and the validation's together [frames]: "
                                   "stage 3 runs no block whose training and validation would pass it; 0: no budget")
@@ -410,7 +410,7 @@ def validation_frames(cfg: TrainerConfig) -> int:
 def train_to_plateau(cfg: TrainerConfig, vec: VectorStacks | BatchedStacks | LevelBatches, sync,
                      controller: ControllerConfig, out: Path, spent_frames: int = 0) -> dict:
     """Stage 3 in blocks of ``stage3_block_frames``: after each block the agent is saved as stage3-<frames>.pt
-    and scored on the validation set (research.dqn.plateau, ``cfg.validation``); it stops at the patience rule,
+    and scored on the validation set (research.engine.plateau, ``cfg.validation``); it stops at the patience rule,
     at ``stage3_frames``, or before a block that would take the run (``spent_frames`` before stage 3) past
     ``budget_frames``, and stage3.pt becomes the best checkpoint. Returns the stage's report with every block
     (the validation curve) and the frames simulated, validation included (the budget B counts both)."""

@@ -45,6 +45,7 @@ import numpy as np
 from services.detector.core import DetectorConfig
 from services.detector.sort import BoxModel, SortConfig, associate
 from services.dqn.core import ControllerConfig, levels, nearest_level
+from services.dqn.rate_policy import command_rates, observation
 from services.dqn.reward import RewardConfig, reward_term_arrays
 from services.dqn.state import FEATURES, state_scales, step_features
 from services.launcher.lost_target import lost_beyond_recovery_now, reset_seed
@@ -461,6 +462,7 @@ class BatchDqn:
             raise ValueError(f"PolicyPerEnv for {len(policy.env_policy)} envs, not {n}")
         self.yaw_levels = levels(config.n_yaw_levels, config.yaw_rate_max_rad_s)
         self.pitch_levels = levels(config.n_pitch_levels, config.pitch_rate_max_rad_s)
+        self.rate_max = np.array([config.yaw_rate_max_rad_s, config.pitch_rate_max_rad_s])
         self.scales = state_scales(config.area_scale, config.speed_scale_m_s,
                                    max(config.yaw_rate_max_rad_s, config.pitch_rate_max_rad_s))
         self.history = np.zeros((n, config.history, len(FEATURES)), np.float32)
@@ -549,6 +551,25 @@ class BatchDqn:
         """The gradient steps the frame's stores made due (DqnCore.learn: after the command is decided, so
         the next frame acts on the new weights); none in greedy evaluation."""
         return self.policy.learn_if_due() if self.config.training else 0
+
+
+def pid_rates(p) -> np.ndarray:
+    """The PID's yaw and pitch proposals (N, 2) [rad/s] of a frame's perception (BatchControl.perceive)."""
+    _speed, yaw, pitch, _valid = p.pid
+    return np.column_stack([yaw, pitch])
+
+
+def policy_rates(policy, p, rate_max) -> np.ndarray:
+    """A rate policy's commands (N, 2) [rad/s] for a frame's perception, zero where the target is lost: ``policy``
+    anything with ``actions(observations)`` in [-1, 1], ``kind`` and ``bound`` (an OnnxRatePolicy, or a learner's
+    actor) in the DQN's slot of BatchControl, which passes these as external rates."""
+    out = np.zeros((len(p.lost), 2))
+    visible = ~p.lost
+    if visible.any():
+        pid = pid_rates(p)[visible]
+        obs = observation(p.states, pid, policy.kind, rate_max)
+        out[visible] = command_rates(policy.actions(obs), pid, policy.kind, float(policy.bound), rate_max)
+    return out
 
 
 # -- mux ------------------------------------------------------------------------------------------------
@@ -807,6 +828,8 @@ class BatchControl:
         spiral_yaw, spiral_pitch, spiral_valid = p.spiral
         reward_yaw, reward_pitch = p.reward_yaw, p.reward_pitch
         if self.dqn is not None:
+            if external is None and hasattr(self.dqn.policy, "actions"):  # a rate policy
+                external = policy_rates(self.dqn.policy, p, self.dqn.rate_max)
             actions, dqn_yaw, dqn_pitch, dqn_valid = self.dqn.choose(lost, p.states, external)
         else:
             actions, dqn_yaw, dqn_pitch, dqn_valid = np.full((n, 2), -1), np.zeros(n), np.zeros(n), np.zeros(n, bool)

@@ -32,7 +32,7 @@ from research.engine.twin import BatchedWorld
 from research.harness.inprocess import InProcessStack, StackConfig
 from services.dqn.agent import DoubleDqnAgent, DqnConfig
 from services.dqn.config import ROBOT_DQN_DEFAULTS, network_of
-from services.dqn.core import ControllerConfig, DqnCore
+from services.dqn.core import ControllerConfig, DqnCore, policy_meta
 from services.launcher.metrics import SENSITIVITY_LOST_LIMITS, SOURCE_NAMES
 from services.mux.core import MuxConfig
 from services.pid.core import PidConfig
@@ -55,11 +55,16 @@ class EngineUnsupported(ValueError):
 
 def load_policy(policy, history: int):
     """A policy for BatchControl / DqnCore: a checkpoint path (loaded as the DQN service loads it, with the
-    trunk widths the checkpoint records) or anything with ``q_values`` (returned as is)."""
-    if policy is None or hasattr(policy, "q_values"):
+    trunk widths the checkpoint records), an exported rate policy (.onnx, services/dqn/rate_policy.py: in the
+    DQN's slot through control.policy_rates) or anything with ``q_values`` or ``actions`` (as is)."""
+    if policy is None or hasattr(policy, "q_values") or hasattr(policy, "actions"):
         return policy
     path = Path(policy)
     controller = ControllerConfig(history=history, training=False, stage=3)
+    if path.suffix == ".onnx":
+        from services.dqn.rate_policy import OnnxRatePolicy
+
+        return OnnxRatePolicy(path, policy_meta(controller))
     dqn = DqnConfig(**{**ROBOT_DQN_DEFAULTS, **network_of(DoubleDqnAgent.read_checkpoint(path))})
     core = DqnCore(controller, dqn, StackConfig().reward)
     core.agent.load(path, expected_meta=core.meta)

@@ -69,6 +69,8 @@ class InProcessStack:
             _dets, tracks = self.detector.step_image(out[ch.CAMERA_IMAGE])
         self._speed, pid_rate = self.pid.step(tracks)
         self.mux.submit(ch.PID_RATE, pid_rate)
+        if self.dqn is not None:
+            self.dqn.on_pid(pid_rate)  # what a residual rate policy corrects (the bus's PID_RATE)
         self.mux.submit(ch.PID_SPEED, self._speed)
         self.mux.submit(ch.SPIRAL_RATE, self.spiral.step(tracks))
         self.mux.submit(ch.DEPTH, out[ch.DEPTH])

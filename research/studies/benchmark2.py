@@ -43,6 +43,8 @@ from research.engine.levels import (
     level_world,
 )
 from research.engine.trials import batched_continuing_trials
+from research.ppo.train import PpoConfig
+from research.ppo.train import train as ppo_train
 from research.studies.pid_tune import GAINS
 from services.pid.core import TUNED_GAINS_FILE, PidConfig, gains_of
 from services.runtime.cli import OneLineParser, run_tool
@@ -74,6 +76,18 @@ frames, each checkpoint validated on the 100 x 9,000-frame set (control-caused o
 QUICK_ARM = replace(PAPER_ARM, envs=2, stage1_frames=200, pretrain_steps=20, stage2_frames=400, stage3_frames=2_000,
                     stage3_block_frames=400, plateau_validation_frames=20, budget_frames=6_000)
 """--quick: the arm's procedure at toy sizes (two blocks), to check a setup; its figures mean nothing."""
+PPO_ARM = PpoConfig(kind="direct", seed=10, levels=BENCHMARK2_TRAINING_LEVELS, validation="benchmark2",
+                    budget_frames=ARM_BUDGET_FRAMES // len(ARM_SEEDS), patience=3)
+"""PLAN.md section 6's arm 5 as its dated section fixes it: SB3's PPO with continuous yaw and pitch rates, 64 envs
+at L0 and C5+2 in turn, a checkpoint about every 1 M frames validated on the 100 x 9,000-frame set, patience 3,
+B / 10 = 8 M frames per seed, validation included."""
+RESIDUAL_ARM = replace(PPO_ARM, kind="residual", bound=0.25)
+"""PLAN.md section 6's arm 4: PPO_ARM learning a correction of at most 0.25 of the rate limit to the installed
+tuned PID's rates."""
+QUICK_PPO_ARM = replace(PPO_ARM, envs=4, n_steps=32, batch_size=64, n_epochs=2, block_rollouts=2,
+                        validation_frames=20, budget_frames=5_000)
+"""--quick: the arm's procedure at toy sizes (two blocks), to check a setup; its figures mean nothing."""
+QUICK_RESIDUAL_ARM = replace(QUICK_PPO_ARM, kind="residual", bound=0.25)
 
 SCREEN_SEED = 20
 """PLAN.md's dated section on the DQN arms: seeds 20-29 are for screens; the best-shot screen's one seed."""
@@ -210,14 +224,26 @@ def train_seed(job: tuple[TrainerConfig, str]) -> dict:
             "cpu_s_this_run": round(time.process_time() - cpu0, 1)}
 
 
-def dqn_arm_report(runs: list[dict], cfg: TrainerConfig, cmd: str) -> str:
+def ppo_seed(job: tuple[PpoConfig, str]) -> dict:
+    """One seed of a rate-policy arm (a worker process): train_seed's record for research.ppo.train."""
+    cfg, out = job
+    t0, cpu0 = time.perf_counter(), time.process_time()
+    report = ppo_train(cfg, Path(out))
+    return {"seed": cfg.seed, "out": out, "best_checkpoint": report["best_policy"],
+            "best_objective": report["best_objective"], "stopped": report["stopped"],
+            "curve": [[b["frames"], b["objective"]] for b in report["blocks"]],
+            "frames_simulated": report["frames_simulated"], "wall_s_this_run": round(time.perf_counter() - t0, 1),
+            "cpu_s_this_run": round(time.process_time() - cpu0, 1)}
+
+
+def arm_report(title: str, runs: list[dict], cfg, trial_frames: int, cmd: str) -> str:
     settings = json.dumps({k: v for k, v in dataclasses.asdict(cfg).items() if k != "seed"})
-    lines = ["# Benchmark 2, the paper-faithful DQN arm (PLAN.md section 6, arm 2)", "", f"- command: `{cmd}`",
+    lines = [f"# Benchmark 2, {title}", "", f"- command: `{cmd}`",
              f"- per seed (its seed the row's): `{settings}`",
              "- objective (lower is better, in this order): control-caused 250-, 100-, 20-frame loss events in the "
-             f"100 validation trials of {cfg.plateau_validation_frames:,} frames (L0 and C5+2), then minus the mean "
+             f"100 validation trials of {trial_frames:,} frames (L0 and C5+2), then minus the mean "
              "immediate reward", "",
-             "| seed | stopped | best checkpoint | objective | validation curve (stage-3 frames: control-caused "
+             "| seed | stopped | best checkpoint | objective | validation curve (training frames: control-caused "
              "250-frame events) | frames simulated |",
              "|---|---|---|---|---|---|"]
     for r in runs:
@@ -235,24 +261,39 @@ def dqn_arm_report(runs: list[dict], cfg: TrainerConfig, cmd: str) -> str:
     return "\n".join(lines)
 
 
-def paper_dqn(ns) -> int:
+def run_arm(ns, base, name: str, worker, title: str, trial_frames: int) -> int:
+    """Every seed of ``ns.seeds`` through ``worker`` (ns.workers side by side), each under OUT/seed<S>; then
+    OUT/arm.json and OUT/report.md."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    base = QUICK_ARM if ns.quick else PAPER_ARM
-    out = ns.out or ROOT / "runs" / ("benchmark2-dqn-quick" if ns.quick else "benchmark2-dqn-paper")
+    out = ns.out or ROOT / "runs" / (f"benchmark2-{name}-quick" if ns.quick else f"benchmark2-{name}")
     jobs = [(replace(base, seed=s), str(out / f"seed{s}")) for s in ns.seeds]
     runs = []
     with ProcessPoolExecutor(ns.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-        for run in pool.map(train_seed, jobs):
+        for run in pool.map(worker, jobs):
             runs.append(run)
             print(json.dumps({k: run[k] for k in ("seed", "best_checkpoint", "best_objective", "stopped")}), flush=True)
     out.mkdir(parents=True, exist_ok=True)
     (out / "arm.json").write_text(json.dumps({"config": dataclasses.asdict(base), "runs": runs}, indent=1))
     cmd = "python -m research.studies.benchmark2 " + " ".join(ns.argv)
-    (out / "report.md").write_text(dqn_arm_report(runs, base, cmd))
+    (out / "report.md").write_text(arm_report(title, runs, base, trial_frames, cmd))
     print(f"benchmark2: {len(runs)} seeds; report {out / 'report.md'}")
     return 0
+
+
+def paper_dqn(ns) -> int:
+    base = QUICK_ARM if ns.quick else PAPER_ARM
+    return run_arm(ns, base, "dqn-paper", train_seed, "the paper-faithful DQN arm (PLAN.md section 6, arm 2)",
+                   base.plateau_validation_frames)
+
+
+def rate_arm(ns) -> int:
+    arm = {"ppo": (QUICK_PPO_ARM, PPO_ARM, "PPO with continuous rate actions (PLAN.md section 6, arm 5)"),
+           "residual": (QUICK_RESIDUAL_ARM, RESIDUAL_ARM, "the residual on the PID (PLAN.md section 6, arm 4)")}
+    quick, full, title = arm[ns.command]
+    base = quick if ns.quick else full
+    return run_arm(ns, base, ns.command, ppo_seed, title, base.validation_frames)
 
 
 def best_shot_screen(ns) -> int:
@@ -331,10 +372,18 @@ def main(argv=None) -> int:
     b.add_argument("--out", type=Path, default=None,
                    help="default runs/benchmark2-screen (with --quick runs/benchmark2-screen-quick)")
     b.add_argument("--quick", action="store_true", help="toy sizes (QUICK_SCREEN_BASE): checks the setup in a minute")
+    for name, arm in (("residual", "4, the residual on the tuned PID"), ("ppo", "5, PPO with continuous rates")):
+        r = sub.add_parser(name, help=f"PLAN.md section 6 arm {arm}: one plateau run per seed (research.ppo.train)")
+        r.add_argument("--seeds", type=int, nargs="+", default=list(ARM_SEEDS), help="training seeds (default 10-19)")
+        r.add_argument("--workers", type=int, default=1, help="seeds trained side by side (one core each)")
+        r.add_argument("--out", type=Path, default=None,
+                       help=f"default runs/benchmark2-{name} (with --quick runs/benchmark2-{name}-quick)")
+        r.add_argument("--quick", action="store_true", help="toy sizes: checks the setup in a minute")
     argv = sys.argv[1:] if argv is None else list(argv)
     ns = p.parse_args(argv)
     ns.argv = argv
-    return {"pilot": pilot, "paper-dqn": paper_dqn, "best-shot-screen": best_shot_screen}[ns.command](ns)
+    return {"pilot": pilot, "paper-dqn": paper_dqn, "best-shot-screen": best_shot_screen, "ppo": rate_arm,
+            "residual": rate_arm}[ns.command](ns)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """Equal tuning of the yaw / pitch PID (results/benchmark/PLAN.md section 7): random gains screened by
 successive halving on the screening seeds with the DQN's frame budget, ranked by the validation objective that
-picks DQN checkpoints (research.dqn.plateau), the last rung's best 10 ranked on the validation set.
+picks DQN checkpoints (research.engine.plateau), the last rung's best 10 ranked on the validation set.
 
     .venv/bin/python -m research.studies.pid_tune --budget-from runs/plateau-screen/screen.json --out results/pid_tune
     .venv/bin/python -m research.studies.pid_tune --quick          # toy sizes, into runs/pid_tune-quick
@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from research.dqn import plateau
+from research.engine import plateau
 from research.engine.levels import BENCHMARK2_TRAINING_LEVELS, CONTROL_LEVELS, level_world
 from research.engine.model_changes import MODEL_CHANGES, changed_world
 from research.engine.trials import batched_continuing_trials

@@ -1,9 +1,11 @@
-"""Bus shell of the DQN controller: TRACKS, PID_SPEED and ROBOT_CMD in; DQN_RATE and LEARNER_STATS out.
+"""Bus shell of the learned controller: TRACKS, PID_SPEED and ROBOT_CMD in (and PID_RATE for a residual rate
+policy, which acts once the frame's PID proposal is in); DQN_RATE and LEARNER_STATS out.
 
 Checkpoints (atomic) every --save-every-steps learning steps and at shutdown when --save-path is set;
 --checkpoint loads a policy at start (a missing or corrupt file is a clear error, not a silent fresh
-start); --onnx acts from an exported policy (services.dqn.export) through onnxruntime, without
-importing torch, for the robot's computer (greedy or epsilon, never learning).
+start); --onnx acts from an exported policy through onnxruntime, without importing torch, for the robot's
+computer (never learning): a DQN's (services.dqn.export; greedy or epsilon) or a rate policy (research.ppo.train:
+benchmark 2's PPO and residual arms, services/dqn/rate_policy.py).
 """
 from __future__ import annotations
 
@@ -38,7 +40,22 @@ def build(bus: Bus, core: DqnCore, save_path: Path | None, save_every_steps: int
             last_saved[0] = core.agent.steps
             log.info("checkpoint %s at %d steps", save_path, core.agent.steps)
 
+    waiting: dict[int, object] = {}  # a residual rate policy's frames whose PID proposal is not in yet
+
     def on_tracks(msg) -> None:
+        if core.rate_kind == "residual" and not msg.target_lost and not core.has_pid(msg.frame_seq):
+            waiting[msg.frame_seq] = msg
+            for seq in [k for k in waiting if k < msg.frame_seq - 8]:  # the PID never answered: dropped
+                del waiting[seq]
+            return
+        act(msg)
+
+    def on_pid(msg) -> None:
+        core.on_pid(msg)
+        if msg.frame_seq in waiting:
+            act(waiting.pop(msg.frame_seq))
+
+    def act(msg) -> None:
         rate_cmd, stats = core.step(msg)
         bus.publish(ch.DQN_RATE, rate_cmd)
         bus.publish(ch.LEARNER_STATS, stats)
@@ -52,6 +69,7 @@ def build(bus: Bus, core: DqnCore, save_path: Path | None, save_every_steps: int
     bus.subscribe(ch.TRACKS, on_tracks)
     bus.subscribe(ch.PID_SPEED, core.on_speed)
     bus.subscribe(ch.ROBOT_CMD, core.on_executed)
+    bus.subscribe(ch.PID_RATE, on_pid)  # a residual rate policy's input; kept by every core (a few floats)
     if core.config.training:
         runner.add_shutdown(save)
     return runner
@@ -63,7 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = service_parser(NAME, "Centralized two-head double DQN for yaw and pitch rates.")
     parser.add_argument("--checkpoint", type=Path, default=None, help="policy to load at start")
     parser.add_argument("--onnx", type=Path, default=None,
-                        help="act from this exported policy with onnxruntime, no torch (needs --training false)")
+                        help="act from this exported policy (a DQN's or a rate policy) with onnxruntime, no torch "
+                             "(needs --training false)")
     parser.add_argument("--save-path", type=Path, default=None, help="where to write checkpoints")
     parser.add_argument("--save-every-steps", type=int, default=5000, help="checkpoint period [steps]; 0: only at exit")
     parser.add_argument("--save-replay", action="store_true", help="store the replay memory in checkpoints")
@@ -80,10 +99,11 @@ def create(argv=None) -> ServiceRunner:
     if ns.onnx is not None:
         if configs[0].training or ns.checkpoint is not None or ns.save_path is not None:
             parser.error("--onnx acts from a fixed policy: give --training false and no --checkpoint/--save-path")
-        from services.dqn.onnx_policy import OnnxPolicy
+        from services.dqn.rate_policy import exported_policy
 
-        core = DqnCore(*configs, OnnxPolicy(ns.onnx, policy_meta(configs[0]), configs[1].seed))
-        log.info("acting from %s (onnxruntime; %d steps of training)", ns.onnx, core.agent.steps)
+        core = DqnCore(*configs, exported_policy(ns.onnx, policy_meta(configs[0]), configs[1].seed))
+        log.info("acting from %s (onnxruntime; %s; %d steps of training)", ns.onnx,
+                 f"rate policy, {core.rate_kind}" if core.rate_kind else "DQN", core.agent.steps)
     else:
         import torch
 

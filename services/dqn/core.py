@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 import aquatrack
+from services.dqn import rate_policy
 from services.dqn.config import PAPER_BEST_HISTORY, ROBOT_DQN_DEFAULTS, DqnConfig
 from services.dqn.reward import RewardConfig, reward_terms
 from services.dqn.state import HistoryState
@@ -80,9 +81,14 @@ class DqnCore:
             agent = DoubleDqnAgent(self.state.dim, (config.n_yaw_levels, config.n_pitch_levels), dqn)
         self.agent = agent
         self.meta = policy_meta(config)
+        self.rate_max = np.array([config.yaw_rate_max_rad_s, config.pitch_rate_max_rad_s])
+        self.rate_kind = agent.kind if hasattr(agent, "actions") else None
+        """A rate policy's kind (services/dqn/rate_policy.py: it proposes rates, not levels), None for a DQN."""
         self._speeds: dict[int, float] = {}
         self._executed: dict[int, tuple[float, float]] = {}
-        self._prev: tuple[np.ndarray, np.ndarray, int] | None = None  # (state, action indices, frame_seq)
+        self._pid: dict[int, tuple[float, float]] = {}
+        self._prev: tuple[np.ndarray, np.ndarray | None, int] | None = None  # (state, action indices, frame_seq)
+        self._own = (0.0, 0.0)  # the rates this core proposed last
 
     # -- inputs ---------------------------------------------------------------------------------------
     def on_speed(self, msg: aquatrack.speed_cmd_t) -> None:
@@ -93,6 +99,15 @@ class DqnCore:
     def on_executed(self, msg: aquatrack.robot_cmd_t) -> None:
         self._executed[msg.frame_seq] = (msg.yaw_rate_rad_s, msg.pitch_rate_rad_s)
         self._trim(self._executed, msg.frame_seq)
+
+    def on_pid(self, msg: aquatrack.rate_cmd_t) -> None:
+        """The PID's rate proposal of a frame (PID_RATE), which a residual rate policy corrects."""
+        self._pid[msg.frame_seq] = (msg.yaw_rate_rad_s, msg.pitch_rate_rad_s) if msg.valid else (0.0, 0.0)
+        self._trim(self._pid, msg.frame_seq)
+
+    def has_pid(self, frame_seq: int) -> bool:
+        """Whether the frame's PID proposal is in (what a residual policy waits for before it acts)."""
+        return frame_seq in self._pid
 
     @staticmethod
     def _trim(table: dict, newest: int, keep: int = 8) -> None:
@@ -106,8 +121,8 @@ class DqnCore:
     def _executed_action(self) -> tuple[np.ndarray, float, float]:
         """Indices and rates of the action executed at the previous frame (own choice if unknown)."""
         state, actions, seq = self._prev
-        if seq in self._executed:
-            yaw, pitch = self._executed[seq]
+        if seq in self._executed or actions is None:
+            yaw, pitch = self._executed.get(seq, self._own)
             return (np.array([int(nearest_level(self.yaw_levels, yaw)), int(nearest_level(self.pitch_levels, pitch))]),
                     yaw, pitch)
         return actions, float(self.yaw_levels[actions[0]]), float(self.pitch_levels[actions[1]])
@@ -117,10 +132,19 @@ class DqnCore:
         """Returns (rate_cmd_t, learner_stats_t) for this frame. Stores the transition that the frame
         completes; the learning it makes due runs in ``learn``, after the command is out."""
         state = self.observe(tracks)
+        if self.rate_kind is not None:
+            return self.respond(tracks, None, None, None if state is None else self.policy_rates(state, tracks.frame_seq))
         chosen = qs = None
         if state is not None:
             chosen, qs = self.agent.act(state, self.exploration())
         return self.respond(tracks, chosen, qs)
+
+    def policy_rates(self, state: np.ndarray, frame_seq: int) -> np.ndarray:
+        """A rate policy's yaw and pitch commands [rad/s] for the frame's state (a residual's: on the frame's
+        PID proposal, none yet counting as zero rates)."""
+        pid = np.array([self._pid.get(frame_seq, (0.0, 0.0))])
+        obs = rate_policy.observation(state[np.newaxis], pid, self.rate_kind, self.rate_max)
+        return rate_policy.command_rates(self.agent.actions(obs), pid, self.rate_kind, self.agent.bound, self.rate_max)[0]
 
     def exploration(self) -> float:
         """The agent's own epsilon: its schedule while training, 0 in greedy evaluation."""
@@ -151,9 +175,10 @@ class DqnCore:
         self._prev = (state, None, tracks.frame_seq)
         return state
 
-    def respond(self, tracks: aquatrack.track_list_t, chosen: np.ndarray | None, qs: list | None):
-        """Second half of ``step``: the rate proposal for the chosen level indices (None when the
-        target is lost) and the frame's learner statistics."""
+    def respond(self, tracks: aquatrack.track_list_t, chosen: np.ndarray | None, qs: list | None,
+                rates: np.ndarray | None = None):
+        """Second half of ``step``: the rate proposal for the chosen level indices, or a rate policy's ``rates``
+        (None when the target is lost), and the frame's learner statistics."""
         cfg, agent = self.config, self.agent
         cmd = aquatrack.rate_cmd_t()
         cmd.utime, cmd.frame_seq, cmd.source = tracks.utime, tracks.frame_seq, aquatrack.rate_cmd_t.SOURCE_DQN
@@ -162,7 +187,11 @@ class DqnCore:
         stats.utime, stats.frame_seq, stats.stage, stats.training = tracks.utime, tracks.frame_seq, cfg.stage, cfg.training
         xc, yc, _area, _ratio, confidence = tracks.target_state
         stats.reward_yaw, stats.reward_pitch = reward_terms(xc, yc, confidence, tracks.target_lost, self.reward_cfg)
-        cmd.valid = chosen is not None
+        cmd.valid = chosen is not None or rates is not None
+        if rates is not None:
+            self._prev = (self._prev[0], None, tracks.frame_seq)
+            self._own = (float(rates[0]), float(rates[1]))
+            cmd.yaw_rate_rad_s, cmd.pitch_rate_rad_s = self._own
         if chosen is not None:
             self._prev = (self._prev[0], chosen, tracks.frame_seq)
             cmd.yaw_action, cmd.pitch_action = int(chosen[0]), int(chosen[1])

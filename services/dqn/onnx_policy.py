@@ -16,28 +16,46 @@ INPUT = "state"
 OUTPUTS = ("q_yaw", "q_pitch")
 
 
+def open_model(path: Path | str, fmt: str | tuple[str, ...], exporter: str, expected_meta: dict | None = None):
+    """(onnxruntime session, the model's aquatrack metadata) of an exported policy file: its sha256 sidecar
+    checked, its format ``fmt`` (or one of them) and its meta against ``expected_meta``; ModelFileError (one
+    line) otherwise."""
+    path = Path(path)
+    verify_file(path, "ONNX policy")
+    try:
+        import onnxruntime
+    except ImportError:
+        raise ModelFileError(f"{path}: the ONNX policy needs onnxruntime (pip install onnxruntime)") from None
+    options = onnxruntime.SessionOptions()
+    options.intra_op_num_threads = options.inter_op_num_threads = 1  # one frame's state: threads only cost
+    try:
+        session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    except Exception as exc:  # onnxruntime raises its own Fail/InvalidGraph types
+        raise ModelFileError(f"{path}: not a readable ONNX model ({type(exc).__name__}: "
+                             f"{(str(exc).strip().splitlines() or [''])[0][:200]})") from None
+    info = model_info(session)
+    formats = (fmt,) if isinstance(fmt, str) else fmt
+    if info.get("format") not in formats:
+        raise ModelFileError(f"{path}: not an {' or '.join(formats)} model (export it with {exporter})")
+    for key, value in (expected_meta or {}).items():
+        if info["meta"].get(key) != value:
+            raise ModelFileError(f"{path}: {key} is {info['meta'].get(key)!r}, expected {value!r}")
+    return session, info
+
+
+def model_info(session) -> dict:
+    """The aquatrack metadata of an onnxruntime session's model ({} when it has none)."""
+    raw = session.get_modelmeta().custom_metadata_map.get("aquatrack")
+    try:
+        return json.loads(raw) if raw else {}
+    except ValueError:
+        return {}
+
+
 class OnnxPolicy:
     def __init__(self, path: Path | str, expected_meta: dict | None = None, seed: int = 0):
         path = Path(path)
-        verify_file(path, "ONNX policy")
-        try:
-            import onnxruntime
-        except ImportError:
-            raise ModelFileError(f"{path}: the ONNX policy needs onnxruntime (pip install onnxruntime)") from None
-        options = onnxruntime.SessionOptions()
-        options.intra_op_num_threads = options.inter_op_num_threads = 1  # one frame's state: threads only cost
-        try:
-            self.session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-        except Exception as exc:  # onnxruntime raises its own Fail/InvalidGraph types
-            raise ModelFileError(f"{path}: not a readable ONNX model ({type(exc).__name__}: "
-                                 f"{(str(exc).strip().splitlines() or [''])[0][:200]})") from None
-        raw = self.session.get_modelmeta().custom_metadata_map.get("aquatrack")
-        info = json.loads(raw) if raw else {}
-        if info.get("format") != FORMAT:
-            raise ModelFileError(f"{path}: not an {FORMAT} model (export it with python -m services.dqn.export)")
-        for key, value in (expected_meta or {}).items():
-            if info["meta"].get(key) != value:
-                raise ModelFileError(f"{path}: {key} is {info['meta'].get(key)!r}, expected {value!r}")
+        self.session, info = open_model(path, FORMAT, "python -m services.dqn.export", expected_meta)
         self.path, self.meta = path, info["meta"]
         self.state_dim, self.n_actions = int(info["state_dim"]), tuple(info["n_actions"])
         self.steps, self.updates = int(info["steps"]), int(info["updates"])

@@ -66,7 +66,7 @@ def test_each_step_is_the_engines_frame_to_the_bit_through_autoresets():
 def test_continuous_actions_are_rates_within_the_limits_and_levels_stay_levels():
     env = AquaTrackVectorEnv(2, action_type="continuous")
     env.reset(seed=11)
-    dqn = env.loop.control.dqn
+    dqn = env.loops[0].control.dqn
     lost = np.array([False, True])
     _a, yaw, pitch, valid = dqn.choose(lost, None, np.array([[0.3, -0.1], [0.2, 0.2]]))
     assert yaw.tolist() == [0.3, 0.0] and pitch.tolist() == [-0.1, 0.0] and valid.tolist() == [True, False]
@@ -80,6 +80,54 @@ def test_continuous_actions_are_rates_within_the_limits_and_levels_stay_levels()
         moved += int((info["source"] == 1).sum())  # the DQN slot drove: the mux took the env's rates
         assert obs.dtype == np.float32 and reward.shape == (2,) and env.observation_space.contains(obs)
     assert moved > 100
+
+
+def test_a_residual_at_zero_is_the_pid_alone_frame_for_frame():
+    """kind residual, action 0: the DQN slot proposes the PID's own rates, so the runs are the engine's PID-only
+    runs (the mux's pid_only mode) to the bit: the same commands, positions and losses, frame after frame; the
+    observation carries the PID's rates over the rate limits after the history state."""
+    world = level_world("C5+2")
+    configs = [trial_config(20, s, "pid_only", None, "random", world) for s in SEEDS]
+    loop = ClosedLoop(BatchedWorld(len(SEEDS), SEEDS, [c.world for c in configs], "random"),
+                      BatchControl(ControlConfig.from_stack(configs[0]), SEEDS, None), on_lost="reset")
+    env = AquaTrackVectorEnv(len(SEEDS), world=world, kind="residual", bound=0.25)
+    obs, info = env.reset(seed=SEEDS[0])
+    assert obs.shape == (len(SEEDS), 122)
+    for k in range(600):
+        p = env.perceptions[0]
+        seen = ~p.lost
+        assert np.array_equal(obs[seen, 120:], (np.column_stack([p.pid[1], p.pid[2]])[seen] / env.rate_max)
+                              .astype(np.float32))
+        _view, out = loop.step()
+        obs, reward, terminated, _t, info = env.step(np.zeros((len(SEEDS), 2), np.float32))
+        assert np.array_equal(terminated, out.lost_now), k
+        assert np.array_equal(env.loops[0].world.cs.command, loop.world.cs.command), k  # what the gait follows
+        assert np.array_equal(env.loops[0].world.cs.position, loop.world.cs.position), k
+        assert (info["source"][~out.target_lost] == 1).all(), k  # the DQN slot (the residual) drove
+
+
+def test_envs_at_two_levels_each_run_their_levels_engine():
+    """levels L0 and C5+2: env i at level i mod 2, each level's envs the engine's loop on their seeds at that level
+    (greedy DQN, the same frames)."""
+    policy = per_seed_policies(shipped_policy(20), SEEDS, 20)[0][0]
+    env = AquaTrackVectorEnv(len(SEEDS), action_type="discrete", levels=("L0", "C5+2"))
+    assert env.groups == [[0, 2], [1, 3]]
+    obs, info = env.reset(seed=SEEDS[0])
+    loops = []
+    for rows, level in zip(env.groups, ("L0", "C5+2")):
+        seeds = [SEEDS[i] for i in rows]
+        configs = [trial_config(20, s, "rl_only", None, "random", level_world(level)) for s in seeds]
+        loops.append(ClosedLoop(BatchedWorld(len(seeds), seeds, [c.world for c in configs], "random"),
+                                BatchControl(ControlConfig.from_stack(configs[0]), seeds, policy), on_lost="reset"))
+    for k in range(400):
+        visible = ~info["target_lost"]
+        actions = np.zeros((len(SEEDS), 2), np.int64)
+        if visible.any():
+            actions[visible] = np.stack([q.argmax(axis=1) for q in policy.q_values(obs[visible])], axis=1)
+        obs, reward, terminated, _t, info = env.step(actions)
+        for rows, loop in zip(env.groups, loops):
+            _view, out = loop.step()
+            assert np.array_equal(info["source"][rows], out.source) and np.array_equal(terminated[rows], out.lost_now), k
 
 
 def test_stable_baselines3_learns_through_the_adapter():

@@ -82,3 +82,17 @@ def test_the_screen_chooses_the_lowest_objective_but_the_reference_ties_to_the_e
             {"config": "expert", "best_objective": [3, 4, 6, -0.7]}]
     assert benchmark2.screen_choice(rows) == "expert-gamma0.99"  # tied with utd0.25, earlier in SCREEN
     assert set(benchmark2.SCREEN) >= {r["config"] for r in rows} and len(benchmark2.SCREEN) <= 8
+
+
+def test_the_quick_rate_arms_train_each_seed_and_report_it(tmp_path):
+    """benchmark2 ppo / residual --quick with one seed: the arm's report row, its policy an exported rate policy
+    of the arm's kind."""
+    from services.dqn.rate_policy import OnnxRatePolicy
+
+    for arm, kind in (("ppo", "direct"), ("residual", "residual")):
+        out = tmp_path / arm
+        assert benchmark2.main([arm, "--quick", "--seeds", "10", "--out", str(out)]) == 0
+        runs = json.loads((out / "arm.json").read_text())["runs"]
+        assert [r["seed"] for r in runs] == [10] and runs[0]["stopped"] == "budget"
+        assert OnnxRatePolicy(out / "seed10" / "policy.onnx").kind == kind
+        assert "| 10 | budget | block-512.onnx |" in (out / "report.md").read_text()

@@ -81,7 +81,7 @@ def test_a_search_without_a_budget_is_refused_in_one_line(capsys):
 def test_screening_and_validation_run_on_the_changed_robot():
     """--model-change: every screening trial (both levels) and validation trial runs the changed swimmer, the
     same as trials asked for on that robot directly."""
-    from research.dqn import plateau
+    from research.engine import plateau
     from research.engine.model_changes import changed_world
 
     gains = {g: getattr(PidConfig(), g) for g in pid_tune.GAINS}

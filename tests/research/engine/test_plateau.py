@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from research.dqn import plateau, plateau_screen
+from research.dqn import plateau_screen
 from research.dqn.vector_train import TrainerConfig, train
+from research.engine import plateau
 
 
 def record(e250: int, e100: int, e20: int, yaw: float, pitch: float) -> dict:

@@ -1,0 +1,1 @@
+"""Policy-gradient learners of the rate policy (benchmark 2's PPO and residual arms) on the batched engine."""
