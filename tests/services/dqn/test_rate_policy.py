@@ -98,3 +98,14 @@ def test_the_engine_runs_a_rate_policy_as_the_in_process_stack_does(policies, ki
         assert b["visible_frames"] == r["visible_frames"]
         for axis in ("yaw", "pitch"):
             assert b[f"immediate_reward_{axis}"] == pytest.approx(r[f"immediate_reward_{axis}"], abs=1e-6)
+
+
+def test_the_bus_stack_runs_a_residual_policy_in_the_learned_controllers_slot(policies, tmp_path):
+    """deploy/start-sim.sh's launcher, lockstep, --policy residual.onnx --training false, 300 frames: the DQN
+    service's proposals (the PID's rates corrected) drive, and waiting for PID_RATE costs no lockstep timeout."""
+    from research.engine.parity import GREEDY_BUS
+    from research.harness.bus import run_trial
+
+    summary = run_trial(tmp_path / "bus", ["--frames", "300", "--policy", str(policies["residual"]), *GREEDY_BUS])
+    assert summary["metrics"]["frames"] == 300 and summary["metrics"]["mux_share"].get("dqn", 0) >= 0.9
+    assert summary["lockstep_timeouts"] == 0 and not summary["stopped_early"]
