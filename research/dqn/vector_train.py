@@ -15,6 +15,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -28,6 +29,7 @@ from research.engine.stack import ClosedLoop
 from research.engine.twin import BatchedWorld
 from research.gains import TEACHERS, teacher_pid
 from research.harness.inprocess import InProcessStack, StackConfig
+from services.detector.core import DetectorConfig
 from services.dqn.agent import DoubleDqnAgent, DqnConfig
 from services.dqn.config import ROBOT_DQN_DEFAULTS, network_of
 from services.dqn.core import ControllerConfig, DqnCore, policy_meta
@@ -52,8 +54,12 @@ TRAIN_SEED_BASE = 100_000
 """Training scenario seeds: TRAIN_SEED_BASE (seed + 1) + 100 stage + stack."""
 
 
-Condition = tuple[WorldParams, RewardConfig]
-"""A study's condition of the learning stages: the world besides scenario and seed, and the reward."""
+class Condition(NamedTuple):
+    """A study's condition of the learning stages: the world besides scenario and seed, the reward, and the
+    detector's settings (study 3's stated weakness of one half, DetectorConfig.weak_half)."""
+    world: WorldParams
+    reward: RewardConfig
+    detector: DetectorConfig = DetectorConfig()
 
 TRAIN_ENGINES = ("batched", "inprocess")
 """Where the trainer's stacks run (TrainerConfig.train_engine): ``BatchedStacks`` or ``VectorStacks``."""
@@ -114,10 +120,10 @@ class TrainerConfig:
 
 def stack_config(controller: ControllerConfig, dqn: DqnConfig, mux: MuxConfig, pid: PidConfig,
                  scenario: str, seed: int, condition: Condition | None = None) -> StackConfig:
-    world, reward = condition or (WorldParams(), RewardConfig())
+    world, reward, detector = Condition(*condition) if condition else Condition(WorldParams(), RewardConfig())
     return StackConfig(world=dataclasses.replace(world, sim=replace(world.sim, scenario=scenario, seed=seed)),
                        controller=controller, dqn=dqn, reward=reward, mux=replace(mux, seed=seed),
-                       pid=replace(pid, seed=seed))
+                       pid=replace(pid, seed=seed), detector=detector)
 
 
 class VectorStacks:
@@ -301,9 +307,10 @@ def stage_configs(cfg: TrainerConfig, stage: int, controller: ControllerConfig, 
     """The envs of a stage; ``pid`` None: the curriculum's teacher (research/gains.py, ``cfg.teacher``);
     ``condition`` None: the default world and reward."""
     pid = pid or teacher_pid(cfg.teacher)
-    world, reward = condition or (WorldParams(), RewardConfig())
+    world, reward, detector = Condition(*condition) if condition else Condition(WorldParams(), RewardConfig())
     return [stack_config(controller, dqn, mux, pid, cfg.scenario, TRAIN_SEED_BASE * (cfg.seed + 1) + 100 * stage + i,
-                         (level_world(cfg.levels[i % len(cfg.levels)], world), reward)) for i in range(cfg.envs)]
+                         Condition(level_world(cfg.levels[i % len(cfg.levels)], world), reward, detector))
+            for i in range(cfg.envs)]
 
 
 def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: int = 3,
@@ -328,7 +335,10 @@ def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: 
     report["config"] = dataclasses.asdict(cfg)
     report["dqn"] = json.loads(config_to_json(dqn))
     if condition is not None:
-        report["condition"] = {"world": dataclasses.asdict(condition[0]), "reward": dataclasses.asdict(condition[1])}
+        condition = Condition(*condition)
+        report["condition"] = {"world": dataclasses.asdict(condition.world), "reward": dataclasses.asdict(condition.reward),
+                               **({"detector": dataclasses.asdict(condition.detector)}
+                                  if condition.detector != DetectorConfig() else {})}
     pre, stage2, stage3 = out / "pretrained.pt", out / "stage2.pt", out / "stage3.pt"
     episodes: list[dict] = []
     if not pre.is_file():

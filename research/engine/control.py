@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from services.detector.core import DetectorConfig
+from services.detector.core import DetectorConfig, weaken_confidence
 from services.detector.sort import BoxModel, SortConfig, associate
 from services.dqn.core import ControllerConfig, levels, nearest_level
 from services.dqn.rate_policy import command_rates, observation
@@ -253,6 +253,8 @@ class BatchTracker:
         with np.errstate(all="ignore"):
             boxes = self._predict()
             ok = self._clean(dets)
+            d = self.det_cfg
+            dets = weaken_confidence(dets, d.weak_half, d.weak_half_confidence_factor, d.width_px)
             (me, md, mk), (be, bd, br) = self._associate(dets, ok, boxes)
             bw, bh = dets[:, :, 2] - dets[:, :, 0], dets[:, :, 3] - dets[:, :, 1]
             z = np.stack([dets[:, :, 0] + bw / 2, dets[:, :, 1] + bh / 2, bw * bh, bw / bh, dets[:, :, 4]], axis=-1)

@@ -38,12 +38,33 @@ class DetectorConfig:
     width_px: int = param(320, "expected image width [px]; other sizes are rejected")
     height_px: int = param(240, "expected image height [px]")
     min_confidence: float = param(0.3, "detections below this confidence are not tracked [-]")
+    weak_half: str = param("", "study 3's stated weakness (results/study3/PLAN.md, 2026-12-25): the image half "
+                               "(left_half, right_half; '' none) whose detections report their confidence times "
+                               "--weak-half-confidence-factor, after the --min-confidence gate (recall unchanged)",
+                           choices=("", "left_half", "right_half"))
+    weak_half_confidence_factor: float = param(1.0, "the factor on the weak half's confidence, in (0, 1] [-]")
+
+
+def weaken_confidence(dets, weak_half: str, factor: float, width_px: int) -> np.ndarray:
+    """Detection rows (..., 5) x1, y1, x2, y2, confidence [px] with the confidence of those whose box centre lies in
+    ``weak_half`` (left_half: x < width / 2, right_half: x > width / 2) times ``factor`` (DetectorConfig.weak_half);
+    NaN rows stay NaN. One place for the service's detector and the batched engine's tracker."""
+    dets = np.asarray(dets, float)
+    if not weak_half or factor == 1.0:
+        return dets
+    centre = (dets[..., 0] + dets[..., 2]) / 2
+    weak = centre < width_px / 2 if weak_half == "left_half" else centre > width_px / 2
+    out = dets.copy()
+    out[..., 4] = np.where(weak, dets[..., 4] * factor, dets[..., 4])
+    return out
 
 
 class DetectorCore:
     def __init__(self, config: DetectorConfig, sort: SortConfig, detector=None):
         if config.backend not in BACKENDS:
             raise ValueError(f"unknown backend {config.backend!r}; valid: {', '.join(BACKENDS)}")
+        if not 0.0 < config.weak_half_confidence_factor <= 1.0:
+            raise ValueError(f"--weak-half-confidence-factor {config.weak_half_confidence_factor}: in (0, 1]")
         if config.backend != "oracle" and detector is None:
             raise ValueError(f"backend {config.backend!r} needs a detector object")
         self.config, self.detector = config, detector
@@ -72,7 +93,8 @@ class DetectorCore:
         return self._track(dets, dets_msg.utime, dets_msg.frame_seq, dets_msg.image_width, dets_msg.image_height)
 
     def _track(self, raw: np.ndarray, utime: int, frame_seq: int, width: int, height: int):
-        dets = self.clean(raw)
+        c = self.config
+        dets = weaken_confidence(self.clean(raw), c.weak_half, c.weak_half_confidence_factor, c.width_px)
         det_msg = detection_list(dets, utime, frame_seq, width, height, SOURCES[self.config.backend])
         reported = self.tracker.update(dets)
         tracks_msg = self.track_list(reported, utime, frame_seq, width, height)

@@ -10,7 +10,7 @@ import pytest
 import aquatrack
 from research.engine.control import BatchControl, BatchTracker, ControlConfig, detections_from_target
 from research.harness.inprocess import InProcessStack, StackConfig
-from services.detector.core import DetectorConfig, DetectorCore
+from services.detector.core import DetectorConfig, DetectorCore, weaken_confidence
 from services.detector.sort import SortConfig
 from services.dqn.agent import DoubleDqnAgent
 from services.dqn.core import ControllerConfig, DqnCore
@@ -242,13 +242,16 @@ def test_rl_only_equals_scalar_stacks():
     assert seen["sources"] >= {1, 3}
 
 
-def test_tracker_alone_equals_detector_core_on_crowded_frames():
+@pytest.mark.parametrize("detector", [DetectorConfig(), DetectorConfig(weak_half="left_half", weak_half_confidence_factor=0.5)],
+                         ids=["plain", "weak left half x 0.5"])
+def test_tracker_alone_equals_detector_core_on_crowded_frames(detector):
     """Many overlapping detections per frame (the association's per-env fallback often) and every track
-    the tracker reports feeding the choice: the target equals DetectorCore's."""
+    the tracker reports feeding the choice: the target equals DetectorCore's (also with study 3's stated
+    weakness, which the target choice, by confidence x area, feels)."""
     rng = np.random.default_rng(9)
     n, frames = 6, 300
-    batch = BatchTracker(n, SortConfig(), DetectorConfig())
-    cores = [DetectorCore(DetectorConfig(), SortConfig()) for _ in range(n)]
+    batch = BatchTracker(n, SortConfig(), detector)
+    cores = [DetectorCore(detector, SortConfig()) for _ in range(n)]
     centres = rng.uniform(60, 260, (n, 4, 2))
     for k in range(frames):
         centres += rng.normal(0, 3, centres.shape)
@@ -268,6 +271,23 @@ def test_tracker_alone_equals_detector_core_on_crowded_frames():
             assert bool(lost[i]) == tracks.target_lost and tid[i] == tracks.target_id, (k, i)
             np.testing.assert_allclose(state[i], tracks.target_state, rtol=0, atol=1e-6)
     assert batch.fallback_envs > 0
+
+
+def test_the_weak_halfs_confidence_by_hand():
+    """Boxes centred at x = 100, 160 (the centre line) and 250 of a 320-px image, confidence 0.8: left_half x 0.5
+    gives 0.4 to the first only, right_half to the last only; NaN padding stays NaN; factor 1 changes nothing;
+    the gate acts before the factor, so a 0.35 detection is kept at 0.175."""
+    dets = np.array([[[90, 50, 110, 70, 0.8], [150, 50, 170, 70, 0.8], [240, 50, 260, 70, 0.8], [np.nan] * 5]])
+    left = weaken_confidence(dets, "left_half", 0.5, 320)
+    assert left[0, :3, 4].tolist() == [0.4, 0.8, 0.8] and np.isnan(left[0, 3]).all()
+    assert weaken_confidence(dets, "right_half", 0.5, 320)[0, :3, 4].tolist() == [0.8, 0.8, 0.4]
+    for off in (weaken_confidence(dets, "", 0.5, 320), weaken_confidence(dets, "left_half", 1.0, 320)):
+        assert np.array_equal(off, dets, equal_nan=True)
+    core = DetectorCore(DetectorConfig(weak_half="left_half", weak_half_confidence_factor=0.5), SortConfig())
+    det_msg, _tracks = core.step_detections(detection_list([[90, 50, 110, 70, 0.35]], 1, 1, W, H, 0))
+    assert [d.confidence for d in det_msg.detections] == [pytest.approx(0.175)]
+    with pytest.raises(ValueError, match="in \\(0, 1\\]"):
+        DetectorCore(DetectorConfig(weak_half_confidence_factor=1.5), SortConfig())
 
 
 def test_detections_from_target_round_trip():
