@@ -30,6 +30,7 @@ from research.engine.control import BatchControl, ControlConfig
 from research.engine.stack import ClosedLoop
 from research.engine.twin import BatchedWorld
 from research.harness.inprocess import InProcessStack, StackConfig
+from services.detector.core import DetectorConfig
 from services.dqn.agent import DoubleDqnAgent, DqnConfig
 from services.dqn.config import ROBOT_DQN_DEFAULTS, network_of
 from services.dqn.core import ControllerConfig, DqnCore, policy_meta
@@ -72,15 +73,18 @@ def load_policy(policy, history: int):
 
 
 def trial_config(history: int, seed: int, mode: str = "rl_only", pid: PidConfig | None = None,
-                 scenario: str = "random", world: WorldParams | None = None) -> StackConfig:
+                 scenario: str = "random", world: WorldParams | None = None,
+                 detector: DetectorConfig | None = None) -> StackConfig:
     """The in-process stack of one evaluation trial, as research.dqn.vector_train.greedy_trials builds it
-    (greedy controller, stage 3, the PID's and the mux's generators seeded with the trial's seed)."""
+    (greedy controller, stage 3, the PID's and the mux's generators seeded with the trial's seed); ``detector``
+    None: the detector's defaults."""
     controller = ControllerConfig(history=history, training=False, stage=3)
     pid = pid or PidConfig()
     base = world or WorldParams()
     world = dataclasses.replace(base, sim=dataclasses.replace(base.sim, scenario=scenario, seed=seed))
     return StackConfig(world=world, controller=controller, dqn=DqnConfig(**ROBOT_DQN_DEFAULTS),
-                       mux=MuxConfig(mode=mode, seed=seed), pid=dataclasses.replace(pid, seed=seed))
+                       mux=MuxConfig(mode=mode, seed=seed), pid=dataclasses.replace(pid, seed=seed),
+                       detector=detector or DetectorConfig())
 
 
 def check_supported(mode: str, world: WorldParams | None = None) -> None:

@@ -22,8 +22,8 @@ DEFAULT_CHUNK = 256
 
 def _episode_totals(episodes: list[dict]) -> dict:
     """A trial's reward figures from its episodes' summaries (TrialMetrics.summary / BatchMetrics.summary):
-    immediate reward and mean x_c = the visible frames' mean over the whole trial, cumulative and the x_c
-    histogram = the sum."""
+    immediate reward, mean x_c and mean confidence seen = the visible frames' mean over the whole trial, cumulative
+    and the x_c histogram = the sum."""
     visible = sum(int(e["visible_frames"]) for e in episodes)
     out = {"visible_frames": visible}
     for axis in AXES:
@@ -31,6 +31,8 @@ def _episode_totals(episodes: list[dict]) -> dict:
                                            / visible if visible else 0.0)
         out[f"cumulative_reward_{axis}"] = float(sum(e[f"cumulative_reward_{axis}"] for e in episodes))
     out["target_x_mean"] = sum(e["target_x_mean"] * e["visible_frames"] for e in episodes) / visible if visible else 0.0
+    out["confidence_mean"] = (sum(e["confidence_mean"] * e["visible_frames"] for e in episodes) / visible
+                              if visible else 0.0)
     out["target_x_hist"] = np.sum([e["target_x_hist"] for e in episodes], axis=0).astype(int).tolist()
     return out
 
@@ -54,7 +56,7 @@ def trial_record(seed: int, lost: np.ndarray, episodes: list[dict], wall_s: floa
                 "out_of_view_frames": int(np.sum(out_of_view))} if out_of_view is not None else {})}
 
 
-def _batched_chunk(policy, history, seeds, frames, mode, pid, world, lost_limit) -> list[dict]:
+def _batched_chunk(policy, history, seeds, frames, mode, pid, world, lost_limit, detector=None) -> list[dict]:
     from research.engine.control import BatchControl, ControlConfig
     from research.engine.evaluate import trial_config
     from research.engine.stack import ClosedLoop
@@ -64,7 +66,7 @@ def _batched_chunk(policy, history, seeds, frames, mode, pid, world, lost_limit)
     per_trial = isinstance(pid, (list, tuple))
     pids = list(pid) if per_trial else [pid] * len(seeds)
     worlds = list(world) if isinstance(world, (list, tuple)) else [world] * len(seeds)
-    configs = [trial_config(history, s, mode, p, "random", w) for s, p, w in zip(seeds, pids, worlds)]
+    configs = [trial_config(history, s, mode, p, "random", w, detector) for s, p, w in zip(seeds, pids, worlds)]
     configs = [dataclasses.replace(c, lost_limit_frames=lost_limit) for c in configs]
     n = len(seeds)
     twin = BatchedWorld(n, seeds, [c.world for c in configs], "random")
@@ -99,13 +101,15 @@ def per_seed_policies(policy, seeds: list[int], history: int):
 
 
 def batched_continuing_trials(policy, history: int, seeds, frames: int, mode: str = "rl_only", world=None, pid=None,
-                              lost_limit: int = LOST_LIMIT_FRAMES, chunk: int = DEFAULT_CHUNK) -> list[dict]:
+                              lost_limit: int = LOST_LIMIT_FRAMES, chunk: int = DEFAULT_CHUNK,
+                              detector=None) -> list[dict]:
     """One trial per seed on the batched engine, each running all ``frames`` with the scenario reset after
     every loss beyond recovery; ``policy``: a checkpoint path or anything with q_values (None in pid_only), or
     a list of one per seed (greedy; side by side in one batch through PolicyPerEnv); ``world``: WorldParams
     (None: the defaults) or a list of one per seed (ladder levels side by side); ``pid``: the PID gains
     (None: configured; the seed is the trial's), or a list of one PidConfig per seed differing in the yaw /
-    pitch gains only (a gain search's candidates, side by side in one batch)."""
+    pitch gains only (a gain search's candidates, side by side in one batch); ``detector``: the detector's settings
+    (None: its defaults; study 3's weak half)."""
     import torch
 
     from research.engine.control import PolicyPerEnv
@@ -128,14 +132,14 @@ def batched_continuing_trials(policy, history: int, seeds, frames: int, mode: st
             agent = agents[rows[0]] if len(agents) == 1 else PolicyPerEnv(agents, rows)
             records += _batched_chunk(agent, history, seeds[i:i + chunk], frames, mode,
                                       pid[i:i + chunk] if isinstance(pid, (list, tuple)) else pid, worlds[i:i + chunk],
-                                      lost_limit)
+                                      lost_limit, detector)
         return records
     finally:
         torch.set_num_threads(threads)
 
 
 def inprocess_continuing_trials(policy, history: int, seeds, frames: int, mode: str = "rl_only", world=None, pid=None,
-                                lost_limit: int = LOST_LIMIT_FRAMES) -> list[dict]:
+                                lost_limit: int = LOST_LIMIT_FRAMES, detector=None) -> list[dict]:
     """The same trials on the in-process PyBullet stack (InProcessStack), one after another; after a loss
     beyond recovery SimCore.reset with the restart seed and fresh episode metrics, as vector_train does.
     ``policy`` as for batched_continuing_trials (one, or a list of one per seed)."""
@@ -153,7 +157,8 @@ def inprocess_continuing_trials(policy, history: int, seeds, frames: int, mode: 
     try:
         for seed, agent in zip(seeds, (agents[k] for k in index)):
             t0 = time.perf_counter()
-            cfg = dataclasses.replace(trial_config(history, seed, mode, pid, "random", world), lost_limit_frames=lost_limit)
+            cfg = dataclasses.replace(trial_config(history, seed, mode, pid, "random", world, detector),
+                                      lost_limit_frames=lost_limit)
             stack = InProcessStack(cfg, dqn_core=DqnCore(cfg.controller, cfg.dqn, cfg.reward, agent) if agent else None)
             lost, unseen, episodes, resets = np.zeros(frames, bool), np.zeros(frames, bool), [], 0
             cam = cfg.world.camera

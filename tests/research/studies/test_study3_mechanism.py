@@ -1,0 +1,77 @@
+"""Study 3's mechanism design (research/studies/study3_mechanism.py): its statistics by hand, each condition's
+settings, and the pilot's quick mode end to end."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from research.studies import study3_mechanism as mech
+
+
+def test_the_seeds_rule_by_hand():
+    """PLAN.md: n = ceil(2 ((1.95996 + 0.84162) SD / d)^2); SD 0.35, d 0.35: 15.7 -> 16 per side, 8 with the
+    mirror (SD / sqrt 2), so the clip's 20; d 0.19: 53.3 -> 54 per side, 27 with the mirror."""
+    a = mech.seeds_needed(0.35, 0.35)
+    assert (a["per_side"], a["mirror"], a["chosen"]) == (16, 8, 20)
+    b = mech.seeds_needed(0.35, 0.19)
+    assert (b["per_side"], b["mirror"], b["chosen"]) == (54, 27, 27)
+    assert mech.seeds_needed(0.35, 0.05)["chosen"] == 40
+    z = 1.959964 + 0.841621
+    assert b["detectable_d_at_40"]["per_side"] == pytest.approx(z * 0.35 * math.sqrt(2 / 40), rel=1e-5)
+
+
+def test_holm_by_hand():
+    assert mech.holm({"a": 0.01, "b": 0.04, "c": 0.03}) == pytest.approx({"a": 0.03, "b": 0.06, "c": 0.06})
+    assert mech.holm({"a": 0.5, "b": 0.6}) == pytest.approx({"a": 1.0, "b": 1.0})
+
+
+def test_the_spread_of_a_histogram_by_hand():
+    """x_c at -0.525 and +0.525 (bins 9 and 30 of 40 over [-1, 1]) in equal numbers: SD 0.525, less the bins' width
+    correction (0.05^2 / 12)."""
+    hist = np.zeros(40, int)
+    hist[9], hist[30] = 100, 100
+    assert mech.spread([{"target_x_hist": hist.tolist()}]) == pytest.approx(math.sqrt(0.525 ** 2 - 0.05 ** 2 / 12))
+
+
+def test_each_condition_sets_what_the_plan_says(tmp_path):
+    from sim.core import WorldParams
+
+    cfg = mech.MechanismConfig()
+    tables = {"left": tmp_path / "left.json", "right": tmp_path / "right.json"}
+    factor = mech.condition(cfg, "factor", "left", True, tables)
+    assert factor.world == WorldParams() and factor.reward.confidence_weight == 1.0
+    assert (factor.detector.weak_half, factor.detector.weak_half_confidence_factor) == ("left_half", 0.5)
+    misses = mech.condition(cfg, "misses", "right", False, tables)
+    assert misses.detector.weak_half == "" and misses.reward.confidence_weight == 0.0
+    assert misses.world.camera.fog_region == "right_half" and misses.world.oracle.calibration_file.endswith("right.json")
+    both = mech.condition(cfg, "both", "right", True, tables)
+    assert both.world == misses.world and both.detector.weak_half == "right_half"
+    assert mech.toward_clear("left") == 1.0 and mech.toward_clear("right") == -1.0
+
+
+def test_the_quick_pilot_trains_the_factor_arms_and_sizes_the_main_run(tmp_path):
+    out = tmp_path / "pilot"
+    assert mech.main(["pilot", "--quick", "--out", str(out), "--workers", "1"]) == 0
+    results = json.loads((out / "mechanism.json").read_text())
+    assert results["seeds"] == [30, 31] and list(results["conditions"]) == ["factor"]
+    c = results["conditions"]["factor"]
+    for side in ("left", "right"):
+        with_term = [p["mean_x_c"] for p in c["figures"][f"{side}-with"]]
+        without = [p["mean_x_c"] for p in c["figures"][f"{side}-without"]]
+        expected = mech.toward_clear(side) * (np.asarray(with_term) - np.asarray(without))
+        assert c["sides"][side]["per_seed"] == pytest.approx(expected.tolist())
+    arm = json.loads((out / "training" / "seed30" / "factor" / "right-with" / "train.json").read_text())
+    assert arm["condition"]["detector"]["weak_half"] == "right_half"
+    assert MIN <= results["power"]["chosen"] <= MAX
+    assert "the main run takes" in (out / "report.md").read_text()
+
+
+MIN, MAX = mech.MIN_SEEDS, mech.MAX_SEEDS
+
+
+def test_the_main_run_needs_its_seeds_from_the_pilot(capsys):
+    assert mech.main(["main", "--quick"]) == 2
+    assert "--seeds N" in capsys.readouterr().err
