@@ -6,7 +6,8 @@ import json
 
 import pytest
 
-from research.studies import benchmark2, benchmark2_evaluation as ev
+from research.studies import benchmark2
+from research.studies import benchmark2_evaluation as ev
 
 HOUR = 90_000  # frames
 
