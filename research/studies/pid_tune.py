@@ -30,7 +30,7 @@ import numpy as np
 
 from research.engine import plateau
 from research.engine.levels import BENCHMARK2_TRAINING_LEVELS, CONTROL_LEVELS, level_world
-from research.engine.model_changes import MODEL_CHANGES, changed_world
+from research.engine.model_changes import KNOWN_CHANGES, changed_world
 from research.engine.trials import batched_continuing_trials
 from research.gains import GRID_SEARCH_BEST, pre_search_pid
 from services.pid.core import TUNED_GAINS_FILE, PidConfig
@@ -177,7 +177,7 @@ def report_text(result: dict, budget: int, budget_source: str, cmd: str, model_c
              f"- {len(cands)} candidates, successive halving (eta {ETA}, {RUNGS} rungs of {rung_trials(0)}, "
              f"{rung_trials(1)}, {rung_trials(2)} screening trials), the last rung's best {FINALISTS} on the "
              "validation set",
-             f"- robot: {model_change} ({MODEL_CHANGES[model_change]}) at every level of every trial" if model_change
+             f"- robot: {model_change} ({KNOWN_CHANGES[model_change]}) at every level of every trial" if model_change
              else "- robot: nominal", "",
              "| final rank | candidate | " + " | ".join(GAINS) + " | validation objective |",
              "|---|---|" + "---|" * len(GAINS) + "---|"]
@@ -221,7 +221,7 @@ def main(argv=None) -> int:
                    help="where the search screens and ranks: benchmark (results/benchmark/PLAN.md section 7), "
                         "benchmark2-pilot (results/benchmark2/PLAN.md section 10: L0 and C1-C5, control-caused losses) "
                         "or benchmark2 (its PID arm: L0 and the qualifying C5+2)")
-    p.add_argument("--model-change", choices=tuple(MODEL_CHANGES), default=None,
+    p.add_argument("--model-change", choices=tuple(KNOWN_CHANGES), default=None,
                    help="search on study 2's changed robot (results/study2/PLAN.md: the re-tuned PID reference)")
     ns = p.parse_args(argv)
     if ns.quick:

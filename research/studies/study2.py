@@ -50,13 +50,16 @@ HELD_OUT_SEED0 = 31_500
 
 @dataclass(frozen=True)
 class Study2Config:
-    chains: int = param(5, "independent learning chains per condition [count] (PLAN.md section 3)")
+    chains: int = param(10, "independent learning chains per condition [count] (PLAN.md, 2026-12-25)")
     trials: int = param(5, "chain trials in sequence, each from the previous one's weights [count]")
     trial_frames: int = param(45_000, "frames of one chain trial (30 min at 25 Hz) [frames]")
     held_out_trials: int = param(10, "greedy held-out trials per snapshot and reference [count]")
     held_out_frames: int = param(9_000, "frames of one held-out trial [frames]")
-    learning_rate: float = param(1e-4, "Adam step size of the online learning: the policy's training value "
-                                       "(research.dqn.vector_train) [-]")
+    learning_rate: float = param(1e-5, "Adam step size of the online learning: the paper's (PLAN.md, 2026-12-25, "
+                                       "unless its learning-rate pilot says otherwise) [-]")
+    carry_replay: bool = param(True, "the replay goes on from trial to trial within a chain, as a robot that keeps "
+                                     "learning would (PLAN.md, 2026-12-25); False: empty at every trial (the first "
+                                     "design)")
     gamma: float = param(0.95, "discount: the policy set's (results/plateau_screen: g0.95-r2000) [-]")
     replay_size: int = param(2_000, "replay capacity: the policy set's (g0.95-r2000) [transitions]")
     retune_budget_frames: int = param(12_450_000, "frames of the PID re-tuning on the changed model: B_PID of "
@@ -115,7 +118,7 @@ def chain_trial(start: Path, out: Path, change: str, chain: int, t: int, cfg: St
         lost[vec.frames - 1] = vec.last_lost[0]
     stage = {"frames": vec.frames, "wall_s": round(time.perf_counter() - t0, 1), "updates": agent.updates - updates0}
     sync()
-    agent.save(out / "policy.pt", meta=policy_meta(controller))
+    agent.save(out / "policy.pt", include_replay=cfg.carry_replay, meta=policy_meta(controller))
     episodes = vec.episodes + [{"stack": 0, **vec.control.metrics.summary(0)}]
     visible = sum(e["visible_frames"] for e in episodes)
     record = {"change": change, "chain": chain, "trial": t, "seed": CHAIN_SEED0 + t, "start": rel(start), **key,
@@ -130,7 +133,7 @@ def chain_trial(start: Path, out: Path, change: str, chain: int, t: int, cfg: St
 
 def learning_settings(cfg: Study2Config) -> dict:
     """The fields of ``cfg`` a chain trial depends on."""
-    return {k: getattr(cfg, k) for k in ("trial_frames", "learning_rate", "gamma", "replay_size")}
+    return {k: getattr(cfg, k) for k in ("trial_frames", "learning_rate", "gamma", "replay_size", "carry_replay")}
 
 
 BUS_CHECK = ((0, 0), (0, 1))
@@ -179,6 +182,16 @@ def snapshot_records(policies: list[Path], change: str, cfg: Study2Config) -> li
     return [records[k * len(seeds):(k + 1) * len(seeds)] for k in range(len(policies))]
 
 
+def records_per_change(policy: Path, changes: list[str], cfg: Study2Config) -> list[list[dict]]:
+    """One policy greedy on the held-out trials on each changed robot, all side by side in one batch."""
+    from sim.core import WorldParams
+
+    seeds = held_out_seeds(cfg)
+    worlds = [changed_world(WorldParams(), c) for c in changes for _ in seeds]
+    records = batched_continuing_trials(policy, HISTORY, seeds * len(changes), cfg.held_out_frames, world=worlds)
+    return [records[k * len(seeds):(k + 1) * len(seeds)] for k in range(len(changes))]
+
+
 def pid_records(gains: list[dict | None], change: str, cfg: Study2Config) -> list[list[dict]]:
     """Each PID (six rate gains; None: the service's default, the tuned gains) on the held-out trials."""
     from services.pid.core import PidConfig
@@ -225,7 +238,7 @@ def endpoint(records: list[dict]) -> dict:
         events = sum(r["loss_events"][str(k)]["events"] for r in records)
         hours = sum(r["loss_events"][str(k)]["exposure_frames"] for r in records) / le.FRAMES_PER_HOUR
         rate = le.poisson_rate(events, hours)
-        out[f"loss_{k}"] = {"events": events, "per_hour": rate.rate, "ci95": list(rate.ci)}
+        out[f"loss_{k}"] = {"events": events, "per_hour": rate.rate, "ci95": list(rate.ci), "hours": hours}
     return out
 
 
@@ -291,7 +304,8 @@ def report(results: dict, cfg: Study2Config, start: Path, cmd: str, wall_s: floa
              f"- starting policy (the frozen control): `{rel(start)}` (sha256 {sha256_of(start)[:16]}...), the benchmark's "
              "selected DQN H = 20 policy",
              f"- {cfg.chains} learning chains per condition x {cfg.trials} trials of {cfg.trial_frames:,} frames, RL "
-             f"alone, learning online (lr {cfg.learning_rate:g}, gamma {cfg.gamma}, replay {cfg.replay_size:,}, "
+             f"alone, learning online (lr {cfg.learning_rate:g}, gamma {cfg.gamma}, replay {cfg.replay_size:,} "
+             f"{'carried from trial to trial' if cfg.carry_replay else 'empty at every trial'}, "
              f"learning seed = chain), trial t on scenario seed {CHAIN_SEED0} + t in every chain; a lost target "
              "resets the scenario and the trial goes on",
              f"- held-out: {cfg.held_out_trials} greedy trials of {cfg.held_out_frames:,} frames, seeds "
