@@ -47,6 +47,8 @@ FULL_SUITE_ONLY = {
     "tests/services/runtime/test_bus_identity.py": "whole stacks with forged senders (fault)",
     "tests/services/runtime/test_freshness.py": "a whole stack with a hung detector (fault)",
     "tests/services/dqn/test_tensorboard.py": "a whole stack writing events",
+    "tests/research/ppo/": "PPO's training runs",
+    "tests/services/dqn/test_rate_policy.py": "PPO policies trained, then on the bus stack",
 }
 """What `--fast` leaves out, by path prefix: the stack, campaign-quick and fault tests (issue 43). Every entry
 must name a test; the full suite (CI) runs them all."""
