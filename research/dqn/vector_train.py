@@ -132,7 +132,8 @@ class VectorStacks:
     def __init__(self, configs: list[StackConfig], agent: DoubleDqnAgent, learn: bool = True,
                  log: LearningLog | None = None):
         self.agent, self.learn, self.log = agent, learn, log
-        self.stacks = [InProcessStack(cfg, DqnCore(cfg.controller, cfg.dqn, cfg.reward, agent)) for cfg in configs]
+        self.stacks = [InProcessStack(cfg, DqnCore(cfg.controller, cfg.dqn, cfg.reward, agent, env=i))
+                       for i, cfg in enumerate(configs)]
         self.seeds = [cfg.world.sim.seed for cfg in configs]
         self.resets = [0] * len(configs)
         self.episodes: list[dict] = []
@@ -321,6 +322,8 @@ def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: 
     study's arm; stage 1, the teacher's data, stays out of it, so that arms can share it: the default world at
     ``cfg.levels``, as every stage)."""
     check_budget(cfg)
+    if cfg.polyak_window_updates and not cfg.stage3_block_frames:
+        raise BudgetError("--polyak-window-updates averages stage 3's checkpoints: it needs --stage3-block-frames")
     if tensorboard and cfg.train_engine != "inprocess":
         raise EngineUnsupported("--tensorboard needs --train-engine inprocess: the batched engine keeps no per-frame "
                                 "learner statistics")

@@ -556,9 +556,10 @@ class BatchDqn:
 
 
 def pid_rates(p) -> np.ndarray:
-    """The PID's yaw and pitch proposals (N, 2) [rad/s] of a frame's perception (BatchControl.perceive)."""
-    _speed, yaw, pitch, _valid = p.pid
-    return np.column_stack([yaw, pitch])
+    """The PID's yaw and pitch proposals (N, 2) [rad/s] of a frame's perception (BatchControl.perceive), zero where
+    the proposal is not valid (as services.dqn.core DqnCore.on_pid takes an invalid PID_RATE)."""
+    _speed, yaw, pitch, valid = p.pid
+    return np.where(np.asarray(valid, bool)[:, None], np.column_stack([yaw, pitch]), 0.0)
 
 
 def policy_rates(policy, p, rate_max) -> np.ndarray:

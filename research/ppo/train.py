@@ -141,11 +141,14 @@ def make_model(cfg: PpoConfig, env):
                               "activation_fn": torch.nn.Tanh})
 
 
+def block_seed(cfg: PpoConfig, block: int) -> int:
+    """The first scenario seed of a block's envs (env i runs this + i)."""
+    return TRAIN_SEED_BASE * (cfg.seed + 1) + 1000 * block
+
+
 def block_env(cfg: PpoConfig, block: int):
-    env = as_sb3(AquaTrackVectorEnv(cfg.envs, cfg.history, "continuous", levels=cfg.levels, kind=cfg.kind,
-                                    bound=cfg.bound))
-    env.seed(TRAIN_SEED_BASE * (cfg.seed + 1) + 1000 * block)
-    return env
+    return as_sb3(AquaTrackVectorEnv(cfg.envs, cfg.history, "continuous", levels=cfg.levels, kind=cfg.kind,
+                                     bound=cfg.bound))
 
 
 STOPPING = ("max_blocks", "patience", "budget_frames")
@@ -160,7 +163,6 @@ def train(cfg: PpoConfig, out: Path) -> dict:
     """Runs the blocks not yet done under ``out``; returns the report (also OUT/train.json)."""
     import torch
     from stable_baselines3 import PPO
-    from stable_baselines3.common.utils import set_random_seed
 
     if not affordable(cfg, 0):
         raise BudgetError(f"a budget of {cfg.budget_frames:,} frames leaves no block of {cfg.block_frames:,} "
@@ -179,7 +181,6 @@ def train(cfg: PpoConfig, out: Path) -> dict:
         rule.add(b["objective"])
     while not rule.stalled and affordable(cfg, len(blocks)) and not (cfg.max_blocks and len(blocks) >= cfg.max_blocks):
         k = len(blocks)
-        set_random_seed(cfg.seed * 1000 + k)
         env = block_env(cfg, k)
         if k == 0:
             model = make_model(cfg, env)
@@ -187,6 +188,10 @@ def train(cfg: PpoConfig, out: Path) -> dict:
             previous = out / blocks[-1]["model"]
             verify_file(previous, "PPO model")
             model = PPO.load(previous, env=env, device="cpu")
+        # SB3 seeds its generators and the env with the model's own seed when it makes or loads a model: the block's
+        # generators and scenario seeds are set after it (model.set_random_seed seeds the env too, so the env last)
+        model.set_random_seed(cfg.seed * 1000 + k)
+        env.seed(block_seed(cfg, k))
         t0, cpu0 = time.perf_counter(), time.process_time()
         model.learn(total_timesteps=cfg.block_frames, reset_num_timesteps=(k == 0))
         wall = time.perf_counter() - t0

@@ -263,7 +263,7 @@ def arm_report(title: str, runs: list[dict], cfg, trial_frames: int, cmd: str) -
 
 def run_arm(ns, base, name: str, worker, title: str, trial_frames: int) -> int:
     """Every seed of ``ns.seeds`` through ``worker`` (ns.workers side by side), each under OUT/seed<S>; then
-    OUT/arm.json and OUT/report.md."""
+    OUT/arm.json (the seeds run before, by other invocations, kept) and OUT/report.md."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
@@ -275,6 +275,8 @@ def run_arm(ns, base, name: str, worker, title: str, trial_frames: int) -> int:
             runs.append(run)
             print(json.dumps({k: run[k] for k in ("seed", "best_checkpoint", "best_objective", "stopped")}), flush=True)
     out.mkdir(parents=True, exist_ok=True)
+    earlier = json.loads((out / "arm.json").read_text())["runs"] if (out / "arm.json").is_file() else []
+    runs = sorted({**{r["seed"]: r for r in earlier}, **{r["seed"]: r for r in runs}}.values(), key=lambda r: r["seed"])
     (out / "arm.json").write_text(json.dumps({"config": dataclasses.asdict(base), "runs": runs}, indent=1))
     cmd = "python -m research.studies.benchmark2 " + " ".join(ns.argv)
     (out / "report.md").write_text(arm_report(title, runs, base, trial_frames, cmd))

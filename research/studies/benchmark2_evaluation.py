@@ -44,6 +44,8 @@ LEVELS = BENCHMARK2_TRAINING_LEVELS
 FAMILY = ("C5+2",)
 LEARNED_ARMS = ("dqn-paper", "dqn-best-shot", "residual", "ppo")
 """PLAN.md section 5: the comparison family's four learned arms (m counts them all, run or not)."""
+PLAN_SEEDS = {"pid": tuple(range(41_001, 41_006)), "learned": tuple(range(10, 20))}
+"""PLAN.md: the PID arm's five search seeds, every learned arm's ten training seeds."""
 PRIMARY = "250"
 WIN_RATIO = 0.5
 """PLAN.md section 1: a win is the best learned arm at most 0.5x the PID's control-caused rate, the interval's upper
@@ -254,6 +256,10 @@ def main(argv=None) -> int:
         if any(len(x) != 2 or x[0] not in ("pid", *LEARNED_ARMS) for x in pairs):
             raise ArmError(f"--arm NAME=FOLDER, NAME one of pid, {', '.join(LEARNED_ARMS)}")
         arms = {name: load_arm(name, Path(folder)) for name, folder in pairs}
+        for name, arm in arms.items():
+            expected = PLAN_SEEDS["pid" if name == "pid" else "learned"]
+            if not ns.quick and sorted(arm.seeds) != list(expected):
+                raise ArmError(f"--arm {name}: seeds {sorted(arm.seeds)}, the plan's are {list(expected)}")
         named = best_on_validation(arms)
         if ns.best != named:
             raise ArmError(f"--best {ns.best}: the validation ranks {named} first (PLAN.md section 7)")

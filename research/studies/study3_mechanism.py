@@ -185,18 +185,21 @@ def condition_results(figures: dict[str, list[dict]], cfg: MechanismConfig, name
     return out
 
 
-def seeds_needed(sd: float, d: float) -> dict:
-    """PLAN.md's rule: n = ceil(2 ((z_0.975 + z_0.8) SD / d)^2), per side and with the mirror (SD / sqrt 2),
-    clipped to [20, 40]; and the smallest d 40 seeds detect."""
+def seeds_needed(sd: float, d: float, sd_mirror: float | None = None) -> dict:
+    """PLAN.md's rule: n = ceil(2 ((z_0.975 + z_0.8) SD / d)^2), per side and with the mirror, clipped to [20, 40];
+    and the smallest d 40 seeds detect. The mirror's SD is the larger of SD / sqrt 2 (independent sides) and the
+    measured SD of the per-seed mirror values ``sd_mirror``: a seed's two sides share its stage 1, so they need
+    not be independent."""
     z = stats.norm.ppf(1 - ALPHA / 2) + stats.norm.ppf(POWER)
+    mirror = max(sd / math.sqrt(2), sd_mirror or 0.0)
 
     def n(s: float) -> int:
         return math.ceil(2 * (z * s / d) ** 2) if d > 0 else MAX_SEEDS + 1
 
-    return {"per_side": n(sd), "mirror": n(sd / math.sqrt(2)),
-            "chosen": min(MAX_SEEDS, max(MIN_SEEDS, n(sd / math.sqrt(2)))),
+    return {"per_side": n(sd), "mirror": n(mirror), "mirror_sd": mirror,
+            "chosen": min(MAX_SEEDS, max(MIN_SEEDS, n(mirror))),
             "detectable_d_at_40": {"per_side": z * sd * math.sqrt(2 / MAX_SEEDS),
-                                   "mirror": z * sd / math.sqrt(2) * math.sqrt(2 / MAX_SEEDS)}}
+                                   "mirror": z * mirror * math.sqrt(2 / MAX_SEEDS)}}
 
 
 def holm(pvalues: dict[str, float]) -> dict[str, float]:
@@ -239,8 +242,11 @@ def run(cfg: MechanismConfig, names: tuple[str, ...], out: Path, workers: int) -
             results["conditions"][n]["mirror"]["p_holm"] = adjusted[n]
     if names == ("factor",):  # the pilot: the seeds the main run needs
         c = results["conditions"]["factor"]
-        sd = float(np.mean([np.std(c["sides"][s]["per_seed"], ddof=1) for s in study3.SIDES])) if len(seeds) > 1 else 0.0
-        results["power"] = {"sd_of_d": sd, "d_pred": c["prediction"]["d"], **seeds_needed(sd, c["prediction"]["d"])}
+        several = len(seeds) > 1
+        sd = float(np.mean([np.std(c["sides"][s]["per_seed"], ddof=1) for s in study3.SIDES])) if several else 0.0
+        sd_mirror = float(np.std(c["mirror"]["per_seed"], ddof=1)) if several else 0.0
+        results["power"] = {"sd_of_d": sd, "measured_mirror_sd": sd_mirror, "d_pred": c["prediction"]["d"],
+                            **seeds_needed(sd, c["prediction"]["d"], sd_mirror)}
     return results
 
 
@@ -278,8 +284,10 @@ def report(results: dict, cmd: str, wall_s: float) -> str:
     if "power" in results:
         pw = results["power"]
         lines += ["", f"**The pilot's power calculation** (PLAN.md's rule, two-sided {ALPHA}, power {POWER}): SD of d over "
-                  f"seeds {pw['sd_of_d']:.3f} (mean of the two sides), predicted d {pw['d_pred']:+.3f}: {pw['per_side']} "
-                  f"seeds per side, {pw['mirror']} with the mirror; **the main run takes {pw['chosen']} per arm** "
+                  f"seeds {pw['sd_of_d']:.3f} (mean of the two sides), the mirror's {pw['mirror_sd']:.3f} (the larger of "
+                  f"that / sqrt 2 and its measured {pw['measured_mirror_sd']:.3f}), predicted d {pw['d_pred']:+.3f}: "
+                  f"{pw['per_side']} seeds per side, {pw['mirror']} with the mirror; **the main run takes {pw['chosen']} "
+                  "per arm** "
                   f"(clipped to [{MIN_SEEDS}, {MAX_SEEDS}]). 40 seeds detect d = {pw['detectable_d_at_40']['per_side']:.3f} "
                   f"per side, {pw['detectable_d_at_40']['mirror']:.3f} with the mirror."]
     return "\n".join(lines) + "\n"

@@ -67,10 +67,11 @@ def nearest_level(level_values: np.ndarray, rate):
 
 
 class DqnCore:
-    def __init__(self, config: ControllerConfig, dqn: DqnConfig, reward: RewardConfig, agent=None):
+    def __init__(self, config: ControllerConfig, dqn: DqnConfig, reward: RewardConfig, agent=None, env=0):
         """``agent``: a DoubleDqnAgent (made here when None) or anything that acts like one, such as
-        the torch-free services.dqn.onnx_policy.OnnxPolicy."""
-        self.config, self.reward_cfg = config, reward
+        the torch-free services.dqn.onnx_policy.OnnxPolicy; ``env``: this core's name in the agent's store when
+        cores share one agent (its n-step chains, research.dqn.vector_train VectorStacks)."""
+        self.config, self.reward_cfg, self.env = config, reward, env
         self.yaw_levels = levels(config.n_yaw_levels, config.yaw_rate_max_rad_s)
         self.pitch_levels = levels(config.n_pitch_levels, config.pitch_rate_max_rad_s)
         self.state = HistoryState(config.history, config.area_scale, config.speed_scale_m_s,
@@ -161,7 +162,7 @@ class DqnCore:
         if tracks.target_lost:
             if self._prev is not None and cfg.training:
                 actions, _, _ = self._executed_action()
-                agent.store(self._prev[0], actions, reward, np.zeros_like(self._prev[0]), True)
+                agent.store(self._prev[0], actions, reward, np.zeros_like(self._prev[0]), True, env=self.env)
             self._prev = None
             self.state.reset()
             return None
@@ -171,7 +172,7 @@ class DqnCore:
             actions, prev_yaw, prev_pitch = self._executed_action()
         state = self.state.push(xc, yc, area, self._speed_before(tracks.frame_seq), prev_yaw, prev_pitch)
         if self._prev is not None and cfg.training:
-            agent.store(self._prev[0], actions, reward, state, False)
+            agent.store(self._prev[0], actions, reward, state, False, env=self.env)
         self._prev = (state, None, tracks.frame_seq)
         return state
 

@@ -56,3 +56,20 @@ def test_a_residual_policy_says_what_it_is_and_sees_the_pid(tmp_path, capsys):
     assert (policy.kind, policy.bound, policy.observation_dim) == ("residual", 0.25, 122)
     assert run(tmp_path / "bad", "--kind", "residual", "--bound", "1.5") == 2
     assert "--bound 1.5" in capsys.readouterr().err
+
+
+def test_each_block_resets_its_envs_on_the_blocks_own_seeds(tmp_path, monkeypatch):
+    """SB3 seeds the env with the model's seed when it makes or loads a model; the trainer's block seeds must win:
+    block k's envs start on TRAIN_SEED_BASE (seed + 1) + 1000 k + i."""
+    from research.engine import vector_env
+
+    seen = []
+    reset = vector_env.AquaTrackVectorEnv.reset
+
+    def recording(self, *, seed=None, options=None):
+        seen.append(seed)
+        return reset(self, seed=seed, options=options)
+
+    monkeypatch.setattr(vector_env.AquaTrackVectorEnv, "reset", recording)
+    assert run(tmp_path / "s", "--max-blocks", "2", "--budget-frames", "100000") == 0
+    assert seen == [ppo.TRAIN_SEED_BASE * 4 + 0, ppo.TRAIN_SEED_BASE * 4 + 1000]  # seed 3: base x (3 + 1)
