@@ -320,3 +320,34 @@ def test_the_teacher_is_the_pre_search_pid_or_the_installed_one():
         (cfg,) = stage_configs(TrainerConfig(envs=1, teacher=teacher), 2, controller, dqn, MuxConfig(mode="shared"))
         assert {k: getattr(cfg.pid, k) for k in gains} == gains
     assert PRE_SEARCH_GAINS != {k: TUNED_GAINS[k] for k in PRE_SEARCH_GAINS}
+
+
+def test_averaged_checkpoints_need_blocks(tmp_path):
+    from research.dqn.vector_train import BudgetError
+
+    with pytest.raises(BudgetError, match="needs --stage3-block-frames"):
+        train(TrainerConfig(polyak_window_updates=100), tmp_path)
+
+
+def test_the_in_process_trainers_cores_keep_their_own_n_step_chains():
+    """VectorStacks: N DqnCores sharing one agent, 3-step returns: every core's chain its own (none broken), so the
+    replay fills as the one-step one does, less each chain's last two steps."""
+    from research.dqn.vector_train import STAGE1_NO_LEARNING, stack_config
+    from research.gains import pre_search_pid
+
+    controller = ControllerConfig(history=5, training=True, stage=1)
+    sizes = {}
+    for n_step in (1, 3):
+        dqn = DqnConfig(**{**ROBOT_DQN_DEFAULTS, "learning_starts": STAGE1_NO_LEARNING, "replay_size": 10_000,
+                           "n_step": n_step})
+        configs = [stack_config(controller, dqn, MuxConfig(mode="pid_only"), pre_search_pid(random_setpoints=True),
+                                "random", 60 + i) for i in range(2)]
+        agent = agent_for(controller, dqn, None)
+        vec = VectorStacks(configs, agent, learn=False)
+        for _ in range(150):
+            vec.step()
+        vec.close()
+        sizes[n_step] = agent.memory.size
+        if n_step == 3:
+            assert agent.n_step.broken_chains == 0
+    assert sizes[3] == sizes[1] - 4 > 200

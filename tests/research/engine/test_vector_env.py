@@ -106,6 +106,15 @@ def test_a_residual_at_zero_is_the_pid_alone_frame_for_frame():
         assert (info["source"][~out.target_lost] == 1).all(), k  # the DQN slot (the residual) drove
 
 
+def test_the_pid_input_is_zero_where_the_pids_proposal_is_invalid():
+    from types import SimpleNamespace
+
+    from research.engine.control import pid_rates
+
+    p = SimpleNamespace(pid=(np.zeros(2), np.array([0.2, 0.3]), np.array([-0.1, 0.4]), np.array([True, False])))
+    assert pid_rates(p).tolist() == [[0.2, -0.1], [0.0, 0.0]]
+
+
 def test_envs_at_two_levels_each_run_their_levels_engine():
     """levels L0 and C5+2: env i at level i mod 2, each level's envs the engine's loop on their seeds at that level
     (greedy DQN, the same frames)."""

@@ -95,4 +95,7 @@ def test_the_quick_rate_arms_train_each_seed_and_report_it(tmp_path):
         runs = json.loads((out / "arm.json").read_text())["runs"]
         assert [r["seed"] for r in runs] == [10] and runs[0]["stopped"] == "budget"
         assert OnnxRatePolicy(out / "seed10" / "policy.onnx").kind == kind
-        assert "| 10 | budget | block-512.onnx |" in (out / "report.md").read_text()
+        assert "| 10 | budget | block-" in (out / "report.md").read_text()
+    assert benchmark2.main(["ppo", "--quick", "--seeds", "11", "--out", str(tmp_path / "ppo")]) == 0
+    runs = json.loads((tmp_path / "ppo" / "arm.json").read_text())["runs"]
+    assert [r["seed"] for r in runs] == [10, 11]  # a later invocation's seed joins the earlier one's

@@ -19,6 +19,9 @@ def test_the_seeds_rule_by_hand():
     b = mech.seeds_needed(0.35, 0.19)
     assert (b["per_side"], b["mirror"], b["chosen"]) == (54, 27, 27)
     assert mech.seeds_needed(0.35, 0.05)["chosen"] == 40
+    # a measured mirror SD above SD / sqrt 2 (the sides share a seed's stage 1) is the one taken: 0.35 as well -> 54
+    c = mech.seeds_needed(0.35, 0.19, sd_mirror=0.35)
+    assert (c["mirror"], c["mirror_sd"], c["chosen"]) == (54, 0.35, 40)
     z = 1.959964 + 0.841621
     assert b["detectable_d_at_40"]["per_side"] == pytest.approx(z * 0.35 * math.sqrt(2 / 40), rel=1e-5)
 
