@@ -13,9 +13,11 @@ import argparse
 import logging
 from pathlib import Path
 
+from services.dqn.config import network_of
 from services.dqn.core import CONTROLLER_CONFIGS, DqnCore, add_controller_args, policy_meta
 from services.runtime import channels as ch
 from services.runtime.bus import Bus
+from services.runtime.config import replace
 from services.runtime.service import ServiceRunner, bus_from_args, parse_config, run_service, service_parser
 
 NAME = "dqn"
@@ -108,6 +110,11 @@ def create(argv=None) -> ServiceRunner:
         import torch
 
         torch.set_num_threads(ns.threads)
+        if ns.checkpoint is not None:  # the network is the checkpoint's (trunk widths, dueling heads), as it was trained
+            from services.dqn.agent import DoubleDqnAgent
+
+            configs = (configs[0], replace(configs[1], **network_of(DoubleDqnAgent.read_checkpoint(ns.checkpoint))),
+                       configs[2])
         core = DqnCore(*configs)
     if ns.checkpoint is not None:
         meta = core.agent.load(ns.checkpoint, expected_meta=core.meta)  # raises a clear error on mismatch

@@ -289,3 +289,22 @@ def test_a_greedy_agent_never_imports_torch_dynamo(tmp_path):
     out = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["False", "True"]
+
+
+def test_the_dqn_service_runs_a_checkpoint_with_the_network_it_was_trained_with(tmp_path):
+    """A dueling checkpoint of other trunk widths, given to the service with --checkpoint alone (no --dueling, no
+    --hidden-sizes): the service builds that network, and acts on the recorded log as with the flags spelled out."""
+    from services.dqn.core import policy_meta
+    from tests.replay.harness import LOGS, replay
+
+    agent = DoubleDqnAgent(120, (9, 9), DqnConfig(dueling=True, hidden_sizes=(64, 32), seed=3))
+    agent.save(tmp_path / "dueling.pt", meta=policy_meta(ControllerConfig(history=20)))
+    base = ["--training", "false", "--checkpoint", str(tmp_path / "dueling.pt"), "--history", "20"]
+
+    def rates(args):
+        return [(m["valid"], m["yaw_action"], m["pitch_action"], m["q_yaw"]) for n, m in
+                replay("dqn", LOGS / "sim_oracle.lcmlog", args) if n == "DQN_RATE"]
+
+    alone = rates(base)
+    assert sum(valid for valid, *_ in alone) > 100
+    assert alone == rates([*base, "--dueling", "true", "--hidden-sizes", "64", "32"])
