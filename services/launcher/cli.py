@@ -57,7 +57,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", default=MuxConfig.mode, choices=tuple(MUX_MODES), help="controller mode")
     p.add_argument("--history", type=int, default=ControllerConfig.history, help="DQN history size H")
     p.add_argument("--policy", type=Path, default=None,
-                   help="DQN checkpoint (.pt), or an exported policy (.onnx: acted from by onnxruntime without torch, "
+                   help="DQN checkpoint (.pt, its network as trained), or an exported policy (.onnx: a DQN's, or a "
+                        "rate policy of benchmark 2's PPO or residual arms; acted from by onnxruntime without torch, "
                         "with --training false); not given: the shipped policy for this history size if present; "
                         "'none': fresh weights")
     p.add_argument("--training", default=str(ControllerConfig.training).lower(), choices=("true", "false"),
