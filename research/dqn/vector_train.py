@@ -24,7 +24,7 @@ from research.engine import plateau
 from research.engine.control import BatchControl, ControlConfig
 from research.engine.evaluate import EngineUnsupported
 from research.engine.learner import LEARNERS, learner_for
-from research.engine.levels import ALL_LEVELS, level_world
+from research.engine.levels import level_world, unknown_levels
 from research.engine.stack import ClosedLoop
 from research.engine.twin import BatchedWorld
 from research.gains import TEACHERS, teacher_pid
@@ -524,9 +524,9 @@ def main(argv=None) -> int:
     add_config_args(parser, TrainerConfig)
     ns = parser.parse_args(argv)
     cfg = config_from_args(TrainerConfig, ns)
-    unknown = [lv for lv in cfg.levels if lv not in ALL_LEVELS]
-    if unknown:
-        print(f"vector_train: unknown level(s) {', '.join(unknown)}; known: {', '.join(ALL_LEVELS)}", file=sys.stderr)
+    refusal = unknown_levels(cfg.levels)
+    if refusal:
+        print(f"vector_train: {refusal}", file=sys.stderr)
         return 2
     try:
         report = train(cfg, ns.out, ns.tensorboard)

@@ -105,9 +105,28 @@ def _offsets(dims, layer, rows):
 
 
 @nb.njit(error_model="numpy")
-def _loss_and_head_grads(P, G, dims, head_starts, a, r, d, acts, tacts, dh, gamma):
+def _head_huber(q, tq, B, i, lo, hi, row, r_i, d_i, gamma32, inv_b):
+    """One sample's and head's double-DQN target and Huber term: (its share of the loss, the gradient of the loss
+    at the chosen action's Q). q's rows B.. are the next states'; the current net picks the next action (strict >:
+    ties go to the first maximal one, as torch.argmax), the target net values it."""
+    best, best_q = lo, q[B + i, lo]
+    for j in range(lo + 1, hi):
+        if q[B + i, j] > best_q:
+            best, best_q = j, q[B + i, j]
+    y = r_i + gamma32 * (np.float32(1.0) - d_i) * tq[i, best]
+    e = q[i, row] - y
+    if abs(e) < 1.0:
+        return 0.5 * e * e / B, e * inv_b
+    return (abs(e) - 0.5) / B, (np.float32(1.0) if e > 0 else np.float32(-1.0)) * inv_b
+
+
+@nb.njit(error_model="numpy")
+def _loss_and_head_grads(P, G, dims, head_starts, a, r, d, acts, tacts, dh, gamma, dueling, gout):
     """Double-DQN targets, the Huber loss summed over the heads, the heads' gradients and the gradient dh
-    [B, width] at the last hidden layer: one nonzero output gradient per head and sample."""
+    [B, width] at the last hidden layer. Plain heads: one nonzero output gradient per head and sample. Dueling
+    heads (``dueling``: the outputs are the heads' advantages and the shared value, its last column): the chosen
+    Q's gradient g reaches every advantage of its head as g (1[k = a] - 1 / n) and the value as g, collected in
+    ``gout`` [B, n_out]; the last layer's gradients and dh are then two products with it."""
     B = a.shape[0]
     n_layers = dims.shape[0] - 1
     n_heads = head_starts.shape[0] - 1
@@ -121,29 +140,33 @@ def _loss_and_head_grads(P, G, dims, head_starts, a, r, d, acts, tacts, dh, gamm
     gw_head = G[o_w:o_w + n_out * hid].reshape((n_out, hid))
     gb_head = G[o_w + n_out * hid:o_w + n_out * hid + n_out]
     dh[:] = 0.0
+    gout[:] = 0.0
     loss = 0.0
     gamma32 = np.float32(gamma)
     inv_b = np.float32(1.0) / np.float32(B)
     for i in range(B):
         for hd in range(n_heads):
             lo, hi = head_starts[hd], head_starts[hd + 1]
-            best, best_q = lo, q[B + i, lo]
-            for j in range(lo + 1, hi):  # strict >: ties go to the first maximal action, as torch.argmax
-                if q[B + i, j] > best_q:
-                    best, best_q = j, q[B + i, j]
-            y = r[i] + gamma32 * (np.float32(1.0) - d[i]) * tq[i, best]
             row = lo + a[i, hd]
-            e = q[i, row] - y
-            if abs(e) < 1.0:
-                loss += 0.5 * e * e / B
-                g = e * inv_b
-            else:
-                loss += (abs(e) - 0.5) / B
-                g = (np.float32(1.0) if e > 0 else np.float32(-1.0)) * inv_b
+            term, g = _head_huber(q, tq, B, i, lo, hi, row, r[i], d[i], gamma32, inv_b)
+            loss += term
+            if dueling:
+                share = g / np.float32(hi - lo)
+                for k in range(lo, hi):
+                    gout[i, k] -= share
+                gout[i, row] += g
+                gout[i, n_out - 1] += g
+                continue
             gb_head[row] += g
             for k in range(hid):
                 gw_head[row, k] += g * h_last[i, k]
                 dh[i, k] += g * w_head[row, k]
+    if dueling:
+        _gemm(gout, True, h_last[:B], False, gw_head)
+        for i in range(B):
+            for k in range(n_out):
+                gb_head[k] += gout[i, k]
+        _gemm(gout, False, w_head, False, dh)
     return loss
 
 
@@ -162,56 +185,6 @@ def _dueling_combine(out, head_starts):
             mean = total / np.float32(hi - lo)
             for j in range(lo, hi):
                 out[i, j] = (out[i, j] + v) - mean
-
-
-@nb.njit(error_model="numpy")
-def _dueling_loss_and_head_grads(P, G, dims, head_starts, a, r, d, acts, tacts, dh, gamma, gout):
-    """``_loss_and_head_grads`` for dueling heads: the chosen Q's gradient g reaches every advantage of its head
-    as g (1[k = a] - 1 / n) and the value as g; the last layer's gradients and dh are then two products with
-    the per-sample output gradients ``gout`` [B, n_out]."""
-    B = a.shape[0]
-    n_layers = dims.shape[0] - 1
-    n_heads = head_starts.shape[0] - 1
-    o_w, o_a = _offsets(dims, n_layers - 1, 2 * B)
-    o_ta = _offsets(dims, n_layers - 1, B)[1]
-    hid, n_out = dims[n_layers - 1], dims[n_layers]
-    q = acts[o_a:o_a + 2 * B * n_out].reshape((2 * B, n_out))
-    tq = tacts[o_ta:o_ta + B * n_out].reshape((B, n_out))
-    h_last = acts[o_a - 2 * B * hid:o_a].reshape((2 * B, hid))[:B]
-    w_head = P[o_w:o_w + n_out * hid].reshape((n_out, hid))
-    gw_head = G[o_w:o_w + n_out * hid].reshape((n_out, hid))
-    gb_head = G[o_w + n_out * hid:o_w + n_out * hid + n_out]
-    gout[:] = 0.0
-    loss = 0.0
-    gamma32 = np.float32(gamma)
-    inv_b = np.float32(1.0) / np.float32(B)
-    for i in range(B):
-        for hd in range(n_heads):
-            lo, hi = head_starts[hd], head_starts[hd + 1]
-            best, best_q = lo, q[B + i, lo]
-            for j in range(lo + 1, hi):
-                if q[B + i, j] > best_q:
-                    best, best_q = j, q[B + i, j]
-            y = r[i] + gamma32 * (np.float32(1.0) - d[i]) * tq[i, best]
-            row = lo + a[i, hd]
-            e = q[i, row] - y
-            if abs(e) < 1.0:
-                loss += 0.5 * e * e / B
-                g = e * inv_b
-            else:
-                loss += (abs(e) - 0.5) / B
-                g = (np.float32(1.0) if e > 0 else np.float32(-1.0)) * inv_b
-            share = g / np.float32(hi - lo)
-            for k in range(lo, hi):
-                gout[i, k] -= share
-            gout[i, row] += g
-            gout[i, n_out - 1] += g
-    _gemm(gout, True, h_last, False, gw_head)
-    for i in range(B):
-        for k in range(n_out):
-            gb_head[k] += gout[i, k]
-    _gemm(gout, False, w_head, False, dh)
-    return loss
 
 
 @nb.njit(error_model="numpy")
@@ -294,9 +267,7 @@ def _fused_step(P, T, G, M, V, dims, head_starts, x, a, r, d, acts, tacts, grads
         _dueling_combine(acts[o_a:o_a + 2 * B * n_out].reshape((2 * B, n_out)), head_starts)
         o_ta = _offsets(dims, n_layers - 1, B)[1]
         _dueling_combine(tacts[o_ta:o_ta + B * n_out].reshape((B, n_out)), head_starts)
-        loss = _dueling_loss_and_head_grads(P, G, dims, head_starts, a, r, d, acts, tacts, dh, gamma, gout)
-    else:
-        loss = _loss_and_head_grads(P, G, dims, head_starts, a, r, d, acts, tacts, dh, gamma)
+    loss = _loss_and_head_grads(P, G, dims, head_starts, a, r, d, acts, tacts, dh, gamma, dueling, gout)
     _backward_trunk(P, G, dims, s, acts, grads, dh)
     _clip_adam_soft(P, T, G, M, V, lr, t, max_norm, tau, soft)
     return loss

@@ -78,3 +78,9 @@ def level_sim_flags(level: str) -> list[str]:
         for name, value in fields.items():
             out += ["--" + name.replace("_", "-"), *(str(v) for v in (value if isinstance(value, tuple) else (value,)))]
     return out
+
+
+def unknown_levels(levels) -> str | None:
+    """A command's one-line refusal of level names this module does not know (None: all known)."""
+    unknown = [lv for lv in levels if lv not in ALL_LEVELS]
+    return f"unknown level(s) {', '.join(unknown)}; known: {', '.join(ALL_LEVELS)}" if unknown else None

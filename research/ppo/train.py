@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from research.engine import plateau
-from research.engine.levels import ALL_LEVELS, BENCHMARK2_TRAINING_LEVELS
+from research.engine.levels import BENCHMARK2_TRAINING_LEVELS, unknown_levels
 from research.engine.vector_env import AquaTrackVectorEnv, as_sb3
 from services.dqn import rate_policy
 from services.dqn.config import PAPER_BEST_HISTORY
@@ -223,9 +223,9 @@ def main(argv=None) -> int:
     add_config_args(parser, PpoConfig)
     ns = parser.parse_args(argv)
     cfg = config_from_args(PpoConfig, ns)
-    unknown = [lv for lv in cfg.levels if lv not in ALL_LEVELS]
-    if unknown:
-        print(f"ppo.train: unknown level(s) {', '.join(unknown)}; known: {', '.join(ALL_LEVELS)}", file=sys.stderr)
+    refusal = unknown_levels(cfg.levels)
+    if refusal:
+        print(f"ppo.train: {refusal}", file=sys.stderr)
         return 2
     if cfg.kind == "residual" and not 0 < cfg.bound <= 1:
         print(f"ppo.train: --bound {cfg.bound}: a residual's bound is in (0, 1] of the rate limit", file=sys.stderr)
