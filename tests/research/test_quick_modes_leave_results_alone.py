@@ -32,10 +32,12 @@ SB3 models of the recorded campaigns, worker records of trials, results/tmp/. A 
 tool's writes into results/ from git status: move the output to runs/ instead."""
 ALLOWED_RESULTS_IGNORES = {"*.pt", "*.log", "*.lcmlog", "**/*trial[0-9]*/**/*.png",
                            "**/*trial[0-9]*/*.png", "render_eval/", "render_check/", "study3/*/policies/",
-                           "**/episodes.csv", "benchmark2/*/seed*/block-*.zip", "benchmark2/*/seed*/*.onnx"}
+                           "benchmark2/**/episodes.csv", "study3/mechanism*/**/episodes.csv",
+                           "benchmark2/*/seed*/block-*.zip", "benchmark2/*/seed*/*.onnx"}
 """results/.gitignore: trial folders keep only what the reports are built from (issue 26), and what the repository
 stopped carrying (issue 43: checkpoints (their .pt.sha256 stay), per-trial images, render trees, the trainers'
-per-episode logs, benchmark 2's PPO models and exports, each named with its sha256 in results/UNTRACKED.sha256 where
+per-episode logs of benchmark 2 and study 3's mechanism (the older tracked ones stay tracked), benchmark 2's PPO
+models and exports, each named with its sha256 in results/UNTRACKED.sha256 where
 one was once committed). The `git status --ignored` check
 below still sees a quick mode's write under any of these."""
 TINY_TRAINER = ["--envs", "2", "--batch-size", "32", "--train-every", "2", "--stage1-frames", "200",
