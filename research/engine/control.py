@@ -4,8 +4,8 @@ cores do it for one env in lockstep.
 
 Per frame, in the in-process stack's order:
 - tracker: SORT in paper mode and DetectorCore's target choice (``BatchTracker``): any number of
-  detections per env (padded with NaN rows); association, births, reports and deletions as in
-  services.detector.sort.Sort. The association's common cases are vectorised (no detection or no
+  detections per env (padded with NaN rows); the Kalman step, association, births, reports and deletions as
+  in services.detector.sort.Sort. The association's common cases are vectorised (no detection or no
   track; every detection and track with at most one IoU candidate; no candidate at all with no more
   detections than tracks); the rest (e.g. two detections overlapping one track) run per env through
   the service's own ``associate``;
@@ -17,10 +17,16 @@ Per frame, in the in-process stack's order:
   ``controller.training`` also DqnCore's learning: the transitions it stores (the executed action from the
   mux's command, the lost-target end of chain) into the shared DoubleDqnAgent, its epsilon exploration and
   the learning phases due (research.dqn.vector_train's batched engine);
-- mux (``BatchMux``): modes, outer region, exploration draws from each env's own generator, safety,
-  services.mux.core.limit_command; in lockstep an input is fresh exactly when it is valid for this frame;
-- metrics (``BatchMetrics``): the TrialMetrics figures the evaluation needs, and the lost-target rule
+- mux (``BatchMux``): services.mux.core's policy_source, command_speed, safety and limit_command on the
+  batch, exploration draws from each env's own generator; in lockstep an input is fresh exactly when it is
+  valid for this frame;
+- metrics (``BatchMetrics``): the TrialMetrics figures the evaluation needs, counted with
+  services.launcher.metrics' lost_run_after, newly_ended and x_bin, and the lost-target rule
   (services.launcher.lost_target, called on the batch).
+
+The equations are the services' own, written once for a float and an array (the Kalman step:
+services.detector.sort.predict_block / update_block / area_rate); what stays here is the batch's bookkeeping
+(slots, masks, the association's vectorised common cases).
 
 What the scalar cores have that this has not: SORT classic mode; the mux's wait-for-inputs bookkeeping
 (``misses``/``ready``, which decide when the bus mux decides, never what) and its reason strings;
@@ -43,14 +49,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.detector.core import DetectorConfig, weaken_confidence
-from services.detector.sort import BoxModel, SortConfig, associate
+from services.detector.sort import BoxModel, SortConfig, area_rate, associate, predict_block, update_block
 from services.dqn.core import ControllerConfig, levels, nearest_level
 from services.dqn.rate_policy import command_rates, observation
 from services.dqn.reward import RewardConfig, reward_term_arrays
 from services.dqn.state import FEATURES, state_scales, step_features
 from services.launcher.lost_target import lost_beyond_recovery_now, reset_seed
-from services.launcher.metrics import HIST_BINS, HIST_EDGES, LOST_LIMIT_FRAMES, SENSITIVITY_LOST_LIMITS
-from services.mux.core import MuxConfig, S, in_outer_region, limit_command, outer_margin
+from services.launcher.metrics import HIST_BINS, LOST_LIMIT_FRAMES, SENSITIVITY_LOST_LIMITS, lost_run_after, newly_ended, x_bin
+from services.mux.core import MuxConfig, S, command_speed, in_outer_region, limit_command, outer_margin, policy_source, safety
 from services.pid.core import PidConfig, PidGains, pid_update, speed_command
 from services.spiral.core import SpiralConfig, longest_k, remembered_sign, search_rates, segment_at
 
@@ -129,12 +135,10 @@ class BatchTracker:
     def _predict(self) -> np.ndarray:
         """Every slot's predict (dead slots too: cheaper than masking; they are never read); returns the
         predicted boxes (N, K, 4) and drops the tracks whose box is NaN."""
-        x, v = self.x, self.v
-        v[:, :, 2] = np.where(x[:, :, 2] + v[:, :, 2] <= 0, 0.0, v[:, :, 2])
-        x += v
-        self.p00 += 2.0 * self.p01 + self.p11 + self.q_pos
-        self.p01 += self.p11
-        self.p11 += self.q_vel
+        self.v[:, :, 2] = area_rate(self.x[:, :, 2], self.v[:, :, 2])
+        self.x, self.p00, self.p01, self.p11 = predict_block(self.x, self.v, self.p00, self.p01, self.p11, self.q_pos,
+                                                             self.q_vel)
+        x = self.x
         self.age += 1
         self.hit_streak[self.tsu > 0] = 0
         self.tsu += 1
@@ -201,21 +205,9 @@ class BatchTracker:
         return (me, md, mk), (be, bd, br)
 
     def _update(self, me, md, mk, z, conf) -> None:
-        """The Kalman update (Joseph form, per quantity) of the matched slots."""
-        r = self.r
-        x, v, p00, p01, p11 = (a[me, mk] for a in (self.x, self.v, self.p00, self.p01, self.p11))
-        zz = z[me, md]
-        s = p00 + r
-        k0 = p00 / s
-        resid = zz - x
-        x = x + k0 * resid
-        k1 = p01 / s
-        v = v + k1 * resid
-        a00, a01 = p00, p01
-        p00 = (1 - k0) ** 2 * a00 + r * k0 * k0
-        p01 = (1 - k0) * (a01 - k1 * a00) + r * k0 * k1
-        p11 = k1 * k1 * a00 - 2 * k1 * a01 + p11 + r * k1 * k1
-        for arr, val in ((self.x, x), (self.v, v), (self.p00, p00), (self.p01, p01), (self.p11, p11)):
+        """The Kalman update (services.detector.sort.update_block) of the matched slots."""
+        updated = update_block(*(a[me, mk] for a in (self.x, self.v, self.p00, self.p01, self.p11)), z[me, md], self.r)
+        for arr, val in zip((self.x, self.v, self.p00, self.p01, self.p11), updated):
             arr[me, mk] = val
         self.tsu[me, mk] = 0
         self.hits[me, mk] += 1
@@ -605,37 +597,22 @@ class BatchMux:
         return np.array(hit, np.int64), np.array(yaw), np.array(pitch)
 
     def _policy(self, lost, target_state, margin, pid, spiral, dqn):
+        """services.mux.core.policy_source and command_speed on the batch, the rates of the source taken."""
         c = self.config
-        n = len(lost)
-        source, flags = np.full(n, S.SOURCE_STOP, np.int64), np.zeros(n, np.int64)
-        yaw, pitch, speed = np.zeros(n), np.zeros(n), np.zeros(n)
-
-        def take(mask, src, rates):
-            source[mask] = src
-            yaw[mask], pitch[mask] = rates[0][mask], rates[1][mask]
-
         visible = ~lost
-        pid_ok, dqn_ok = visible & pid[2], visible & dqn[2]
-        if c.mode == "pid_only":
-            take(pid_ok, S.SOURCE_PID, pid)
-        elif c.mode == "rl_only":
-            take(pid_ok & ~dqn_ok, S.SOURCE_PID, pid)
-            take(dqn_ok, S.SOURCE_DQN, dqn)
-        else:
-            outer = visible & in_outer_region(target_state[:, 0], target_state[:, 1], margin)
-            take(outer & ~pid_ok & dqn_ok, S.SOURCE_DQN, dqn)
-            take(outer & pid_ok, S.SOURCE_PID, pid)
-            inner = visible & ~outer
-            take(inner & ~dqn_ok & pid_ok, S.SOURCE_PID, pid)
-            take(inner & dqn_ok, S.SOURCE_DQN, dqn)
-            hit, hit_yaw, hit_pitch = self._explore(np.flatnonzero(outer))
-            source[hit], yaw[hit], pitch[hit] = S.SOURCE_RANDOM, hit_yaw, hit_pitch
-        with_speed = visible & (source != S.SOURCE_STOP) & pid[3]
-        speed[with_speed] = pid[4][with_speed]
-        searching = lost & spiral[2]
-        take(searching, S.SOURCE_SPIRAL, spiral)
-        speed[searching] = c.search_speed_m_s
-        flags[source == S.SOURCE_STOP] = S.SAFETY_STALE_CONTROLLER
+        outer = visible & in_outer_region(target_state[:, 0], target_state[:, 1], margin) if c.mode == "shared" \
+            else np.zeros(len(lost), bool)
+        hit, hit_yaw, hit_pitch = self._explore(np.flatnonzero(outer))
+        explore = np.zeros(len(lost), bool)
+        explore[hit] = True
+        source = policy_source(c.mode, lost, outer, explore, pid[2], dqn[2], spiral[2])
+        yaw, pitch = np.zeros(len(lost)), np.zeros(len(lost))
+        for src, rates in ((S.SOURCE_PID, pid), (S.SOURCE_DQN, dqn), (S.SOURCE_SPIRAL, spiral)):
+            taken = source == src
+            yaw[taken], pitch[taken] = rates[0][taken], rates[1][taken]
+        yaw[hit], pitch[hit] = hit_yaw, hit_pitch
+        speed = command_speed(c, lost, source, pid[3], pid[4])
+        flags = np.where(source == S.SOURCE_STOP, S.SAFETY_STALE_CONTROLLER, 0)
         return source, flags, speed, yaw, pitch
 
     def decide(self, lost, target_state, pid, spiral, dqn, depth_m, depth_fresh):
@@ -644,13 +621,8 @@ class BatchMux:
         c = self.config
         margin = outer_margin(c, self.frames_decided)
         source, flags, speed, yaw, pitch = self._policy(lost, target_state, margin, pid, spiral, dqn)
-        too_close = ~lost & (target_state[:, 2] > c.max_area)
-        speed[too_close] = 0.0
-        flags[too_close] |= S.SAFETY_TOO_CLOSE
-        too_deep = depth_fresh & (depth_m > c.max_depth_m)
-        speed[too_deep], pitch[too_deep] = 0.0, 0.0
-        heave = np.where(too_deep, c.rise_heave_m_s, 0.0)
-        flags[too_deep] |= S.SAFETY_TOO_DEEP
+        speed, pitch, heave, safety_flags = safety(c, lost, target_state[:, 2], depth_fresh, depth_m, speed, pitch)
+        flags = flags | safety_flags
         speed, yaw, pitch = limit_command(c, speed, yaw, pitch, self.last[:, 0], self.last[:, 1], self.last[:, 2])
         bad = ~(np.isfinite(speed) & np.isfinite(yaw) & np.isfinite(pitch) & np.isfinite(heave))
         if bad.any():
@@ -694,11 +666,11 @@ class BatchMetrics:
         self.frames += 1
         ry, rp = reward_term_arrays(target_state[:, 0], target_state[:, 1], target_state[:, 4], lost, self.reward)
         self.cumulative += np.column_stack([ry, rp])
-        self.lost_run = np.where(lost, self.lost_run + 1, 0)
-        newly = lost & (self.tracking_length < 0) & (self.lost_run > self.lost_limit_frames)
+        self.lost_run = lost_run_after(lost, self.lost_run)
+        newly = newly_ended(self.lost_run, self.lost_limit_frames, self.tracking_length >= 0)
         self.tracking_length[newly] = (self.frames - self.lost_run)[newly]
         for j, limit in enumerate(SENSITIVITY_LOST_LIMITS):
-            newly = lost & (self.strict_lengths[:, j] < 0) & (self.lost_run > limit)
+            newly = newly_ended(self.lost_run, limit, self.strict_lengths[:, j] >= 0)
             self.strict_lengths[newly, j] = (self.frames - self.lost_run)[newly]
         visible = ~lost
         self.visible_frames += visible
@@ -706,8 +678,8 @@ class BatchMetrics:
         self.confidence_sum += np.where(visible, target_state[:, 4], 0.0)
         xc = target_state[:, 0]
         self.target_x_sum += np.where(visible, xc, 0.0)
-        binned = visible & (xc >= -1.0) & (xc <= 1.0)  # TrialMetrics' bins: np.histogram's over [-1, 1]
-        bins = np.minimum(HIST_BINS - 1, np.searchsorted(HIST_EDGES, np.where(binned, xc, 0.0), side="right") - 1)
+        bins = x_bin(xc)
+        binned = visible & (bins >= 0)
         np.add.at(self.target_x_hist, (np.flatnonzero(binned), bins[binned]), 1)
         self.sources[np.arange(self.n), source] += 1
 

@@ -15,6 +15,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from services.runtime.config import param
+from services.runtime.elementwise import where
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,29 @@ class BoxModel:
         self.born_hits = 0 if classic else 1
 
 
+def area_rate(area, rate):
+    """The area's rate for the next predict: 0 where it would predict a non-positive area (floats or arrays)."""
+    return where(area + rate <= 0, 0.0, rate)
+
+
+def predict_block(x, v, p00, p01, p11, q_pos, q_vel):
+    """One quantity's constant-velocity predict, x += v and P = F P F' + Q on its 2x2 block [p00 p01; p01 p11];
+    returns (x, p00, p01, p11). Floats or arrays: the tracker service and the batched engine both step it."""
+    return x + v, p00 + (2.0 * p01 + p11 + q_pos), p01 + p11, p11 + q_vel
+
+
+def update_block(x, v, p00, p01, p11, z, r):
+    """One quantity's measurement update with noise ``r``: the Kalman gains k0 (quantity) and k1 (its rate),
+    and the Joseph form (I - K H) P (I - K H)' + K R K' on the block; returns (x, v, p00, p01, p11). Floats or
+    arrays (``** 2`` is libm's pow on a float and a square on an array: 1 ulp apart on ~0.1% of values)."""
+    s = p00 + r                          # H P H' + R
+    k0 = p00 / s
+    k1 = p01 / s
+    resid = z - x
+    return (x + k0 * resid, v + k1 * resid, (1 - k0) ** 2 * p00 + r * k0 * k0,
+            (1 - k0) * (p01 - k1 * p00) + r * k0 * k1, k1 * k1 * p00 - 2 * k1 * p01 + p11 + r * k1 * k1)
+
+
 class KalmanTrack:
     """One track: per measured quantity i a position x_i, a rate v_i (i < n_rate) and the covariance
     block [p00_i, p01_i, p11_i]."""
@@ -72,14 +96,10 @@ class KalmanTrack:
         self.hits = self.hit_streak = model.born_hits
 
     def predict(self, m: BoxModel) -> None:
-        if self.x[2] + self.v[2] <= 0:
-            self.v[2] = 0.0  # never predict a negative area
         x, v, p00, p01, p11 = self.x, self.v, self.p00, self.p01, self.p11
-        for i in range(m.n_rate):      # x += v; P = F P F' + Q on the 2x2 block
-            x[i] += v[i]
-            p00[i] += 2.0 * p01[i] + p11[i] + m.q_pos[i]
-            p01[i] += p11[i]
-            p11[i] += m.q_vel[i]
+        v[2] = area_rate(x[2], v[2])
+        for i in range(m.n_rate):
+            x[i], p00[i], p01[i], p11[i] = predict_block(x[i], v[i], p00[i], p01[i], p11[i], m.q_pos[i], m.q_vel[i])
         for i in range(m.n_rate, m.dim_z):  # a quantity without rate: P += Q
             p00[i] += m.q_pos[i]
         self.age += 1
@@ -89,22 +109,13 @@ class KalmanTrack:
 
     def update(self, z: list[float], m: BoxModel, score: float) -> None:
         x, v, p00, p01, p11 = self.x, self.v, self.p00, self.p01, self.p11
-        for i in range(m.dim_z):
+        for i in range(m.n_rate):
+            x[i], v[i], p00[i], p01[i], p11[i] = update_block(x[i], v[i], p00[i], p01[i], p11[i], z[i], m.r[i])
+        for i in range(m.n_rate, m.dim_z):  # a quantity without rate: the block's first row alone
             r = m.r[i]
-            s = p00[i] + r                       # H P H' + R
-            k0 = p00[i] / s                      # gain for the quantity
-            resid = z[i] - x[i]
-            x[i] += k0 * resid
-            if i < m.n_rate:
-                k1 = p01[i] / s                  # gain for its rate
-                v[i] += k1 * resid
-                # Joseph form (I - K H) P (I - K H)' + K R K' on the block
-                a00, a01 = p00[i], p01[i]
-                p00[i] = (1 - k0) ** 2 * a00 + r * k0 * k0
-                p01[i] = (1 - k0) * (a01 - k1 * a00) + r * k0 * k1
-                p11[i] = k1 * k1 * a00 - 2 * k1 * a01 + p11[i] + r * k1 * k1
-            else:
-                p00[i] = (1 - k0) ** 2 * p00[i] + r * k0 * k0
+            k0 = p00[i] / (p00[i] + r)
+            x[i] += k0 * (z[i] - x[i])
+            p00[i] = (1 - k0) ** 2 * p00[i] + r * k0 * k0
         self.time_since_update = 0
         self.hits += 1
         self.hit_streak += 1

@@ -23,6 +23,7 @@ import numpy as np
 import aquatrack
 from services.dqn.reward import RewardConfig, reward_terms
 from services.runtime import channels as ch
+from services.runtime.elementwise import logical_not, py_min, where
 
 LOST_LIMIT_FRAMES = 250
 """Frames lost in a row after which the target is lost beyond recovery and a trial ends [frames]:
@@ -36,6 +37,24 @@ HIST_EDGES = np.linspace(-1.0, 1.0, HIST_BINS + 1)
 SOURCE_NAMES = {aquatrack.mux_status_t.SOURCE_STOP: "stop", aquatrack.mux_status_t.SOURCE_DQN: "dqn",
                 aquatrack.mux_status_t.SOURCE_PID: "pid", aquatrack.mux_status_t.SOURCE_SPIRAL: "spiral",
                 aquatrack.mux_status_t.SOURCE_RANDOM: "random"}
+
+
+def lost_run_after(lost, lost_run):
+    """Frames lost in a row after this frame (floats or arrays, as the functions below: TrialMetrics and the
+    batched research stack both count with them)."""
+    return where(lost, lost_run + 1, 0)
+
+
+def newly_ended(lost_run, limit: int, ended):
+    """Whether the trial ends at this frame under a lost limit: lost more than ``limit`` frames in a row, not
+    ended before. Its tracking length is then ``frames - lost_run``: the frames before the loss began."""
+    return logical_not(ended) & (lost_run > limit)
+
+
+def x_bin(xc):
+    """The target x_c histogram's bin of ``xc`` (np.histogram's over [-1, 1], the last bin closed); -1 outside."""
+    inside = (xc >= -1.0) & (xc <= 1.0)
+    return where(inside, py_min(HIST_BINS - 1, np.searchsorted(HIST_EDGES, where(inside, xc, 0.0), side="right") - 1), -1)
 
 
 @dataclass
@@ -79,22 +98,20 @@ class TrialMetrics:
         if self.frames % ch.BLOCK_FRAMES == 0:
             self.block_means.append((self._block[0] / ch.BLOCK_FRAMES, self._block[1] / ch.BLOCK_FRAMES))
             self._block = [0.0, 0.0]
-        if msg.target_lost:
-            self.lost_run += 1
-            if self.tracking_length is None and self.lost_run > self.lost_limit_frames:
-                self.tracking_length = self.frames - self.lost_run
-            for limit in SENSITIVITY_LOST_LIMITS:
-                if limit not in self.strict_lengths and self.lost_run > limit:
-                    self.strict_lengths[limit] = self.frames - self.lost_run
-        else:
-            self.lost_run = 0
+        self.lost_run = lost_run_after(msg.target_lost, self.lost_run)
+        if newly_ended(self.lost_run, self.lost_limit_frames, self.tracking_length is not None):
+            self.tracking_length = self.frames - self.lost_run
+        for limit in SENSITIVITY_LOST_LIMITS:
+            if newly_ended(self.lost_run, limit, limit in self.strict_lengths):
+                self.strict_lengths[limit] = self.frames - self.lost_run
+        if not msg.target_lost:
             self.visible_frames += 1
             self.visible_yaw += ry
             self.visible_pitch += rp
             self.confidence_sum += conf
             self.target_x_sum += xc
-            if -1.0 <= xc <= 1.0:  # the bins of np.histogram over [-1, 1], the last one closed
-                self.target_x_hist[min(HIST_BINS - 1, int(np.searchsorted(HIST_EDGES, xc, side="right")) - 1)] += 1
+            if (b := x_bin(xc)) >= 0:
+                self.target_x_hist[b] += 1
 
     def on_mux(self, msg: aquatrack.mux_status_t) -> None:
         if not self.frames or self.closed:  # the stops before the first frame (the stack starting up) are not the trial's

@@ -21,7 +21,7 @@ import numpy as np
 import aquatrack
 from services.runtime import channels as ch
 from services.runtime.config import param
-from services.runtime.elementwise import py_max, py_min
+from services.runtime.elementwise import logical_not, py_max, py_min, where
 from services.runtime.limits import RATE_MAX_RAD_S, SPEED_MAX_M_S
 
 FRAME_PERIOD_S = 1.0 / ch.FRAME_RATE_HZ
@@ -87,6 +87,47 @@ def limit_command(c: MuxConfig, speed, yaw, pitch, last_speed, last_yaw, last_pi
     return speed, yaw, pitch
 
 
+ORDERS = {("pid_only", False): (S.SOURCE_PID,), ("rl_only", False): (S.SOURCE_DQN, S.SOURCE_PID),
+          ("shared", False): (S.SOURCE_DQN, S.SOURCE_PID), ("shared", True): (S.SOURCE_PID, S.SOURCE_DQN)}
+"""The controllers the policy tries, first choice first, per (mode, target in the outer region)."""
+
+
+def policy_source(mode: str, lost, outer, explore, pid_fresh, dqn_fresh, spiral_fresh):
+    """The source (S.SOURCE_*) the policy takes: the spiral while the target is lost; a random action where
+    ``explore`` (shared mode, drawn in the outer region); else the first fresh controller of ORDERS; stop when
+    none is fresh. Floats or arrays (the mux service and the batched research stack)."""
+    fresh = {S.SOURCE_PID: pid_fresh, S.SOURCE_DQN: dqn_fresh}
+
+    def first_fresh(order):
+        chosen = S.SOURCE_STOP
+        for source in reversed(order):
+            chosen = where(fresh[source], source, chosen)
+        return chosen
+
+    driving = first_fresh(ORDERS[(mode, False)])
+    if mode == "shared":
+        driving = where(explore, S.SOURCE_RANDOM, where(outer, first_fresh(ORDERS[(mode, True)]), driving))
+    return where(lost, where(spiral_fresh, S.SOURCE_SPIRAL, S.SOURCE_STOP), driving)
+
+
+def command_speed(c: MuxConfig, lost, source, pid_speed_fresh, pid_speed):
+    """The forward speed of the policy's decision: the search speed while the spiral searches, the PID's where
+    a controller or a random action drives and the PID's speed is fresh, else 0. Floats or arrays."""
+    driving = (source != S.SOURCE_STOP) & pid_speed_fresh
+    return where(source == S.SOURCE_SPIRAL, c.search_speed_m_s, where(logical_not(lost) & driving, pid_speed, 0.0))
+
+
+def safety(c: MuxConfig, lost, area, depth_fresh, depth_m, speed, pitch):
+    """The safety rules on a decision: too close (the target's box area fraction over max_area) -> speed 0;
+    too deep (a fresh depth over max_depth_m) -> speed 0, pitch 0 and the rise's heave. Returns (speed, pitch,
+    heave, flags). Floats or arrays."""
+    too_close = logical_not(lost) & (area > c.max_area)
+    too_deep = depth_fresh & (depth_m > c.max_depth_m)
+    speed = where(too_close | too_deep, 0.0, speed)
+    flags = where(too_close, S.SAFETY_TOO_CLOSE, 0) | where(too_deep, S.SAFETY_TOO_DEEP, 0)
+    return speed, where(too_deep, 0.0, pitch), where(too_deep, c.rise_heave_m_s, 0.0), flags
+
+
 @dataclass
 class Decision:
     source: int
@@ -143,54 +184,45 @@ class MuxCore:
     def outer_margin(self) -> float:
         return float(outer_margin(self.config, self.frames_decided))
 
-    def _rates_from(self, channel: str, source: int, reason: str) -> Decision:
-        msg = self.latest[channel]
-        return Decision(source, reason, yaw=msg.yaw_rate_rad_s, pitch=msg.pitch_rate_rad_s)
-
-    def _controller(self, tracks, order: list[tuple[str, int]], reason: str) -> Decision:
-        for channel, source in order:
-            if self.fresh(channel, tracks):
-                return self._rates_from(channel, source, reason)
-            reason += f"; {channel} not fresh"
-        return Decision(S.SOURCE_STOP, reason + ": no fresh controller", flags=S.SAFETY_STALE_CONTROLLER)
+    CHANNELS = {S.SOURCE_PID: ch.PID_RATE, S.SOURCE_DQN: ch.DQN_RATE, S.SOURCE_SPIRAL: ch.SPIRAL_RATE}
 
     def _policy(self, tracks: aquatrack.track_list_t, margin: float) -> Decision:
-        c = self.config
-        dqn, pid = (ch.DQN_RATE, S.SOURCE_DQN), (ch.PID_RATE, S.SOURCE_PID)
-        if tracks.target_lost:
-            if self.fresh(ch.SPIRAL_RATE, tracks):
-                d = self._rates_from(ch.SPIRAL_RATE, S.SOURCE_SPIRAL, "target lost: spiral search")
-                d.speed = c.search_speed_m_s
-                return d
-            return Decision(S.SOURCE_STOP, "target lost, spiral not fresh", flags=S.SAFETY_STALE_CONTROLLER)
-        if c.mode == "pid_only":
-            d = self._controller(tracks, [pid], "pid_only")
-        elif c.mode == "rl_only":
-            d = self._controller(tracks, [dqn, pid], "rl_only")
+        """policy_source and command_speed on this frame's inputs, with the reason the status reports."""
+        c, lost = self.config, tracks.target_lost
+        outer = not lost and c.mode == "shared" and bool(in_outer_region(tracks.target_state[0], tracks.target_state[1], margin))
+        explore = outer and self.rng.random() < c.random_action_prob
+        source = policy_source(c.mode, lost, outer, explore, self.fresh(ch.PID_RATE, tracks),
+                               self.fresh(ch.DQN_RATE, tracks), self.fresh(ch.SPIRAL_RATE, tracks))
+        speed = command_speed(c, lost, source, self.fresh(ch.PID_SPEED, tracks),
+                              self.latest[ch.PID_SPEED].speed_m_s if self.fresh(ch.PID_SPEED, tracks) else 0.0)
+        if source == S.SOURCE_RANDOM:
+            return Decision(source, "outer region: random exploration", speed,
+                            yaw=float(self.rng.choice(self.random_levels["yaw"])),
+                            pitch=float(self.rng.choice(self.random_levels["pitch"])))
+        if lost:
+            reason = "target lost: spiral search" if source == S.SOURCE_SPIRAL else "target lost, spiral not fresh"
         else:
-            xc, yc = tracks.target_state[0], tracks.target_state[1]
-            outer = bool(in_outer_region(xc, yc, margin))
-            if outer and self.rng.random() < c.random_action_prob:
-                d = Decision(S.SOURCE_RANDOM, "outer region: random exploration",
-                             yaw=float(self.rng.choice(self.random_levels["yaw"])),
-                             pitch=float(self.rng.choice(self.random_levels["pitch"])))
-            elif outer:
-                d = self._controller(tracks, [pid, dqn], "outer region")
+            reason = c.mode if c.mode != "shared" else ("outer region" if outer else "inner region")
+            for tried in ORDERS[(c.mode, outer)]:
+                if tried == source:
+                    break
+                reason += f"; {self.CHANNELS[tried]} not fresh"
             else:
-                d = self._controller(tracks, [dqn, pid], "inner region")
-        if d.source != S.SOURCE_STOP and self.fresh(ch.PID_SPEED, tracks):
-            d.speed = self.latest[ch.PID_SPEED].speed_m_s
-        return d
+                reason += ": no fresh controller"
+        if source == S.SOURCE_STOP:
+            return Decision(source, reason, flags=S.SAFETY_STALE_CONTROLLER)
+        msg = self.latest[self.CHANNELS[source]]
+        return Decision(source, reason, speed, yaw=msg.yaw_rate_rad_s, pitch=msg.pitch_rate_rad_s)
 
     def _safety(self, d: Decision, tracks: aquatrack.track_list_t) -> Decision:
-        c = self.config
-        if not tracks.target_lost and tracks.target_state[2] > c.max_area:
-            d.speed = 0.0
-            d.flags |= S.SAFETY_TOO_CLOSE
+        depth_fresh = self.fresh(ch.DEPTH, tracks)
+        depth_m = self.latest[ch.DEPTH].depth_m if depth_fresh else 0.0
+        d.speed, d.pitch, d.heave, flags = safety(self.config, tracks.target_lost, tracks.target_state[2], depth_fresh,
+                                                  depth_m, d.speed, d.pitch)
+        d.flags |= flags
+        if flags & S.SAFETY_TOO_CLOSE:
             d.reason += "; too close: stop"
-        if self.fresh(ch.DEPTH, tracks) and self.latest[ch.DEPTH].depth_m > c.max_depth_m:
-            d.speed, d.pitch, d.heave = 0.0, 0.0, c.rise_heave_m_s
-            d.flags |= S.SAFETY_TOO_DEEP
+        if flags & S.SAFETY_TOO_DEEP:
             d.reason += "; too deep: rise"
         return d
 

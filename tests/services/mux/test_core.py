@@ -168,3 +168,58 @@ def test_a_forged_jump_in_utime_does_not_let_the_rates_swing_at_once():
     assert before.yaw_rate_rad_s == pytest.approx(0.21)
     assert after.yaw_rate_rad_s == pytest.approx(before.yaw_rate_rad_s + step)  # limited, not 0.5
     assert FRAME_PERIOD_S == pytest.approx(0.04)
+
+
+# -- the shared pure functions, on floats and on arrays ------------------------------------------------------
+POLICY_CASES = [
+    # mode, lost, outer, explore, pid fresh, dqn fresh, spiral fresh -> source (by hand from the module docstring)
+    ("shared", True, False, False, True, True, True, S.SOURCE_SPIRAL),
+    ("shared", True, False, False, True, True, False, S.SOURCE_STOP),
+    ("shared", False, False, False, True, True, False, S.SOURCE_DQN),
+    ("shared", False, False, False, True, False, False, S.SOURCE_PID),
+    ("shared", False, True, False, True, True, False, S.SOURCE_PID),
+    ("shared", False, True, False, False, True, False, S.SOURCE_DQN),
+    ("shared", False, True, False, False, False, True, S.SOURCE_STOP),
+    ("shared", False, True, True, False, False, False, S.SOURCE_RANDOM),
+    ("pid_only", False, False, False, False, True, True, S.SOURCE_STOP),
+    ("pid_only", False, False, False, True, True, True, S.SOURCE_PID),
+    ("rl_only", False, False, False, True, False, True, S.SOURCE_PID),
+    ("rl_only", False, False, False, True, True, True, S.SOURCE_DQN),
+    ("rl_only", True, False, False, True, True, False, S.SOURCE_STOP),
+]
+
+
+@pytest.mark.parametrize("mode", ["shared", "pid_only", "rl_only"])
+def test_policy_source_by_hand_on_floats_and_on_an_array(mode):
+    import numpy as np
+
+    from services.mux.core import policy_source
+    cases = [c for c in POLICY_CASES if c[0] == mode]
+    for _, *inputs, expected in cases:
+        assert policy_source(mode, *inputs) == expected
+    columns = [np.array(col) for col in zip(*(c[1:-1] for c in cases))]
+    assert policy_source(mode, *columns).tolist() == [c[-1] for c in cases]
+
+
+def test_speed_and_safety_by_hand_on_floats_and_on_an_array():
+    import numpy as np
+
+    from services.mux.core import command_speed, safety
+    c = MuxConfig()
+    # lost and searching: the search speed; a controller driving with a fresh PID speed: the PID's; stop: 0
+    rows = [(True, S.SOURCE_SPIRAL, True, 0.7, c.search_speed_m_s), (False, S.SOURCE_DQN, True, 0.7, 0.7),
+            (False, S.SOURCE_RANDOM, False, 0.7, 0.0), (False, S.SOURCE_STOP, True, 0.7, 0.0)]
+    for lost, source, fresh, pid_speed, expected in rows:
+        assert command_speed(c, lost, source, fresh, pid_speed) == expected
+    arrays = [np.array(col) for col in zip(*(r[:-1] for r in rows))]
+    assert command_speed(c, *arrays).tolist() == [r[-1] for r in rows]
+    # too close (area 0.31 > 0.3, seen): speed 0; too deep (fresh 26 m > 25 m): speed 0, pitch 0, rise
+    cases = [(False, 0.31, False, 0.0, 0.5, 0.2, (0.0, 0.2, 0.0, S.SAFETY_TOO_CLOSE)),
+             (True, 0.31, False, 0.0, 0.5, 0.2, (0.5, 0.2, 0.0, 0)),
+             (False, 0.1, True, 26.0, 0.5, 0.2, (0.0, 0.0, c.rise_heave_m_s, S.SAFETY_TOO_DEEP)),
+             (False, 0.1, False, 26.0, 0.5, 0.2, (0.5, 0.2, 0.0, 0)),
+             (False, 0.4, True, 30.0, 0.5, 0.2, (0.0, 0.0, c.rise_heave_m_s, S.SAFETY_TOO_CLOSE | S.SAFETY_TOO_DEEP))]
+    for *inputs, expected in cases:
+        assert safety(c, *inputs) == expected
+    out = safety(c, *[np.array(col) for col in zip(*(k[:-1] for k in cases))])
+    assert [tuple(v) for v in zip(*(o.tolist() for o in out))] == [k[-1] for k in cases]
