@@ -35,5 +35,7 @@ say "2/2 the project and its dependencies (uv pip install -e '.[dev]', torch hel
 "$venv/bin/uv" pip install -q --compile-bytecode --constraint <(echo "$torch_pin") --python "$venv/bin/python" \
     -e "$root[dev]"
 link_native_lcm_tools
+say "compiling the DQN's gradient step into numba's cache (services/dqn/learner.py; once, about 10 s)"
+(cd "$root" && "$venv/bin/python" -c "from services.dqn.learner import FusedLearner; FusedLearner(2, (2,)).compile()")
 touch "$stamp"
 say "done"

@@ -22,7 +22,6 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
-from research.engine.learner import LEARNERS, learner_for
 from services.dqn.agent import DoubleDqnAgent, DqnConfig
 from services.runtime.cli import OneLineParser, run_tool
 from services.runtime.config import add_config_args, config_from_args
@@ -62,15 +61,13 @@ def evaluate(agent: DoubleDqnAgent, env_id: str, episodes: int, seed: int) -> li
 
 
 def train(env_id: str, steps: int, config: DqnConfig, eval_every: int = 0, select_episodes: int = 10,
-          solved_return: float | None = None, learner: str = "torch") -> tuple[DoubleDqnAgent, dict]:
+          solved_return: float | None = None) -> tuple[DoubleDqnAgent, dict]:
     """Trains; every ``eval_every`` steps a greedy check on ``select_episodes`` episodes (seeds apart
     from the final evaluation's) keeps the best weights, and training stops once that check reaches
-    ``solved_return``. ``learner``: the gradient step (research.engine.learner.LEARNERS). Returns the agent
-    holding the selected weights and what the selection saw."""
+    ``solved_return``. Returns the agent holding the selected weights and what the selection saw."""
     env = gymnasium.make(env_id)
     state_dim = int(np.prod(env.observation_space.shape))
     agent = DoubleDqnAgent(state_dim, head_sizes(env.action_space), config)
-    learner_for(agent, learner)  # the fused step updates the agent's nets in place (shared memory): acting sees it
     obs, _ = env.reset(seed=config.seed)
     env.action_space.seed(config.seed)
     obs = np.asarray(obs, np.float32).ravel()
@@ -113,8 +110,6 @@ def main(argv=None) -> int:
     parser.add_argument("--solved-return", type=float, default=None,
                         help="stop once a selection check reaches this mean return (not given: the env's reward threshold)")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
-    parser.add_argument("--learner", default="torch", choices=LEARNERS,
-                        help="gradient step: the agent's torch update, or the trainer's fused one (research.engine.learner)")
     add_config_args(parser, DqnConfig)
     parser.set_defaults(**CARTPOLE_DEFAULTS)
     ns = parser.parse_args(argv)
@@ -128,10 +123,10 @@ def main(argv=None) -> int:
     if solved is None:
         solved = gymnasium.spec(ns.env).reward_threshold
     t0 = time.perf_counter()
-    agent, selection = train(ns.env, ns.steps, config, ns.eval_every, ns.select_episodes, solved, ns.learner)
+    agent, selection = train(ns.env, ns.steps, config, ns.eval_every, ns.select_episodes, solved)
     train_s = time.perf_counter() - t0
     returns = evaluate(agent, ns.env, ns.eval_episodes, seed=10_000 + config.seed)
-    print(json.dumps({"env": ns.env, "seed": config.seed, "learner": ns.learner, "steps": ns.steps, "updates": agent.updates,
+    print(json.dumps({"env": ns.env, "seed": config.seed, "steps": ns.steps, "updates": agent.updates,
                       "greedy_mean_return": float(np.mean(returns)), "greedy_min_return": float(np.min(returns)),
                       "episodes": len(returns), "train_time_s": round(train_s, 1), **selection}))
     return 0

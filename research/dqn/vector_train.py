@@ -23,7 +23,6 @@ import torch
 from research.engine import plateau
 from research.engine.control import BatchControl, ControlConfig
 from research.engine.evaluate import EngineUnsupported
-from research.engine.learner import LEARNERS, learner_for
 from research.engine.levels import level_world, unknown_levels
 from research.engine.stack import ClosedLoop
 from research.engine.twin import BatchedWorld
@@ -109,9 +108,6 @@ class TrainerConfig:
                                           "theta_A <- theta_A + (theta_C - theta_A) / this after every gradient step "
                                           "(from the stage-2 weights), in place of the net itself [steps]; 0: the net")
     scenario: str = param(DEFAULT_SCENARIO, "diver scenario of the training stacks")
-    learner: str = param("fused", "gradient step: fused (research/engine/learner.py, one compiled call, the same "
-                                  "update to float32 rounding) or torch (the agent's eager update)",
-                         choices=LEARNERS)
     train_engine: str = param("batched", "where the N stacks run: batched (BatchedStacks: research/engine's "
                                          "BatchedWorld and BatchControl, the same transitions and updates to float32 "
                                          "rounding, tests/research/engine/test_train.py) or inprocess (VectorStacks: "
@@ -354,12 +350,10 @@ def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: 
         episodes += [{"stage": 1, **e} for e in vec.episodes]
         vec.close()
         t0 = time.perf_counter()
-        sync = learner_for(agent, cfg.learner)
         with progress_bar(cfg.pretrain_steps, "pretrain", "step") as bar:
             for _ in range(cfg.pretrain_steps):
                 agent.learn_step()
                 bar.update()
-        sync()
         report["pretrain"] = {"steps": cfg.pretrain_steps, "transitions": agent.memory.size,
                               "loss": agent.last_loss, "wall_s": round(time.perf_counter() - t0, 1)}
         agent.save(pre, meta=DqnCore(controller, dqn, StackConfig().reward, agent).meta)
@@ -372,15 +366,13 @@ def train(cfg: TrainerConfig, out: Path, tensorboard: bool = False, last_stage: 
             continue
         controller = ControllerConfig(history=cfg.history, training=True, stage=stage)
         agent = agent_for(controller, dqn, previous)
-        sync = learner_for(agent, cfg.learner)
         vec = stacks_for(cfg.train_engine, stage_configs(cfg, stage, controller, dqn, mux, condition=condition), agent,
                          log=LearningLog(out / "tensorboard" / f"stage{stage}") if tensorboard else None)
         if stage == 3 and cfg.stage3_block_frames > 0:
             spent = sum(report.get(f"stage{k}", {}).get("frames", 0) for k in (1, 2))
-            report["stage3"] = train_to_plateau(cfg, vec, sync, controller, out, spent)
+            report["stage3"] = train_to_plateau(cfg, vec, controller, out, spent)
         else:
             report[f"stage{stage}"] = run_stage(f"stage{stage}", vec, frames)
-            sync()
             agent.save(checkpoint, meta=policy_meta(controller))
         episodes += [{"stage": stage, **e} for e in vec.episodes]
         vec.close()
@@ -420,7 +412,7 @@ def validation_frames(cfg: TrainerConfig) -> int:
     return cfg.plateau_validation_frames * sum(len(seeds) for _level, seeds in sets)
 
 
-def train_to_plateau(cfg: TrainerConfig, vec: VectorStacks | BatchedStacks | LevelBatches, sync,
+def train_to_plateau(cfg: TrainerConfig, vec: VectorStacks | BatchedStacks | LevelBatches,
                      controller: ControllerConfig, out: Path, spent_frames: int = 0) -> dict:
     """Stage 3 in blocks of ``stage3_block_frames``: after each block the agent is saved as stage3-<frames>.pt
     and scored on the validation set (research.engine.plateau, ``cfg.validation``); it stops at the patience rule,
@@ -440,7 +432,6 @@ def train_to_plateau(cfg: TrainerConfig, vec: VectorStacks | BatchedStacks | Lev
     check_budget(cfg, spent_frames)
     while not blocks or (vec.frames < cfg.stage3_frames and not rule.stalled and affordable()):
         block = run_stage("stage3", vec, min((len(blocks) + 1) * cfg.stage3_block_frames, cfg.stage3_frames))
-        sync()
         path = out / f"stage3-{vec.frames}.pt"
         if average is None:
             vec.agent.save(path, meta=policy_meta(controller))

@@ -95,7 +95,6 @@ def chain_trial(start: Path, out: Path, change: str, chain: int, t: int, cfg: St
     import torch
 
     from research.dqn.vector_train import BatchedStacks, agent_for
-    from research.engine.learner import learner_for
     from services.dqn.core import policy_meta
 
     record_path = out / "trial.json"
@@ -108,7 +107,6 @@ def chain_trial(start: Path, out: Path, change: str, chain: int, t: int, cfg: St
     torch.set_num_threads(1)
     controller, config = chain_stack(change, chain, t, cfg)
     agent = agent_for(controller, config.dqn, start)
-    sync = learner_for(agent, "fused")
     epsilon0, updates0 = agent.epsilon(), agent.updates
     vec = BatchedStacks([config], agent)
     lost = np.zeros(cfg.trial_frames, bool)
@@ -117,7 +115,6 @@ def chain_trial(start: Path, out: Path, change: str, chain: int, t: int, cfg: St
         vec.step()
         lost[vec.frames - 1] = vec.last_lost[0]
     stage = {"frames": vec.frames, "wall_s": round(time.perf_counter() - t0, 1), "updates": agent.updates - updates0}
-    sync()
     agent.save(out / "policy.pt", include_replay=cfg.carry_replay, meta=policy_meta(controller))
     episodes = vec.episodes + [{"stack": 0, **vec.control.metrics.summary(0)}]
     visible = sum(e["visible_frames"] for e in episodes)

@@ -293,15 +293,37 @@ def report(results: dict, cmd: str, wall_s: float) -> str:
     return "\n".join(lines) + "\n"
 
 
+def rewrite_report(out: Path | None) -> int:
+    """OUT/report.md from OUT/mechanism.json alone (its command and wall time included): a committed run's report
+    regenerates from the committed summary, byte for byte (tests/research/studies/test_study3_mechanism.py)."""
+    if out is None:
+        print("study3_mechanism: report needs --out, the folder of a run's mechanism.json", file=sys.stderr)
+        return 2
+    try:
+        results = json.loads((out / "mechanism.json").read_text())
+        text = report(results, results["command"], results["wall_s"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        print(f"study3_mechanism: {out / 'mechanism.json'}: not a run's summary ({type(exc).__name__}: "
+              f"{(str(exc).splitlines() or [''])[0]})", file=sys.stderr)
+        return 2
+    (out / "report.md").write_text(text)
+    print(f"study3_mechanism: report {rel(out / 'report.md')}")
+    return 0
+
+
 def main(argv=None) -> int:
     p = OneLineParser(prog="python -m research.studies.study3_mechanism", description=__doc__.split("\n\n")[0])
-    p.add_argument("design", choices=("pilot", "main"), help="the pilot (factor, seeds 30-34) or the main run")
+    p.add_argument("design", choices=("pilot", "main", "report"),
+                   help="the pilot (factor, seeds 30-34), the main run, or report: OUT/report.md again from "
+                        "OUT/mechanism.json (nothing runs)")
     p.add_argument("--seeds", type=int, default=None, help="main: training seeds per arm (the pilot's number)")
     p.add_argument("--out", type=Path, default=None, help="default runs/study3-mechanism-<design>[-quick]")
     p.add_argument("--quick", action="store_true", help="toy sizes (QUICK), for CI")
     p.add_argument("--workers", type=int, default=2, help="processes training and evaluating side by side")
     argv = sys.argv[1:] if argv is None else list(argv)
     ns = p.parse_args(argv)
+    if ns.design == "report":
+        return rewrite_report(ns.out)
     base = QUICK if ns.quick else MechanismConfig()
     if ns.design == "pilot":
         cfg, names = dataclasses.replace(base, seed0=PILOT_SEED0), ("factor",)
@@ -321,10 +343,11 @@ def main(argv=None) -> int:
     except (ValueError, OSError) as exc:
         print(f"study3_mechanism: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
-    cmd = "python -m research.studies.study3_mechanism " + " ".join(argv)
+    results["command"] = "python -m research.studies.study3_mechanism " + " ".join(argv)
+    results["wall_s"] = round(time.perf_counter() - t0, 1)
     out.mkdir(parents=True, exist_ok=True)
     (out / "mechanism.json").write_text(json.dumps(results, indent=1))
-    (out / "report.md").write_text(report(results, cmd, time.perf_counter() - t0))
+    (out / "report.md").write_text(report(results, results["command"], results["wall_s"]))
     print(f"study3_mechanism: report {rel(out / 'report.md')}")
     return 0
 

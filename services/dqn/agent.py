@@ -2,7 +2,8 @@
 
 Each head d has its own discrete action set (yaw-rate levels, pitch-rate levels); the heads share the
 trunk and the reward, which makes the controller centralised (the paper's two-head network) without
-the product of the action sets. Pure torch, no LCM; the same class trains on gymnasium envs
+the product of the action sets. The networks are torch modules (the checkpoint, the ONNX export); the
+gradient step is services.dqn.learner's compiled one. No LCM; the same class trains on gymnasium envs
 (research.dqn.gymcheck) and drives the robot (services.dqn.core).
 """
 from __future__ import annotations
@@ -14,11 +15,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from services.dqn.acting import epsilon_greedy
-from services.dqn.config import DqnConfig, bootstrap_discount, network_of
+from services.dqn.config import DqnConfig, network_of
 from services.runtime.modelfile import ModelFileError, check_finite, verify_file, write_checksum
 
 CHECKPOINT_FORMAT = "aquatrack-dqn-v1"
@@ -159,9 +159,11 @@ class DoubleDqnAgent:
         self.steps = 0
         self.updates = 0
         self._phases_due = 0
+        self._learner = None
+        """services.dqn.learner.FusedUpdate, made on the first learning step (``_fused``)."""
         self.update = self.learn_sampled
-        """The gradient step ``learn_step`` runs, ``update(memory, batch_size)``: ``learn_sampled``, or an
-        equal, faster one a trainer installs (research/engine/learner.py ``FusedUpdate``)."""
+        """The gradient step ``learn_step`` runs, ``update(memory, batch_size)``: ``learn_sampled``, or a
+        trainer's wrapper around it (research.dqn.vector_train.PolyakAverage)."""
         self.last_loss = float("nan")
 
     @property
@@ -174,9 +176,25 @@ class DoubleDqnAgent:
         return self._optimizer
 
     def prepare_learning(self) -> None:
-        """Makes the optimizer now, so that its cost never falls inside the first learning step (a lockstep
-        service calls this before its first frame)."""
-        _ = self.optimizer
+        """Makes the optimizer and the learner now (the compiled kernels loaded from numba's cache), so that
+        their cost never falls inside the first learning step (a lockstep service calls this before its first
+        frame)."""
+        self._fused().learner.compile()
+
+    def _fused(self):
+        """The learner (services.dqn.learner), made from the agent's present nets and Adam state on first use;
+        the agent's nets then share its memory, so acting sees every step's weights without a copy."""
+        if self._learner is None:
+            from services.dqn.learner import FusedUpdate  # numba's import: learning only, not a greedy start
+
+            self._learner = FusedUpdate(self)
+        return self._learner
+
+    def sync(self) -> None:
+        """Writes the learner's Adam state and counts into the agent's optimizer (before it is saved or its
+        state read); the nets need nothing, they share the learner's memory."""
+        if self._learner is not None:
+            self._learner.sync()
 
     def _apply_loaded_optimizer_state(self) -> None:
         # Adam's moments carry over, but the configured step size wins: the saved state holds the
@@ -210,55 +228,16 @@ class DoubleDqnAgent:
         return epsilon_greedy(qs, self.n_actions, epsilon, self.rng), qs
 
     # -- learning -------------------------------------------------------------------------------------
-    def td_targets(self, rewards: torch.Tensor, next_states: torch.Tensor, dones: torch.Tensor) -> list[torch.Tensor]:
-        """Double DQN target per head d (van Hasselt et al. 2016; the paper's update equation):
-        y_d = r + gamma^n (1 - done) Q_T^d(s', argmax_a Q_C^d(s', a)), n = 1 but for n-step returns."""
-        discount = bootstrap_discount(self.config)
-        with torch.no_grad():
-            next_q_current = self.q_current(next_states)  # the current net chooses the next action ...
-            next_q_target = self.q_target(next_states)    # ... and the target net values it
-            targets = []
-            for q_c, q_t in zip(next_q_current, next_q_target):
-                best_next = q_c.argmax(dim=1, keepdim=True)
-                targets.append(rewards + discount * (1.0 - dones) * q_t.gather(1, best_next).squeeze(1))
-        return targets
-
-    def soft_update(self) -> None:
-        """theta_T <- tau theta_C + (1 - tau) theta_T (the paper's target update)."""
-        with torch.no_grad():
-            # lerp: theta_T + tau (theta_C - theta_T), one kernel over every parameter
-            torch._foreach_lerp_(self.target_params, self.current_params, self.config.tau)
-
     def learn_step(self) -> float:
         """One gradient step on a replay minibatch; returns the Huber loss summed over the heads."""
         return self.update(self.memory, self.config.batch_size)
 
     def learn_sampled(self, memory: ReplayMemory, batch_size: int) -> float:
-        """``learn_batch`` on a minibatch sampled from ``memory`` (the agent's own ``update``)."""
-        return self.learn_batch(memory.sample(batch_size))
-
-    def learn_batch(self, batch: tuple[torch.Tensor, ...]) -> float:
-        """One gradient step on ``batch`` = (states, actions [n, heads], rewards, next states, dones), as
-        ReplayMemory.sample gives it; returns the Huber loss summed over the heads."""
-        states, actions, rewards, next_states, dones = batch
-        targets = self.td_targets(rewards, next_states, dones)
-        q_all = self.q_current(states)  # Q_C(s_t, .) per head; the gradient flows through this pass only
-        loss = sum(F.smooth_l1_loss(q.gather(1, actions[:, d:d + 1]).squeeze(1), targets[d])  # Huber
-                   for d, q in enumerate(q_all))
-        if self.config.lr_decay_steps > 0:
-            frac = max(0.0, 1.0 - self.steps / self.config.lr_decay_steps)
-            for group in self.optimizer.param_groups:
-                group["lr"] = self.config.learning_rate * frac
-        self.optimizer.zero_grad()
-        loss.backward()
-        if self.config.max_grad_norm > 0:
-            nn.utils.clip_grad_norm_(self.current_params, self.config.max_grad_norm, foreach=True)
-        self.optimizer.step()
-        self.updates += 1
-        if self.updates % self.config.target_update_every == 0:
-            self.soft_update()
-        self.last_loss = loss.item()
-        return self.last_loss
+        """One gradient step of the learner (services.dqn.learner: the double-DQN target per head d, y_d = r +
+        gamma^n (1 - done) Q_T^d(s', argmax_a Q_C^d(s', a)) with n = 1 but for n-step returns; the Huber loss
+        summed over the heads; Adam; the soft target update every ``target_update_every`` steps) on a minibatch
+        sampled from ``memory``."""
+        return self._fused()(memory, batch_size)
 
     def store(self, state, actions, reward: float, next_state, done: bool, env=0) -> None:
         """Stores one transition (one environment step of env ``env``, any name unique to one env; with n-step
@@ -296,6 +275,7 @@ class DoubleDqnAgent:
     def save(self, path: str | Path, include_replay: bool = False, meta: dict | None = None) -> None:
         """Writes atomically: a temporary file in the same folder, then rename over the target."""
         path = Path(path)
+        self.sync()
         payload = {
             "format": CHECKPOINT_FORMAT,
             "state_dim": self.state_dim,
@@ -360,6 +340,7 @@ class DoubleDqnAgent:
             if self._optimizer is not None:
                 self._apply_loaded_optimizer_state()
         self.steps, self.updates = int(payload["steps"]), int(payload["updates"])
+        self._learner = None  # the next step's learner starts from the loaded nets and Adam state
         if payload.get("replay") is not None:
             self.memory.load_dict(payload["replay"])
         return payload["meta"]

@@ -20,7 +20,6 @@ import time
 import torch
 
 from research.dqn.vector_train import PolyakAverage, agent_for, stacks_for, stage_configs
-from research.engine.learner import learner_for
 from research.studies.benchmark2 import PAPER_ARM, SCREEN
 from services.dqn.agent import DqnConfig
 from services.dqn.config import ROBOT_DQN_DEFAULTS
@@ -42,7 +41,6 @@ def rate(name: str, n: int, steps: int) -> dict:
     controller = ControllerConfig(history=cfg.history, training=True, stage=2)
     agent = agent_for(controller, dqn, None)
     agent.epsilon = lambda: 0.05  # the agent's late schedule: its fresh one would explore at random
-    learner_for(agent, "fused")
     if cfg.polyak_window_updates:
         PolyakAverage(agent, cfg.polyak_window_updates)
     vec = stacks_for("batched", stage_configs(cfg, 2, controller, dqn, MuxConfig(mode="shared")), agent)

@@ -25,7 +25,6 @@ from pathlib import Path
 import torch
 
 from research.dqn.vector_train import STAGE1_NO_LEARNING, BatchedStacks, VectorStacks, agent_for, stack_config
-from research.engine.learner import learner_for
 from services.dqn.agent import DqnConfig
 from services.dqn.config import ROBOT_DQN_DEFAULTS
 from services.dqn.core import ControllerConfig
@@ -43,7 +42,6 @@ def configs(controller: ControllerConfig, dqn: DqnConfig, n: int):
 def rate(stacks_class, n: int, frames: int, start: Path, controller: ControllerConfig, dqn: DqnConfig = DQN) -> dict:
     """Env frames/s and gradient steps per frame of ``frames`` env frames on n stacks."""
     agent = agent_for(controller, dqn, start)
-    learner_for(agent, "fused")
     vec = stacks_class(configs(controller, dqn, n), agent)
     before = agent.updates
     t0 = time.perf_counter()
@@ -76,7 +74,6 @@ def breakdown(n: int, frames: int, start: Path, controller: ControllerConfig) ->
         agent.store(memory.states[k], memory.actions[k], float(memory.rewards[k]), memory.next_states[k], False)
 
     full = agent_for(controller, DQN, start)
-    learner_for(full, "fused")
     while full.memory.size < full.memory.capacity:
         full.memory.add(*(getattr(memory, k)[full.memory.size % memory.size]
                           for k in ("states", "actions", "rewards", "next_states", "dones")))

@@ -6,10 +6,11 @@
    same pre-trained start, the PID in the outer region) of
    - the single in-process stack (research.harness.inprocess: one gradient step of 50 per frame),
    - the trainer with 1 stack and the same schedule (it is the single stack, see the tests),
-   - the trainer with 8 stacks and the same schedule (its default),
+   - the trainer with 8 stacks and the same schedule,
    - the trainer with 8 stacks, one gradient step of 400 every 8 frames (the same 50 samples per frame,
-     an eighth of the gradient steps);
-   - the same 8 stacks and schedule on the fused learner (research/engine/learner.py, the trainer's default);
+     an eighth of the gradient steps),
+     these three with the eager torch update (tests/services/dqn/torch_update.py, the baseline);
+   - the same 8 stacks and schedule on the learner (services/dqn/learner.py, the agent's gradient step);
    with the gradient steps per env frame and the batch of each. Target: >= 1,400 frames/s (issue 24).
 2. The bound of an asynchronous learner on the second core (Ape-X style: actors on one core, the
    learner on the other): the 8 stacks acting without learning, and the learner's gradient steps
@@ -34,7 +35,6 @@ import numpy as np
 import torch
 
 from research.dqn.vector_train import VectorStacks, agent_for, stack_config, validate
-from research.engine.learner import install_fused
 from research.harness.inprocess import InProcessStack
 from research.statistics import column
 from services.dqn.agent import DqnConfig
@@ -43,6 +43,7 @@ from services.dqn.core import ControllerConfig, DqnCore
 from services.mux.core import MuxConfig
 from services.pid.core import PidConfig
 from services.runtime.cli import OneLineParser
+from tests.services.dqn import torch_update
 
 SINGLE = {"envs": 1, "batch_size": 50, "train_every": 1}
 VECTOR = {"envs": 8, "batch_size": 50, "train_every": 1}
@@ -72,9 +73,9 @@ def speed(frames: int, start: Path, history: int) -> dict:
                            "train_every": schedule["train_every"]})
         agent = agent_for(controller, dqn, start)
         if fused:
-            install_fused(agent).learner.step(agent.memory.sample(50) if agent.memory.size >= 50 else
-                                              _warm_batch(agent), agent.steps)  # compile outside the clock
-            agent.update = install_fused(agent)  # fresh from the agent's weights
+            agent.prepare_learning()  # compiled (or loaded from numba's cache) outside the clock
+        else:  # the eager torch update (tests/services/dqn/torch_update.py), the baseline
+            agent.update = lambda memory, batch_size, agent=agent: torch_update.learn_batch(agent, memory.sample(batch_size))
         before = agent.updates
         vec = VectorStacks([stack_config(controller, dqn, mux, PidConfig(), "random", 900 + i)
                             for i in range(schedule["envs"])], agent)
@@ -86,14 +87,6 @@ def speed(frames: int, start: Path, history: int) -> dict:
                      "batch": schedule["batch_size"]}
         vec.close()
     return out
-
-
-def _warm_batch(agent):
-    """A random batch of the agent's shapes, to compile the fused learner before timing."""
-    rng = np.random.default_rng(0)
-    s = torch.as_tensor(rng.normal(size=(50, agent.state_dim)).astype(np.float32))
-    a = torch.as_tensor(rng.integers(0, 9, (50, len(agent.n_actions))))
-    return s, a, torch.ones(50), s, torch.zeros(50)
 
 
 def _pinned_rate(role: str, start: Path, history: int, seconds: float, core: int, result) -> None:

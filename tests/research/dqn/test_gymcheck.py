@@ -1,6 +1,6 @@
 """The same agent code learns CartPole-v1: greedy mean return >= 475 within 100,000 steps, 2 seeds, with the
-gradient step the trainer uses (the fused one, equal to the agent's torch update to 1e-5:
-tests/research/engine/test_learner.py). The two trainings run side by side (one process per core); each stops
+agent's one gradient step (services.dqn.learner, equal to the torch reference to 1e-5:
+tests/services/dqn/test_learner.py). The two trainings run side by side (one process per core); each stops
 early once solved."""
 import json
 import subprocess
@@ -14,7 +14,7 @@ from tests.conftest import ROOT
 @pytest.mark.slow
 def test_gymcheck_cartpole_two_seeds():
     procs = {seed: subprocess.Popen([sys.executable, "-m", "research.dqn.gymcheck", "--env", "CartPole-v1",
-                                     "--steps", "100000", "--seed", str(seed), "--learner", "fused"],
+                                     "--steps", "100000", "--seed", str(seed)],
                                     cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
              for seed in (1, 2)}
     results = {}
@@ -23,7 +23,7 @@ def test_gymcheck_cartpole_two_seeds():
         assert proc.returncode == 0
         results[seed] = json.loads(out.strip().splitlines()[-1])
     for seed, r in results.items():
-        assert r["steps_run"] <= 100_000 and r["episodes"] >= 20 and r["learner"] == "fused"
+        assert r["steps_run"] <= 100_000 and r["episodes"] >= 20
         assert r["greedy_mean_return"] >= 475, (seed, r)
 
 

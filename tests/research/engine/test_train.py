@@ -15,7 +15,6 @@ import pytest
 import torch
 
 from research.dqn.vector_train import BatchedStacks, TrainerConfig, VectorStacks, agent_for, stage_configs, train
-from research.engine.learner import learner_for
 from services.dqn.agent import DqnConfig
 from services.dqn.config import ROBOT_DQN_DEFAULTS
 from services.dqn.core import ControllerConfig
@@ -39,12 +38,11 @@ def weights(agent) -> list[np.ndarray]:
 
 def run(stacks_class, configs, controller, dqn, steps: int):
     agent = agent_for(controller, dqn, None)  # DqnConfig.seed: the same initial weights and generators
-    sync = learner_for(agent, "fused")
     vec = stacks_class(configs, agent)
     for _ in range(steps):
         vec.step()
     vec.close()
-    sync()
+    agent.sync()
     return agent, vec
 
 

@@ -126,7 +126,6 @@ def test_a_chain_trial_learns_on_the_batched_trainer_what_it_learns_in_process(c
     import torch
 
     from research.dqn.vector_train import BatchedStacks, VectorStacks, agent_for
-    from research.engine.learner import learner_for
     from tests.helpers import assert_float32_close
 
     cfg = study2.Study2Config()
@@ -138,12 +137,11 @@ def test_a_chain_trial_learns_on_the_batched_trainer_what_it_learns_in_process(c
         ends = []
         for stacks in (BatchedStacks, VectorStacks):
             agent = agent_for(controller, config.dqn, start)
-            sync = learner_for(agent, "fused")
             vec = stacks([config], agent)
             for _ in range(400):
                 vec.step()
             vec.close()
-            sync()
+            agent.sync()
             ends.append(agent)
     finally:
         torch.set_num_threads(threads)

@@ -78,3 +78,21 @@ MIN, MAX = mech.MIN_SEEDS, mech.MAX_SEEDS
 def test_the_main_run_needs_its_seeds_from_the_pilot(capsys):
     assert mech.main(["main", "--quick"]) == 2
     assert "--seeds N" in capsys.readouterr().err
+
+
+def test_the_committed_pilots_report_regenerates_byte_for_byte_from_its_summary(tmp_path, capsys):
+    """results/study3/mechanism-pilot: report.md again from mechanism.json alone equals the committed report;
+    a folder without a summary, or a summary without its command, is a one-line error."""
+    import shutil
+
+    from tests.conftest import ROOT
+
+    committed = ROOT / "results" / "study3" / "mechanism-pilot"
+    shutil.copy(committed / "mechanism.json", tmp_path / "mechanism.json")
+    assert mech.main(["report", "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "report.md").read_bytes() == (committed / "report.md").read_bytes()
+    (tmp_path / "mechanism.json").write_text(json.dumps({"config": {}}))
+    assert mech.main(["report", "--out", str(tmp_path)]) == 2
+    assert mech.main(["report", "--out", str(tmp_path / "none")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(line.startswith("study3_mechanism: ") for line in err)

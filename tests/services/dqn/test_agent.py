@@ -1,4 +1,5 @@
-"""Double DQN: targets and soft update by hand, history stacking, checkpoints, the core's transitions."""
+"""Double DQN: targets and soft update by hand (on the torch reference the learner is checked against: test_learner.py),
+history stacking, checkpoints, the core's transitions."""
 import math
 import subprocess
 import sys
@@ -13,6 +14,7 @@ from services.dqn.reward import RewardConfig, reward_terms
 from services.dqn.state import HistoryState
 from tests.conftest import ROOT
 from tests.helpers import tracks_msg
+from tests.services.dqn import torch_update
 
 
 def tiny_agent(**kw):
@@ -38,7 +40,7 @@ def test_double_dqn_target_by_hand():
     next_states = torch.tensor([[1.0, 0.0], [0.0, 1.0]])
     rewards = torch.tensor([1.0, 2.0])
     dones = torch.tensor([0.0, 1.0])
-    yaw_t, pitch_t = agent.td_targets(rewards, next_states, dones)
+    yaw_t, pitch_t = torch_update.td_targets(agent, rewards, next_states, dones)
     # s'_0: current argmax yaw = 1 (5.0) -> target 20; pitch argmax = 1 (1.0) -> target 8
     # s'_1 is terminal: target = reward
     assert yaw_t.tolist() == pytest.approx([1.0 + 0.9 * 20.0, 2.0])
@@ -51,7 +53,8 @@ def test_n_step_target_bootstraps_with_gamma_to_the_n():
     agent = tiny_agent(gamma=0.9, n_step=3)
     set_heads(agent, agent.q_current, yaw_q=[[1.0, 5.0, 2.0], [3.0, 0.0, 4.0]], pitch_q=[[0.0, 1.0], [2.0, 1.0]])
     set_heads(agent, agent.q_target, yaw_q=[[10.0, 20.0, 30.0], [40.0, 50.0, 60.0]], pitch_q=[[7.0, 8.0], [9.0, 6.0]])
-    yaw_t, _pitch_t = agent.td_targets(torch.tensor([1.0]), torch.tensor([[1.0, 0.0]]), torch.tensor([0.0]))
+    yaw_t, _pitch_t = torch_update.td_targets(agent, torch.tensor([1.0]), torch.tensor([[1.0, 0.0]]),
+                                             torch.tensor([0.0]))
     assert yaw_t.tolist() == pytest.approx([1.0 + 0.9 ** 3 * 20.0])
 
 
@@ -105,7 +108,7 @@ def test_soft_update_by_hand():
             p.fill_(2.0)
         for p in agent.q_target.parameters():
             p.fill_(-2.0)
-    agent.soft_update()
+    torch_update.soft_update(agent)
     for p in agent.q_target.parameters():
         assert torch.allclose(p, torch.full_like(p, 0.25 * 2.0 + 0.75 * -2.0))
 

@@ -1,14 +1,17 @@
-"""A fused learner: DoubleDqnAgent.learn_batch (double-DQN targets, Huber loss over the heads, backward,
-gradient-norm clip, Adam, soft target update) as one numba-compiled call on flat float32 vectors.
+"""The DQN's gradient step: double-DQN targets, Huber loss over the heads, backward, gradient-norm clip, Adam,
+soft target update, as one numba-compiled call on flat float32 vectors. DoubleDqnAgent learns through it (the
+DQN service online, every trainer in research/); its torch form lives in tests/ only, as the reference it is
+checked against (tests/services/dqn/torch_update.py, to float32 rounding: tests/services/dqn/test_learner.py).
 
-Why: at batch 50 the eager torch update spends most of its ~1.2-2 ms per step in per-op dispatch, not in
-the ~15 MFLOP of arithmetic. Here the whole step is one call; the matmuls go to the MKL sgemm that torch
-ships (numpy's BLAS where torch exports none), the rest are plain loops. The weights and Adam state load
-from a DoubleDqnAgent and store back into it (``load_from`` / ``store_into``), so the trainer still saves
-the torch .pt the DQN service loads. Same update to float32 rounding (tests/research/engine/test_learner.py);
-argmax ties go to the first maximal action, as torch's argmax does. Speed: tests/benchmarks/bench_learner.py.
-Every kernel compiles with numba's numpy error model: the default (Python's) tests each float division for
-zero, which kept the Adam loop from vectorising (227 us against 33 us a step, the same bits).
+Why compiled: at batch 50 an eager torch update spends most of its ~1 ms per step in per-op dispatch, not in the
+~15 MFLOP of arithmetic. The matmuls go to the MKL sgemm that torch ships (numpy's BLAS where torch exports none),
+its address passed in as an argument, never baked into the code, so that every kernel is cached on disk (numba's
+``cache=True``: a later process loads them instead of compiling, deploy/setup-env.sh compiles them once); the
+rest are plain loops. The weights and Adam state load from a DoubleDqnAgent and store back into it
+(``load_from`` / ``store_into``), so a checkpoint stays the torch .pt the DQN service loads. Argmax ties go to
+the first maximal action, as torch's argmax does. Speed: tests/benchmarks/bench_learner.py. Every kernel
+compiles with numba's numpy error model: the default (Python's) tests each float division for zero, which kept
+the Adam loop from vectorising (227 us against 33 us a step, the same bits).
 """
 from __future__ import annotations
 
@@ -18,6 +21,9 @@ import os
 import numba as nb
 import numpy as np
 import torch
+from llvmlite import ir
+from numba.core import types
+from numba.extending import intrinsic
 
 from services.dqn.config import DqnConfig, bootstrap_discount
 
@@ -25,23 +31,40 @@ BETA1, BETA2, ADAM_EPS = 0.9, 0.999, 1e-8
 """torch.optim.Adam's defaults, which the agent uses."""
 
 
-def _torch_sgemm():
-    """The Fortran sgemm_ exported by torch's CPU library (MKL in the PyPI wheels), or None."""
+def _torch_sgemm_address() -> int:
+    """The address of the Fortran sgemm_ exported by torch's CPU library (MKL in the PyPI wheels), or 0."""
     try:
         fn = ctypes.CDLL(os.path.join(os.path.dirname(torch.__file__), "lib", "libtorch_cpu.so")).sgemm_
     except (OSError, AttributeError):
-        return None
-    fn.restype, fn.argtypes = None, [ctypes.c_void_p] * 13
-    return fn
+        return 0
+    return ctypes.cast(fn, ctypes.c_void_p).value or 0
 
 
-_SGEMM = _torch_sgemm()
-HAVE_MKL = _SGEMM is not None
+SGEMM = _torch_sgemm_address()
+"""sgemm_'s address in this process (0: none; the kernels then take numpy's BLAS), an argument of every kernel."""
+HAVE_MKL = SGEMM != 0
 
 
-@nb.njit(error_model="numpy")  # no cache=True: numba cannot cache a function holding a ctypes pointer
-def _gemm_blas(a, ta, b, tb, c):
-    """Row-major c = op(a) @ op(b) through column-major sgemm_: c^T = op(b)^T op(a)^T."""
+@intrinsic
+def _call_sgemm(typingctx, address, transa, transb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc):
+    """Calls the Fortran ``sgemm_`` at ``address`` (an int64 known at run time only) with 13 pointers."""
+    sig = types.void(address, transa, transb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc)
+
+    def codegen(context, builder, signature, args):
+        pointer = ir.IntType(8).as_pointer()
+        fnty = ir.FunctionType(ir.VoidType(), [pointer] * 13)
+        builder.call(builder.inttoptr(args[0], fnty.as_pointer()), [builder.inttoptr(x, pointer) for x in args[1:]])
+        return context.get_dummy_value()
+    return sig, codegen
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _gemm(sgemm, a, ta, b, tb, c):
+    """Row-major c = op(a) @ op(b): through column-major sgemm_ at address ``sgemm`` (c^T = op(b)^T op(a)^T),
+    or numpy's BLAS where it is 0."""
+    if sgemm == 0:  # numpy's BLAS wants contiguous operands
+        np.dot(np.ascontiguousarray(a.T if ta else a), np.ascontiguousarray(b.T if tb else b), c)
+        return
     m, n = c.shape
     ints = np.empty(6, np.int32)
     ints[0], ints[1], ints[2] = n, m, (a.shape[0] if ta else a.shape[1])
@@ -50,20 +73,12 @@ def _gemm_blas(a, ta, b, tb, c):
     flags[0], flags[1] = (84 if tb else 78), (84 if ta else 78)  # 'T' / 'N'
     scalars = np.empty(2, np.float32)
     scalars[0], scalars[1] = 1.0, 0.0
-    _SGEMM(flags[0:].ctypes.data, flags[1:].ctypes.data, ints[0:].ctypes.data, ints[1:].ctypes.data,
-           ints[2:].ctypes.data, scalars[0:].ctypes.data, b.ctypes.data, ints[3:].ctypes.data, a.ctypes.data,
-           ints[4:].ctypes.data, scalars[1:].ctypes.data, c.ctypes.data, ints[5:].ctypes.data)
+    _call_sgemm(sgemm, flags[0:].ctypes.data, flags[1:].ctypes.data, ints[0:].ctypes.data, ints[1:].ctypes.data,
+                ints[2:].ctypes.data, scalars[0:].ctypes.data, b.ctypes.data, ints[3:].ctypes.data, a.ctypes.data,
+                ints[4:].ctypes.data, scalars[1:].ctypes.data, c.ctypes.data, ints[5:].ctypes.data)
 
 
-@nb.njit(error_model="numpy")
-def _gemm_numpy(a, ta, b, tb, c):
-    np.dot(a.T if ta else a, b.T if tb else b, c)
-
-
-_gemm = _gemm_blas if HAVE_MKL else _gemm_numpy
-
-
-@nb.njit(fastmath=True, error_model="numpy")
+@nb.njit(cache=True, fastmath=True, error_model="numpy")
 def _sum_of_squares(v):
     """sum v^2 in float64; fastmath lets the sum vectorise (a sequential sum is ~4 cycles an element)."""
     sq = 0.0
@@ -72,8 +87,8 @@ def _sum_of_squares(v):
     return sq
 
 
-@nb.njit(error_model="numpy")
-def _forward(params, inp, dims, buf):
+@nb.njit(cache=True, error_model="numpy")
+def _forward(sgemm, params, inp, dims, buf):
     """The net on inp [rows, state_dim]; layer outputs (ReLU but the last) one after the other in buf."""
     rows = inp.shape[0]
     po, ao = 0, 0
@@ -83,7 +98,7 @@ def _forward(params, inp, dims, buf):
         w = params[po:po + dout * din].reshape((dout, din))
         b = params[po + dout * din:po + dout * din + dout]
         out = buf[ao:ao + rows * dout].reshape((rows, dout))
-        _gemm(inp, False, w, True, out)
+        _gemm(sgemm, inp, False, w, True, out)
         relu = layer < n_layers - 1
         for i in range(rows):
             for j in range(dout):
@@ -94,7 +109,7 @@ def _forward(params, inp, dims, buf):
         ao += rows * dout
 
 
-@nb.njit(error_model="numpy")
+@nb.njit(cache=True, error_model="numpy")
 def _offsets(dims, layer, rows):
     """Where layer ``layer`` starts in the flat parameters and in an activation buffer of ``rows`` rows."""
     po, ao = 0, 0
@@ -104,7 +119,7 @@ def _offsets(dims, layer, rows):
     return po, ao
 
 
-@nb.njit(error_model="numpy")
+@nb.njit(cache=True, error_model="numpy")
 def _head_huber(q, tq, B, i, lo, hi, row, r_i, d_i, gamma32, inv_b):
     """One sample's and head's double-DQN target and Huber term: (its share of the loss, the gradient of the loss
     at the chosen action's Q). q's rows B.. are the next states'; the current net picks the next action (strict >:
@@ -120,8 +135,8 @@ def _head_huber(q, tq, B, i, lo, hi, row, r_i, d_i, gamma32, inv_b):
     return (abs(e) - 0.5) / B, (np.float32(1.0) if e > 0 else np.float32(-1.0)) * inv_b
 
 
-@nb.njit(error_model="numpy")
-def _loss_and_head_grads(P, G, dims, head_starts, a, r, d, acts, tacts, dh, gamma, dueling, gout):
+@nb.njit(cache=True, error_model="numpy")
+def _loss_and_head_grads(sgemm, P, G, dims, head_starts, a, r, d, acts, tacts, dh, gamma, dueling, gout):
     """Double-DQN targets, the Huber loss summed over the heads, the heads' gradients and the gradient dh
     [B, width] at the last hidden layer. Plain heads: one nonzero output gradient per head and sample. Dueling
     heads (``dueling``: the outputs are the heads' advantages and the shared value, its last column): the chosen
@@ -162,15 +177,15 @@ def _loss_and_head_grads(P, G, dims, head_starts, a, r, d, acts, tacts, dh, gamm
                 gw_head[row, k] += g * h_last[i, k]
                 dh[i, k] += g * w_head[row, k]
     if dueling:
-        _gemm(gout, True, h_last[:B], False, gw_head)
+        _gemm(sgemm, gout, True, h_last[:B], False, gw_head)
         for i in range(B):
             for k in range(n_out):
                 gb_head[k] += gout[i, k]
-        _gemm(gout, False, w_head, False, dh)
+        _gemm(sgemm, gout, False, w_head, False, dh)
     return loss
 
 
-@nb.njit(error_model="numpy")
+@nb.njit(cache=True, error_model="numpy")
 def _dueling_combine(out, head_starts):
     """In place, the dueling heads' Q values from the last layer's raw outputs [rows, n_out]: the advantages of
     each head, then the shared value in the last column; Q_j = (A_j + V) - mean of the head's A."""
@@ -187,8 +202,8 @@ def _dueling_combine(out, head_starts):
                 out[i, j] = (out[i, j] + v) - mean
 
 
-@nb.njit(error_model="numpy")
-def _backward_trunk(P, G, dims, s, acts, grads, dh):
+@nb.njit(cache=True, error_model="numpy")
+def _backward_trunk(sgemm, P, G, dims, s, acts, grads, dh):
     """From dh at the last hidden layer down to the first layer's weight gradient."""
     B = s.shape[0]
     go = 0
@@ -204,15 +219,15 @@ def _backward_trunk(P, G, dims, s, acts, grads, dh):
                 if h_out[i, j] <= 0:
                     dh[i, j] = 0.0
                 gb[j] += dh[i, j]
-        _gemm(dh, True, h_in, False, gw)
+        _gemm(sgemm, dh, True, h_in, False, gw)
         if layer > 0:
             go += B * dout
             dprev = grads[go:go + B * din].reshape((B, din))
-            _gemm(dh, False, P[po:po + dout * din].reshape((dout, din)), False, dprev)
+            _gemm(sgemm, dh, False, P[po:po + dout * din].reshape((dout, din)), False, dprev)
             dh = dprev
 
 
-@nb.njit(error_model="numpy")
+@nb.njit(cache=True, error_model="numpy")
 def _clip_adam_soft(P, T, G, M, V, lr, t, max_norm, tau, soft):
     """Gradient-norm clip (clip_grad_norm_), Adam (torch's fused formula), soft target update (lerp)."""
     coef = np.float32(1.0)
@@ -234,7 +249,7 @@ def _clip_adam_soft(P, T, G, M, V, lr, t, max_norm, tau, soft):
             T[k] = T[k] + tau32 * (p - T[k])
 
 
-@nb.njit(error_model="numpy")
+@nb.njit(cache=True, error_model="numpy")
 def _gather(states, actions, rewards, next_states, dones, idx, x, a, r, d):
     """The minibatch of replay rows idx into the step's inputs: x = [states; next states], a, r, d."""
     B = idx.shape[0]
@@ -246,8 +261,8 @@ def _gather(states, actions, rewards, next_states, dones, idx, x, a, r, d):
         r[i], d[i] = rewards[k], dones[k]
 
 
-@nb.njit(error_model="numpy")
-def _fused_step(P, T, G, M, V, dims, head_starts, x, a, r, d, acts, tacts, grads, gamma, lr, t, max_norm, tau, soft,
+@nb.njit(cache=True, error_model="numpy")
+def _fused_step(sgemm, P, T, G, M, V, dims, head_starts, x, a, r, d, acts, tacts, grads, gamma, lr, t, max_norm, tau, soft,
                 dueling, gout):
     """One update in place on the flat parameters P, target T, gradient G, Adam moments M, V.
     dims: [state_dim, hidden..., sum of head sizes]; head_starts: first output column of each head (+ end).
@@ -258,8 +273,8 @@ def _fused_step(P, T, G, M, V, dims, head_starts, x, a, r, d, acts, tacts, grads
     B = a.shape[0]
     s, s2 = x[:B], x[B:]
     G[:] = 0.0
-    _forward(P, x, dims, acts)  # the current net on the batch and the next states in one pass
-    _forward(T, s2, dims, tacts)
+    _forward(sgemm, P, x, dims, acts)  # the current net on the batch and the next states in one pass
+    _forward(sgemm, T, s2, dims, tacts)
     dh = grads[:B * dims[-2]].reshape((B, dims[-2]))
     if dueling:
         n_layers, n_out = dims.shape[0] - 1, dims[-1]
@@ -267,8 +282,8 @@ def _fused_step(P, T, G, M, V, dims, head_starts, x, a, r, d, acts, tacts, grads
         _dueling_combine(acts[o_a:o_a + 2 * B * n_out].reshape((2 * B, n_out)), head_starts)
         o_ta = _offsets(dims, n_layers - 1, B)[1]
         _dueling_combine(tacts[o_ta:o_ta + B * n_out].reshape((B, n_out)), head_starts)
-    loss = _loss_and_head_grads(P, G, dims, head_starts, a, r, d, acts, tacts, dh, gamma, dueling, gout)
-    _backward_trunk(P, G, dims, s, acts, grads, dh)
+    loss = _loss_and_head_grads(sgemm, P, G, dims, head_starts, a, r, d, acts, tacts, dh, gamma, dueling, gout)
+    _backward_trunk(sgemm, P, G, dims, s, acts, grads, dh)
     _clip_adam_soft(P, T, G, M, V, lr, t, max_norm, tau, soft)
     return loss
 
@@ -307,6 +322,18 @@ class FusedLearner:
         self.updates = 0
         self.last_loss = float("nan")
         self._workspace_batch = -1
+
+    def compile(self) -> None:
+        """Compiles the step's kernels now, or loads them from numba's cache (a later process): one step of a
+        scratch learner of the same layout on two zero rows of a scratch replay, so this learner's state stays
+        as it is. Every layout compiles the same kernels (the sizes are values, not types)."""
+        from services.dqn.agent import ReplayMemory  # the agent imports this module on its first learning step
+
+        memory = ReplayMemory(2, self.state_dim, len(self.n_actions), seed=0)
+        for _ in range(2):
+            memory.add(np.zeros(self.state_dim), np.zeros(len(self.n_actions), np.int64), 0.0, np.zeros(self.state_dim),
+                       False)
+        FusedLearner(self.state_dim, self.n_actions, self.config).step_on_replay(memory, np.arange(2))
 
     @classmethod
     def from_agent(cls, agent) -> FusedLearner:
@@ -384,7 +411,7 @@ class FusedLearner:
     def step(self, batch, env_steps: int = 0) -> float:
         """One gradient step on ``batch`` = (states, actions [n, heads], rewards, next states, dones), torch
         tensors (as ReplayMemory.sample gives) or arrays; ``env_steps``: the agent's ``steps``, for the
-        step-size schedule. Returns the Huber loss summed over the heads, as DoubleDqnAgent.learn_batch."""
+        step-size schedule. Returns the Huber loss summed over the heads."""
         s, a, r, s2, d = (x.numpy() if isinstance(x, torch.Tensor) else np.asarray(x) for x in batch)
         self._workspaces(len(s))
         n = len(s)
@@ -404,7 +431,7 @@ class FusedLearner:
         c = self.config
         self.adam_steps += 1
         self.updates += 1
-        loss = _fused_step(self.params, self.target, self.grad, self.exp_avg, self.exp_avg_sq, self.dims,
+        loss = _fused_step(SGEMM, self.params, self.target, self.grad, self.exp_avg, self.exp_avg_sq, self.dims,
                            self.head_starts, self._x, self._a, self._r, self._d, self._acts, self._tacts, self._grads,
                            bootstrap_discount(c), self.lr(env_steps), self.adam_steps, c.max_grad_norm, c.tau,
                            self.updates % c.target_update_every == 0, c.dueling, self._gout)
@@ -413,9 +440,9 @@ class FusedLearner:
 
 
 class FusedUpdate:
-    """The fused learner as an agent's gradient step (``agent.update``). The agent's nets share the learner's
-    memory (``share_nets_with``), so the agent acts on each step's weights at once without a copy; ``sync``
-    writes the rest (Adam state, counts) back before the agent is saved."""
+    """The learner as an agent's gradient step (DoubleDqnAgent.learn_sampled). The agent's nets share the
+    learner's memory (``share_nets_with``), so the agent acts on each step's weights at once without a copy;
+    ``sync`` writes the rest (Adam state, counts) back before the agent is saved."""
 
     def __init__(self, agent):
         self.agent, self.learner = agent, FusedLearner.from_agent(agent)
@@ -428,21 +455,3 @@ class FusedUpdate:
 
     def sync(self) -> None:
         self.learner.store_into(self.agent)
-
-
-def install_fused(agent) -> FusedUpdate:
-    """Makes the agent learn through the fused learner from its present state; returns the update."""
-    agent.update = FusedUpdate(agent)
-    return agent.update
-
-
-LEARNERS = ("fused", "torch")
-"""The trainers' gradient-step implementations (--learner): this module's fused step, or the agent's own torch one."""
-
-
-def learner_for(agent, learner: str):
-    """Installs the chosen gradient step on the agent; returns a callable that writes its state back into
-    the agent before its weights are saved or copied (a no-op for torch)."""
-    if learner == "torch":
-        return lambda: None
-    return install_fused(agent).sync

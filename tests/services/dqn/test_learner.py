@@ -1,13 +1,15 @@
-"""The fused learner makes DoubleDqnAgent's own update: from the same weights, Adam state and batches, the
-same nets, target nets, Adam moments and losses after 1 and 100 steps, to 1e-5 relative."""
+"""The learner (services.dqn.learner) makes the eager torch update (tests/services/dqn/torch_update.py): from the
+same weights, Adam state and batches, the same nets, target nets, Adam moments and losses after 1 and 100 steps,
+to 1e-5 relative; and its kernels load from numba's cache in a later process."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 import torch
 
-from research.engine.learner import FusedLearner, install_fused
 from services.dqn.agent import DoubleDqnAgent, DqnConfig
+from services.dqn.learner import FusedLearner
+from tests.services.dqn import torch_update
 
 STATE_DIM, N_ACTIONS = 120, (9, 9)
 RTOL = 1e-5
@@ -15,14 +17,15 @@ RTOL = 1e-5
 
 def filled_agent(config: DqnConfig, warm_steps: int = 5) -> DoubleDqnAgent:
     """An agent with a full replay memory (rewards large enough for both Huber branches, some terminal
-    transitions) that took ``warm_steps`` updates, so that Adam's moments and step are not fresh."""
+    transitions) that took ``warm_steps`` updates of the torch reference, so that Adam's moments and step are
+    not fresh."""
     agent = DoubleDqnAgent(STATE_DIM, N_ACTIONS, config)
     rng = np.random.default_rng(3)
     while agent.memory.size < agent.memory.capacity:
         agent.memory.add(rng.normal(size=STATE_DIM).astype(np.float32), rng.integers(0, 9, 2), 3.0 * rng.normal(),
                          rng.normal(size=STATE_DIM).astype(np.float32), rng.random() < 0.1)
     for _ in range(warm_steps):
-        agent.learn_step()
+        torch_update.learn_step(agent)
     return agent
 
 
@@ -68,7 +71,7 @@ def test_same_update_after_1_and_100_steps(name):
     learner = FusedLearner.from_agent(agent)
     for step in range(1, 101):
         batch = agent.memory.sample(agent.config.batch_size)
-        expected_loss = agent.learn_batch(batch)
+        expected_loss = torch_update.learn_batch(agent, batch)
         loss = learner.step(batch, env_steps=agent.steps)
         assert loss == pytest.approx(expected_loss, rel=RTOL), f"loss at step {step}"
         if step in (1, 100):
@@ -77,22 +80,21 @@ def test_same_update_after_1_and_100_steps(name):
 
 
 def test_the_installed_update_samples_the_agents_replay_and_its_nets_see_every_step():
-    """agent.learn_step through FusedUpdate (the minibatch gathered from the replay rows the memory draws)
-    against the torch agent's learn_step from the same start: the same 50 updates; between steps the agent's
-    own nets already hold the learner's weights (shared memory), with no sync."""
+    """agent.learn_step (the learner; the minibatch gathered from the replay rows the memory draws) against the
+    torch reference's from the same start: the same 50 updates; between steps the agent's own nets already hold
+    the learner's weights (shared memory), with no sync."""
     torch.set_num_threads(1)
     config = CONFIGS["robot"]
     torch_agent, fused_agent = filled_agent(config), filled_agent(config)
-    update = install_fused(fused_agent)
     for _ in range(50):
-        assert fused_agent.learn_step() == pytest.approx(torch_agent.learn_step(), rel=RTOL)
+        assert fused_agent.learn_step() == pytest.approx(torch_update.learn_step(torch_agent), rel=RTOL)
     probe = torch.from_numpy(fused_agent.memory.states[:8])
     with torch.no_grad():
         for ours, theirs in zip(fused_agent.q_current(probe), torch_agent.q_current(probe)):
             assert_relative(ours, theirs, "Q of the fused agent's own net, unsynced")
     assert fused_agent.updates == torch_agent.updates == 55
-    update.sync()
-    assert_same_update(update.learner, torch_agent)
+    fused_agent.sync()
+    assert_same_update(fused_agent._learner.learner, torch_agent)
 
 
 def test_argmax_ties_go_to_the_first_action_as_in_torch():
@@ -110,7 +112,7 @@ def test_argmax_ties_go_to_the_first_action_as_in_torch():
         q0 = agent.q_current(batch[3])[0]
     assert torch.equal(q0[:, 0], q0[:, 3]) and bool((q0.argmax(dim=1) == 0).all())
     learner = FusedLearner.from_agent(agent)
-    assert learner.step(batch) == pytest.approx(agent.learn_batch(batch), rel=RTOL)
+    assert learner.step(batch) == pytest.approx(torch_update.learn_batch(agent, batch), rel=RTOL)
     assert_same_update(learner, agent)
 
 
@@ -123,3 +125,45 @@ def test_store_into_a_fresh_agent_and_back():
     for field in ("params", "target", "exp_avg", "exp_avg_sq"):
         np.testing.assert_array_equal(getattr(again, field), getattr(learner, field))
     assert (again.adam_steps, again.updates) == (learner.adam_steps, learner.updates) == (2, 2)
+
+
+def test_without_torchs_sgemm_the_kernels_take_numpys_blas_for_the_same_update(monkeypatch):
+    """SGEMM 0 (a torch without the MKL export): the matmuls go through numpy's BLAS, the same 20 updates."""
+    from services.dqn import learner as learner_module
+
+    torch.set_num_threads(1)
+    agent = filled_agent(CONFIGS["robot"])
+    batches = [agent.memory.sample(agent.config.batch_size) for _ in range(20)]
+    blas, mkl = FusedLearner.from_agent(agent), FusedLearner.from_agent(agent)
+    for batch in batches:
+        monkeypatch.setattr(learner_module, "SGEMM", 0)
+        loss = blas.step(batch)
+        monkeypatch.undo()
+        assert loss == pytest.approx(mkl.step(batch), rel=RTOL)
+    for field in ("params", "target", "exp_avg", "exp_avg_sq"):
+        np.testing.assert_allclose(getattr(blas, field), getattr(mkl, field), rtol=RTOL, atol=1e-7)
+
+
+CACHE_CHECK = """
+from services.dqn.config import DqnConfig
+from services.dqn.learner import FusedLearner, _fused_step
+FusedLearner(12, (3, 2), DqnConfig(hidden_sizes=(8,))).compile()
+print(sum(_fused_step.stats.cache_hits.values()), sum(_fused_step.stats.cache_misses.values()))
+"""
+
+
+def test_a_later_process_loads_the_step_from_numbas_cache(tmp_path):
+    """The first process compiles the step and writes numba's cache; the next one loads it (a cache hit, no
+    miss), which is what keeps a later DQN service's start short (tests/benchmarks/bench_learner.py times it)."""
+    import os
+    import subprocess
+    import sys
+
+    from tests.conftest import ROOT
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    runs = [subprocess.run([sys.executable, "-c", CACHE_CHECK], cwd=ROOT, env=env, capture_output=True, text=True,
+                           timeout=300) for _ in range(2)]
+    assert all(r.returncode == 0 for r in runs), runs[0].stderr + runs[1].stderr
+    assert [r.stdout.split() for r in runs] == [["0", "1"], ["1", "0"]]
+    assert any(tmp_path.rglob("*.nbi")), "no index file in the cache folder"
