@@ -23,6 +23,11 @@ and OUT/report.md with the choice once every configuration has run.
 
     .venv/bin/python -m research.studies.benchmark2 best-shot-screen --out results/benchmark2/best-shot-screen \\
         --workers 2
+
+``best-shot``: section 6's arm 3, the screen's choice (BEST_SHOT) on seeds 10-19 as arm 2 runs, on
+BEST_SHOT_BUDGET frames per seed; resumable seed by seed as arm 2.
+
+    .venv/bin/python -m research.studies.benchmark2 best-shot --out results/benchmark2/dqn-best-shot --workers 2
 """
 from __future__ import annotations
 
@@ -117,6 +122,23 @@ the reference and cannot be chosen (arm 2 is the paper's)."""
 QUICK_SCREEN_BASE = replace(QUICK_ARM, seed=SCREEN_SEED, stage3_frames=400, stage3_block_frames=400,
                             validation="benchmark2-screen", budget_frames=6_000)
 """--quick: the screen's procedure at toy sizes, to check a setup; its figures mean nothing."""
+
+
+BEST_SHOT: str | None = None
+"""Arm 3's configuration: the screen's choice (screen_choice on OUT/screen.json of ``best-shot-screen``), written
+here once the screen has run, with the dated note in PLAN.md that names it; None until then, and ``best-shot``
+refuses to run. tests/research/studies/test_benchmark2.py holds it equal to the committed screen's choice."""
+BEST_SHOT_BUDGET = (ARM_BUDGET_FRAMES - len(SCREEN) * SCREEN_FRAMES) // len(ARM_SEEDS)
+"""PLAN.md's dated section on arm 3: (B - the screen's 8,000,000) / 10 = 7,200,000 frames per seed, validation
+included."""
+
+
+def best_shot_arm(choice: str) -> TrainerConfig:
+    """Arm 3 with the screened configuration ``choice``: PAPER_ARM's procedure (seeds 10-19, blocks of 1 M frames,
+    the 10-hour validation, patience 3) with its changes, on BEST_SHOT_BUDGET frames per seed."""
+    if choice not in SCREEN or choice == "paper":
+        raise ValueError(f"arm 3 takes a screened configuration but the reference: {', '.join(list(SCREEN)[1:])}")
+    return replace(PAPER_ARM, **SCREEN[choice], stage3_frames=BEST_SHOT_BUDGET, budget_frames=BEST_SHOT_BUDGET)
 
 
 def screen_choice(rows: list[dict]) -> str:
@@ -290,6 +312,17 @@ def paper_dqn(ns) -> int:
                    base.plateau_validation_frames)
 
 
+def best_shot(ns) -> int:
+    choice = ns.config or BEST_SHOT
+    if choice is None:
+        print("benchmark2: best-shot has no configuration yet: run best-shot-screen, then write its choice into "
+              "research/studies/benchmark2.py BEST_SHOT (or name one with --config)", file=sys.stderr)
+        return 2
+    base = replace(QUICK_ARM, **SCREEN[choice]) if ns.quick else best_shot_arm(choice)
+    return run_arm(ns, base, "dqn-best-shot", train_seed, f"the best-shot DQN arm, configuration {choice} (PLAN.md "
+                   "section 6, arm 3)", base.plateau_validation_frames)
+
+
 def rate_arm(ns) -> int:
     arm = {"ppo": (QUICK_PPO_ARM, PPO_ARM, "PPO with continuous rate actions (PLAN.md section 6, arm 5)"),
            "residual": (QUICK_RESIDUAL_ARM, RESIDUAL_ARM, "the residual on the PID (PLAN.md section 6, arm 4)")}
@@ -374,6 +407,15 @@ def main(argv=None) -> int:
     b.add_argument("--out", type=Path, default=None,
                    help="default runs/benchmark2-screen (with --quick runs/benchmark2-screen-quick)")
     b.add_argument("--quick", action="store_true", help="toy sizes (QUICK_SCREEN_BASE): checks the setup in a minute")
+    a = sub.add_parser("best-shot", help="PLAN.md section 6 arm 3: the screen's choice (BEST_SHOT), one plateau run "
+                                         "per seed")
+    a.add_argument("--config", choices=list(SCREEN)[1:], default=None,
+                   help=f"a screened configuration (default BEST_SHOT, the screen's choice: {BEST_SHOT})")
+    a.add_argument("--seeds", type=int, nargs="+", default=list(ARM_SEEDS), help="training seeds (default 10-19)")
+    a.add_argument("--workers", type=int, default=1, help="seeds trained side by side (one core each)")
+    a.add_argument("--out", type=Path, default=None,
+                   help="default runs/benchmark2-dqn-best-shot (with --quick runs/benchmark2-dqn-best-shot-quick)")
+    a.add_argument("--quick", action="store_true", help="toy sizes (QUICK_ARM with the configuration's changes)")
     for name, arm in (("residual", "4, the residual on the tuned PID"), ("ppo", "5, PPO with continuous rates")):
         r = sub.add_parser(name, help=f"PLAN.md section 6 arm {arm}: one plateau run per seed (research.ppo.train)")
         r.add_argument("--seeds", type=int, nargs="+", default=list(ARM_SEEDS), help="training seeds (default 10-19)")
@@ -384,8 +426,8 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     ns = p.parse_args(argv)
     ns.argv = argv
-    return {"pilot": pilot, "paper-dqn": paper_dqn, "best-shot-screen": best_shot_screen, "ppo": rate_arm,
-            "residual": rate_arm}[ns.command](ns)
+    return {"pilot": pilot, "paper-dqn": paper_dqn, "best-shot-screen": best_shot_screen, "best-shot": best_shot,
+            "ppo": rate_arm, "residual": rate_arm}[ns.command](ns)
 
 
 if __name__ == "__main__":

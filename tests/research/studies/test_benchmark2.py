@@ -84,6 +84,29 @@ def test_the_screen_chooses_the_lowest_objective_but_the_reference_ties_to_the_e
     assert set(benchmark2.SCREEN) >= {r["config"] for r in rows} and len(benchmark2.SCREEN) <= 8
 
 
+def test_the_best_shot_arm_is_the_screens_choice_on_what_the_screen_left_of_b(capsys):
+    """Arm 3: the chosen configuration's changes on arm 2's procedure, (B - 8 x 1 M) / 10 = 7.2 M frames a seed
+    (PLAN.md's dated section); with no choice yet, best-shot is a one-line refusal; once BEST_SHOT is written, it
+    is the committed screen's choice."""
+    from tests.conftest import ROOT
+
+    arm = benchmark2.best_shot_arm("expert-gamma0.99")
+    assert (arm.gamma, arm.n_step, arm.dueling, arm.teacher) == (0.99, 3, True, "installed")
+    assert arm.budget_frames == 7_200_000 and arm.stage3_block_frames == 1_000_000
+    assert (arm.patience, arm.validation, arm.history) == (3, "benchmark2", 20)
+    with pytest.raises(ValueError, match="but the reference"):
+        benchmark2.best_shot_arm("paper")
+    screen = ROOT / "results" / "benchmark2" / "best-shot-screen" / "screen.json"
+    if benchmark2.BEST_SHOT is None:
+        assert benchmark2.main(["best-shot"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "BEST_SHOT" in err[0]
+        assert not screen.is_file() or json.loads(screen.read_text())["choice"] is None, \
+            "the screen has chosen: write its choice into benchmark2.BEST_SHOT"
+    else:
+        assert json.loads(screen.read_text())["choice"] == benchmark2.BEST_SHOT
+
+
 def test_the_quick_rate_arms_train_each_seed_and_report_it(tmp_path):
     """benchmark2 ppo / residual --quick with one seed: the arm's report row, its policy an exported rate policy
     of the arm's kind."""
