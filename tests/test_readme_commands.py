@@ -104,11 +104,40 @@ NAMED_COMMANDS = sorted(set(SERVICES) | set(documented_modules()))
 """The services and every command the documentation names."""
 
 
+HELP_AND_BAD_FLAG = """
+import contextlib, io, json, runpy, sys
+module, results = sys.argv[1], []
+for flag in ("--help", "--no-such-flag"):
+    sys.argv, out, err, code = [module, flag], io.StringIO(), io.StringIO(), 0
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            runpy.run_module(module, run_name="__main__", alter_sys=True)
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    results.append([code, out.getvalue(), err.getvalue()])
+print(json.dumps(results))
+"""
+"""Runs ``python -m MODULE --help`` and ``python -m MODULE --no-such-flag`` one after the other in one process
+(runpy, as ``python -m`` does; the module's imports paid once) and prints each one's status, stdout and stderr."""
+
+
 @pytest.fixture(scope="module")
-def help_of():
-    """Module -> its ``--help`` run, every NAMED_COMMANDS module's once, two at a time (one per core)."""
+def flag_runs():
+    """Module -> (its ``--help`` run, its run with a flag it does not have), every NAMED_COMMANDS module's in one
+    process, two modules at a time (one per core)."""
+    def both(module):
+        res = run([PY, "-c", HELP_AND_BAD_FLAG, module], timeout=180)
+        assert res.returncode == 0, res.stderr[-2000:]
+        return tuple(subprocess.CompletedProcess([module, flag], code, out, err)
+                     for flag, (code, out, err) in zip(("--help", "--no-such-flag"), json.loads(res.stdout.splitlines()[-1])))
+
     with ThreadPoolExecutor(2) as pool:
-        return dict(zip(NAMED_COMMANDS, pool.map(lambda m: run([PY, "-m", m, "--help"], timeout=120), NAMED_COMMANDS)))
+        return dict(zip(NAMED_COMMANDS, pool.map(both, NAMED_COMMANDS)))
+
+
+@pytest.fixture(scope="module")
+def help_of(flag_runs):
+    return {module: runs[0] for module, runs in flag_runs.items()}
 
 
 @pytest.mark.parametrize("module", NAMED_COMMANDS)
@@ -118,11 +147,8 @@ def test_every_named_command_has_help(help_of, module):
 
 
 @pytest.fixture(scope="module")
-def bad_flag_of():
-    """Module -> its run with a flag it does not have, every NAMED_COMMANDS module's once, two at a time."""
-    with ThreadPoolExecutor(2) as pool:
-        return dict(zip(NAMED_COMMANDS, pool.map(lambda m: run([PY, "-m", m, "--no-such-flag"], timeout=120),
-                                                 NAMED_COMMANDS)))
+def bad_flag_of(flag_runs):
+    return {module: runs[1] for module, runs in flag_runs.items()}
 
 
 @pytest.mark.parametrize("module", NAMED_COMMANDS)

@@ -81,7 +81,7 @@ class Study3Config:
 
 
 QUICK = Study3Config(training_seeds=1, envs=2, stage1_frames=200, pretrain_steps=20, stage2_frames=400,
-                     stage3_frames=400, eval_trials=2, eval_frames=300, render_trials=1, render_frames=60)
+                     stage3_frames=400, eval_trials=1, eval_frames=300, render_trials=1, render_frames=60)
 """--quick: every step at toy size (the weakness tables from the committed measurements)."""
 
 ARMS = tuple((side, term) for side in SIDES for term in (True, False))

@@ -71,6 +71,8 @@ class MechanismConfig:
                                                     "research/studies/weakness/<measurement>-<region>.json")
     eval_trials: int = param(10, "greedy held-out trials per policy [count]")
     eval_frames: int = param(9_000, "frames of one held-out trial [frames]")
+    render_trials: int = param(10, "the render check: bus trials per arm of factor, the CNN on rendered frames [count]")
+    render_frames: int = param(9_000, "frames of one render-check trial [frames]")
 
     def study3(self) -> study3.Study3Config:
         """The settings study 3's trainer and tables read (its blur and noise of the weak half: render mode)."""
@@ -81,7 +83,7 @@ class MechanismConfig:
 
 
 QUICK = MechanismConfig(training_seeds=2, envs=2, stage1_frames=200, pretrain_steps=20, stage2_frames=400,
-                        stage3_frames=400, eval_trials=2, eval_frames=300)
+                        stage3_frames=400, eval_trials=2, eval_frames=300, render_trials=2, render_frames=60)
 """--quick: every step at toy size; its figures mean nothing."""
 
 
@@ -127,15 +129,62 @@ def train_arm(seed: int, name: str, side: str, term: bool, cfg: MechanismConfig,
     return study3.keep_policy(folder / "stage3.pt", out / name, study3.arm_name(side, term), seed)
 
 
-def evaluate(policies: list[Path], cfg: MechanismConfig, name: str, side: str, tables: dict[str, Path]) -> list[list[dict]]:
-    """Each policy greedily on the held-out trials in its arm's condition (side by side on the batched engine)."""
+def evaluate(policies: list[Path], cfg: MechanismConfig, name: str, side: str, tables: dict[str, Path],
+             seed0: int = study3.EVAL_SEED0, trials: int | None = None, frames: int | None = None) -> list[list[dict]]:
+    """Each policy greedily on the held-out trials (seeds seed0 + i; eval_trials x eval_frames unless given) in its
+    arm's condition, side by side on the batched engine."""
     from research.engine.trials import batched_continuing_trials
 
+    trials, frames = trials or cfg.eval_trials, frames or cfg.eval_frames
     world, _reward, detector = condition(cfg, name, side, True, tables)
-    listed = [p for p in policies for _ in range(cfg.eval_trials)]
-    seeds = [study3.EVAL_SEED0 + i for _ in policies for i in range(cfg.eval_trials)]
-    records = batched_continuing_trials(listed, study3.HISTORY, seeds, cfg.eval_frames, world=world, detector=detector)
-    return [records[k * cfg.eval_trials:(k + 1) * cfg.eval_trials] for k in range(len(policies))]
+    listed = [p for p in policies for _ in range(trials)]
+    seeds = [seed0 + i for _ in policies for i in range(trials)]
+    records = batched_continuing_trials(listed, study3.HISTORY, seeds, frames, world=world, detector=detector)
+    return [records[k * trials:(k + 1) * trials] for k in range(len(policies))]
+
+
+def render_trial(cfg: MechanismConfig, folder: Path, policy: Path, side: str, seed: int) -> dict:
+    """One greedy trial of *factor* on the bus (services.launcher: a whole stack in a private namespace), the CNN
+    on rendered frames with the detector's weak-half factor; its TrialMetrics summary (a finished trial with the
+    same arguments and policy is reused)."""
+    from research.harness.bus import run_trial
+    from research.studies.experiments import GREEDY
+
+    args = ["--mode", "rl_only", "--history", str(study3.HISTORY), "--policy", rel(policy), *GREEDY,
+            "--backend", "cnn", "--frames", str(cfg.render_frames), "--seed", str(seed), "--on-lost", "reset",
+            "--extra", "detector:--weights", "--extra", f"detector:{study3.Study3Config.detector_weights}",
+            "--extra", "detector:--weak-half", "--extra", f"detector:{study3.SIDES[side]}",
+            "--extra", "detector:--weak-half-confidence-factor", "--extra", f"detector:{cfg.confidence_factor:g}"]
+    return run_trial(folder, args)["metrics"]
+
+
+def render_check(results: dict, out: Path, workers: int) -> dict:
+    """PLAN.md's render-mode check of *factor*: per arm its first training seed's policy, render_trials bus trials
+    (RENDER_SEED0 + i) and the same seeds and length on the batched engine (the oracle, the same factor); per arm
+    each trial's mean x_c on both, their 95% bootstrap intervals, and whether each mean lies in the other's
+    interval (the engine's parity rule, research/engine/parity.py)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from research.statistics import bootstrap_ci
+
+    cfg = MechanismConfig(**results["config"])
+    policies = {arm: ROOT / entries[0]["path"] for arm, entries in results["conditions"]["factor"]["policies"].items()}
+    with ThreadPoolExecutor(max_workers=workers) as threads:  # each trial a whole stack in its own namespace
+        jobs = {(side, term, i): threads.submit(render_trial, cfg, out / "render_check" / study3.arm_name(side, term) /
+                                                f"trial{i}", policies[study3.arm_name(side, term)], side,
+                                                study3.RENDER_SEED0 + i)
+                for side, term in study3.ARMS for i in range(cfg.render_trials)}
+        rendered = {key: job.result()["target_x_mean"] for key, job in jobs.items()}
+    rows = {}
+    for side, term in study3.ARMS:
+        name = study3.arm_name(side, term)
+        bus = [rendered[(side, term, i)] for i in range(cfg.render_trials)]
+        engine = [r["target_x_mean"] for r in evaluate([policies[name]], cfg, "factor", side, {}, study3.RENDER_SEED0,
+                                                       cfg.render_trials, cfg.render_frames)[0]]
+        b, e = bootstrap_ci(bus), bootstrap_ci(engine)
+        rows[name] = {"policy": rel(policies[name]), "render": bus, "engine": engine, "render_ci95": list(b),
+                      "engine_ci95": list(e), "agree": bool(e[0] <= np.mean(bus) <= e[1] and b[0] <= np.mean(engine) <= b[1])}
+    return {"trials": cfg.render_trials, "frames": cfg.render_frames, "seed0": study3.RENDER_SEED0, "arms": rows}
 
 
 def spread(records: list[dict]) -> float:
@@ -281,6 +330,17 @@ def report(results: dict, cmd: str, wall_s: float) -> str:
         pr = c["prediction"]
         lines.append(f"| {name} | {ci(c['sides']['left'])} | {ci(c['sides']['right'])} | {ci(m)} | {p} | "
                      f"{pr['d']:+.3f} ({pr['sigma']:.3f}, {pr['clear_confidence']:.3f}) | {share} | {losses} |")
+    if "render_check" in results:
+        rc = results["render_check"]
+        lines += ["", f"**The render-mode check of factor** ({rc['trials']} bus trials per arm of {rc['frames']:,} frames, "
+                  f"seeds {rc['seed0']}+i, the CNN on rendered frames with the detector's weak-half factor, beside the "
+                  "same seeds on the batched engine; the engine's parity rule: each mean inside the other's 95% "
+                  "bootstrap interval):", "", "| arm | policy | mean x_c, bus [interval] | mean x_c, engine [interval] "
+                  "| agree |", "|---|---|---|---|---|"]
+        for arm, r in rc["arms"].items():
+            lines.append(f"| {arm} | `{r['policy']}` | {np.mean(r['render']):+.3f} [{r['render_ci95'][0]:+.3f}, "
+                         f"{r['render_ci95'][1]:+.3f}] | {np.mean(r['engine']):+.3f} [{r['engine_ci95'][0]:+.3f}, "
+                         f"{r['engine_ci95'][1]:+.3f}] | {'yes' if r['agree'] else 'no'} |")
     if "power" in results:
         pw = results["power"]
         lines += ["", f"**The pilot's power calculation** (PLAN.md's rule, two-sided {ALPHA}, power {POWER}): SD of d over "
@@ -291,6 +351,22 @@ def report(results: dict, cmd: str, wall_s: float) -> str:
                   f"(clipped to [{MIN_SEEDS}, {MAX_SEEDS}]). 40 seeds detect d = {pw['detectable_d_at_40']['per_side']:.3f} "
                   f"per side, {pw['detectable_d_at_40']['mirror']:.3f} with the mirror."]
     return "\n".join(lines) + "\n"
+
+
+def add_render_check(out: Path | None, workers: int) -> int:
+    """``render``: the render check of the run in OUT, written into OUT/mechanism.json and OUT/report.md."""
+    try:
+        results = json.loads((out / "mechanism.json").read_text())
+        import os
+
+        os.chdir(ROOT)  # the policies' paths are relative to the checkout
+        results["render_check"] = render_check(results, out.resolve(), workers)
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        print(f"study3_mechanism: render needs --out, a run's folder with its mechanism.json and the factor "
+              f"policies ({type(exc).__name__}: {(str(exc).splitlines() or [''])[0]})", file=sys.stderr)
+        return 2
+    (out / "mechanism.json").write_text(json.dumps(results, indent=1))
+    return rewrite_report(out)
 
 
 def rewrite_report(out: Path | None) -> int:
@@ -313,9 +389,10 @@ def rewrite_report(out: Path | None) -> int:
 
 def main(argv=None) -> int:
     p = OneLineParser(prog="python -m research.studies.study3_mechanism", description=__doc__.split("\n\n")[0])
-    p.add_argument("design", choices=("pilot", "main", "report"),
-                   help="the pilot (factor, seeds 30-34), the main run, or report: OUT/report.md again from "
-                        "OUT/mechanism.json (nothing runs)")
+    p.add_argument("design", choices=("pilot", "main", "render", "report"),
+                   help="the pilot (factor, seeds 30-34), the main run, render: the render-mode check of factor on "
+                        "the bus for the run in OUT (its trials reused, so it can run in parts), or report: "
+                        "OUT/report.md again from OUT/mechanism.json (nothing runs)")
     p.add_argument("--seeds", type=int, default=None, help="main: training seeds per arm (the pilot's number)")
     p.add_argument("--out", type=Path, default=None, help="default runs/study3-mechanism-<design>[-quick]")
     p.add_argument("--quick", action="store_true", help="toy sizes (QUICK), for CI")
@@ -324,6 +401,8 @@ def main(argv=None) -> int:
     ns = p.parse_args(argv)
     if ns.design == "report":
         return rewrite_report(ns.out)
+    if ns.design == "render":
+        return add_render_check(ns.out, max(1, ns.workers))
     base = QUICK if ns.quick else MechanismConfig()
     if ns.design == "pilot":
         cfg, names = dataclasses.replace(base, seed0=PILOT_SEED0), ("factor",)

@@ -157,7 +157,7 @@ def test_quick_study3_runs_resumes_refuses_other_settings_and_checks_render_mode
         assert (folder / "pretrained.pt").read_bytes() == (out / "training" / "seed0" / "shared" / "pretrained.pt").read_bytes()
     for name, per_seed in results["figures"].items():
         assert len(per_seed) == 1 and -1.0 <= per_seed[0]["mean_x_c"] <= 1.0, name
-        assert sum(r["frames"] for r in results["records"][name][0]) == 2 * 300
+        assert sum(r["frames"] for r in results["records"][name][0]) == 300
     check = results["render_check"]
     assert set(check) == {study3.arm_name(s, t) for s, t in study3.ARMS}
     summary = json.loads((out / "render_check" / "left-with" / "trial0" / "summary.json").read_text())
@@ -177,8 +177,9 @@ def test_quick_study3_runs_resumes_refuses_other_settings_and_checks_render_mode
     assert set(rendered["figures"]) == set(check) and rendered["seeds"] == 1
     trials = [json.loads((out / "render_eval" / "right-without" / "seed0" / f"trial{i}" / "summary.json").read_text())
               for i in range(study3.QUICK.eval_trials)]
-    assert f"--seed {study3.EVAL_SEED0 + 1}" in trials[1]["command"]  # the held-out seeds, not the check's
-    assert "--fog-region right_half" in trials[1]["command"] and "policies/right-without/seed0.pt" in trials[1]["command"]
+    assert f"--seed {study3.EVAL_SEED0}" in trials[0]["command"]  # the held-out seeds, not the check's
+    assert study3.EVAL_SEED0 != study3.RENDER_SEED0
+    assert "--fog-region right_half" in trials[0]["command"] and "policies/right-without/seed0.pt" in trials[0]["command"]
     assert all(t["metrics"]["frames"] == study3.QUICK.eval_frames for t in trials)
     visible = [t["metrics"]["visible_frames"] for t in trials]
     by_hand = sum(t["metrics"]["target_x_mean"] * v for t, v in zip(trials, visible)) / sum(visible) if sum(visible) else 0.0

@@ -55,9 +55,15 @@ def test_each_condition_sets_what_the_plan_says(tmp_path):
     assert mech.toward_clear("left") == 1.0 and mech.toward_clear("right") == -1.0
 
 
-def test_the_quick_pilot_trains_the_factor_arms_and_sizes_the_main_run(tmp_path):
-    out = tmp_path / "pilot"
+@pytest.fixture(scope="module")
+def quick_pilot(tmp_path_factory):
+    out = tmp_path_factory.mktemp("mechanism") / "pilot"
     assert mech.main(["pilot", "--quick", "--out", str(out), "--workers", "1"]) == 0
+    return out
+
+
+def test_the_quick_pilot_trains_the_factor_arms_and_sizes_the_main_run(quick_pilot):
+    out = quick_pilot
     results = json.loads((out / "mechanism.json").read_text())
     assert results["seeds"] == [30, 31] and list(results["conditions"]) == ["factor"]
     c = results["conditions"]["factor"]
@@ -96,3 +102,41 @@ def test_the_committed_pilots_report_regenerates_byte_for_byte_from_its_summary(
     assert mech.main(["report", "--out", str(tmp_path / "none")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all(line.startswith("study3_mechanism: ") for line in err)
+
+
+def test_the_render_check_runs_each_factor_arm_on_the_bus_beside_the_engine(quick_pilot, tmp_path, monkeypatch):
+    """``render`` on a quick pilot: per arm its first seed's policy on render_trials bus trials (here the bus
+    stubbed by the engine's own figures, so every arm agrees; the bus trial's arguments parsed by the launcher's
+    and the detector's own parsers), the rows and the report section; a folder without a run is one line."""
+    import shlex
+
+    from research.harness import bus
+    from services.detector.__main__ import build_parser as detector_parser
+    from services.launcher.cli import build_parser as launcher_parser
+
+    out = tmp_path / "pilot"
+    out.mkdir()
+    (out / "mechanism.json").write_bytes((quick_pilot / "mechanism.json").read_bytes())
+    calls = []
+
+    def fake_trial(folder, args):
+        calls.append(args)
+        ns = launcher_parser().parse_args(args)
+        extras = [a.split(":", 1)[1] for a in ns.extra if a.startswith("detector:")]
+        detector = detector_parser().parse_args(extras)
+        assert (detector.weak_half, detector.weak_half_confidence_factor) in {("left_half", 0.5), ("right_half", 0.5)}
+        seed, side = int(args[args.index("--seed") + 1]), detector.weak_half.split("_")[0]
+        policy = mech.ROOT / args[args.index("--policy") + 1]
+        engine = mech.evaluate([policy], mech.QUICK, "factor", side, {}, seed, 1, mech.QUICK.render_frames)[0][0]
+        return {"metrics": engine}
+
+    monkeypatch.setattr(bus, "run_trial", fake_trial)
+    assert mech.main(["render", "--out", str(out), "--workers", "1"]) == 0
+    check = json.loads((out / "mechanism.json").read_text())["render_check"]
+    assert len(calls) == 4 * mech.QUICK.render_trials and check["trials"] == mech.QUICK.render_trials
+    assert all("--backend cnn" in shlex.join(a) and "--frames 60" in shlex.join(a) for a in calls)
+    for arm, row in check["arms"].items():
+        assert row["policy"].endswith(f"factor/policies/{arm}/seed30.pt")
+        assert row["render"] == pytest.approx(row["engine"]) and row["agree"]
+    assert "The render-mode check of factor" in (out / "report.md").read_text()
+    assert mech.main(["render", "--out", str(tmp_path / "none")]) == 2
