@@ -1,5 +1,5 @@
 """Step response of the simulated robot: swims at a constant speed, steps the yaw and/or pitch rate
-command, and writes the state trajectory (CSV), the resolved physical parameters (JSON) and a plot
+command, and writes the state trajectory (gzip-compressed CSV), the resolved physical parameters (JSON) and a plot
 (PNG) of the rates against their commands, roll, pitch and yaw angles, and depth.
 
 Headless, no bus; ``--hydro coupled|simple`` picks the hydrodynamic model. The paper's delay figure
@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import gzip
+import io
 import json
 from pathlib import Path
 
@@ -183,7 +185,9 @@ def main(argv=None) -> int:
     rows, onset = run(params, water, ns.speed_m_s, ns.pitch_rate_rad_s, ns.yaw_rate_rad_s, ns.step_at_s,
                       ns.duration_s, ns.physics_rate_hz)
     ns.out.mkdir(parents=True, exist_ok=True)
-    with open(ns.out / "trajectory.csv", "w", newline="") as f:
+    # gzip-compressed with no timestamp in its header: the same run gives the same bytes (results/ stays small)
+    with open(ns.out / "trajectory.csv.gz", "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0, filename="") as z, \
+            io.TextIOWrapper(z, newline="") as f:
         writer = csv.writer(f)
         writer.writerow(COLUMNS)
         writer.writerows(rows)

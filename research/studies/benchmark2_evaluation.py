@@ -32,6 +32,7 @@ from services.pid.core import PidConfig, gains_of
 from services.runtime.cli import OneLineParser, run_tool
 from services.runtime.config import replace
 from services.runtime.modelfile import sha256_of
+from services.runtime.provenance import read_json
 
 ROOT = Path(__file__).resolve().parents[2]
 EVAL_SEED0 = 40_500
@@ -87,13 +88,13 @@ def load_arm(name: str, folder: Path) -> Arm:
                 raise ArmError(f"{rel(folder)}: seed {r['seed']}'s policy {rel(best)} is missing")
             policies.append(best)
         return Arm(name, [r["seed"] for r in runs], [r["best_objective"] for r in runs], policies=policies)
-    searches = sorted(folder.glob("seed*/search.json"))
+    searches = sorted(folder.glob("seed*/search.json.gz"))
     if not searches:
         raise ArmError(f"{rel(folder)}: neither an arm.json (a learned arm with every seed trained) nor PID searches "
-                       "(seed<S>/search.json)")
+                       "(seed<S>/search.json.gz)")
     gains, objectives = [], []
     for s in searches:
-        best = json.loads(s.read_text())["best"]
+        best = read_json(s)["best"]
         gains.append(gains_of(best))
         objectives.append(best["validation"]["objective"])
     return Arm(name, [int(s.parent.name[4:]) for s in searches], objectives, gains=gains)

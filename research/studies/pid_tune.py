@@ -12,7 +12,7 @@ candidates left on their first 2 x 3^r screening trials of TRIAL_FRAMES (3,000, 
 the earlier rungs' trials reused), trial j on seed 1000 + j at L0 (j even) or L6 (j odd), going on after a
 loss as the validation trials do; the best third (eta = 3) goes on. The number of candidates is what the budget
 buys after the final ranking's frames. All on the batched engine, every candidate's trials in one batch.
-Writes OUT/search.json (every candidate, its objective at each rung it ran, the final ranking), OUT/best.json
+Writes OUT/search.json.gz (every candidate, its objective at each rung it ran, the final ranking), OUT/best.json
 (the chosen gains as PidConfig fields) and OUT/report.md (both budgets, the ranks of the configured and the
 previous gains).
 """
@@ -36,7 +36,7 @@ from research.gains import GRID_SEARCH_BEST, pre_search_pid
 from services.pid.core import TUNED_GAINS_FILE, PidConfig
 from services.runtime.cli import OneLineParser, run_tool
 from services.runtime.config import replace
-from services.runtime.provenance import record, relative, write_json_atomic
+from services.runtime.provenance import record, relative, write_json_atomic, write_json_gz
 
 ROOT = Path(__file__).resolve().parents[2]
 SCREEN_SEED0 = 1000
@@ -216,7 +216,7 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true", help="toy sizes: 9 candidates, 300-frame trials")
     p.add_argument("--install", action="store_true",
                    help=f"also install the chosen gains as the PID's defaults ({relative(TUNED_GAINS_FILE)}, whole or not at "
-                        "all, with this command and the sha256 of OUT/search.json as its provenance)")
+                        "all, with this command and the sha256 of OUT/search.json.gz as its provenance)")
     p.add_argument("--design", choices=tuple(DESIGNS), default="benchmark",
                    help="where the search screens and ranks: benchmark (results/benchmark/PLAN.md section 7), "
                         "benchmark2-pilot (results/benchmark2/PLAN.md section 10: L0 and C1-C5, control-caused losses) "
@@ -252,14 +252,13 @@ def main(argv=None) -> int:
     if ns.quick:  # no budget to match: report what was used
         budget = result["screen_frames"] + result["final_frames"]
     out.mkdir(parents=True, exist_ok=True)
-    (out / "search.json").write_text(json.dumps({"budget_frames": budget, "budget_source": source,
-                                              "model_change": ns.model_change, "design": ns.design, **{
-        k: v for k, v in result.items() if k != "last_rung_rank"}}, separators=(",", ":")))  # compact: results/ stays small
+    write_json_gz(out / "search.json.gz", {"budget_frames": budget, "budget_source": source, "model_change": ns.model_change,
+                                           "design": ns.design, **{k: v for k, v in result.items() if k != "last_rung_rank"}})
     (out / "best.json").write_text(json.dumps(result["best"]["gains"], indent=2) + "\n")
     cmd = "python -m research.studies.pid_tune " + " ".join(sys.argv[1:] if argv is None else argv)
     (out / "report.md").write_text(report_text(result, budget, source, cmd, ns.model_change))
     if ns.install:
-        install_gains(result["best"], cmd, out / "search.json", ns.seed, screen_seed0=design.screen_seed0)
+        install_gains(result["best"], cmd, out / "search.json.gz", ns.seed, screen_seed0=design.screen_seed0)
     print(f"pid_tune: chosen {result['best']['name']}: {json.dumps(result['best']['gains'])}; report {out / 'report.md'}")
     return 0
 

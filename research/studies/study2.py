@@ -38,6 +38,7 @@ from services.dqn.config import PAPER_BEST_HISTORY
 from services.runtime.cli import OneLineParser, run_tool
 from services.runtime.config import param
 from services.runtime.modelfile import sha256_of
+from services.runtime.provenance import read_json
 
 ROOT = Path(__file__).resolve().parents[2]
 POLICY_SET = ROOT / "research" / "policies" / "h20"
@@ -207,8 +208,8 @@ def retuned_gains(change: str, out: Path, cfg: Study2Config) -> dict:
     same robot and budget; the chosen gains."""
     from research.studies import pid_tune
 
-    best, search = out / "best.json", out / "search.json"
-    made = json.loads(search.read_text()) if search.is_file() and best.is_file() else {}
+    best, search = out / "best.json", out / "search.json.gz"
+    made = read_json(search) if search.is_file() and best.is_file() else {}
     same = made.get("model_change") == change and (
         made.get("budget_source") == "--quick" if cfg.retune_budget_frames == 0
         else made.get("budget_frames") == cfg.retune_budget_frames)

@@ -1,5 +1,6 @@
 """sim.step_response writes its CSV/JSON/PNG; on the coupled model it starts after the delay and couples axes."""
 import csv
+import gzip
 import json
 import math
 import subprocess
@@ -33,7 +34,7 @@ def test_step_response_tool_writes_trajectory_params_and_plot(tmp_path):
         y = 1 - (t1 * math.exp(-mid / t1) - t2 * math.exp(-mid / t2)) / (t1 - t2)
         lo, hi = (mid, hi) if y < 0.1 else (lo, mid)
     assert abs(summary["onset_s"] - (0.4 + lo)) <= 0.02  # two 10 ms physics steps of discretisation
-    rows = list(csv.DictReader(open(tmp_path / "trajectory.csv")))
+    rows = list(csv.DictReader(gzip.open(tmp_path / "trajectory.csv.gz", "rt", newline="")))
     assert len(rows) == 300 and float(rows[-1]["t_s"]) == 3.0
     assert float(rows[-1]["wz_rad_s"]) < -0.2  # turning right
     params = json.loads((tmp_path / "params.json").read_text())
@@ -47,7 +48,7 @@ def test_step_response_on_the_coupled_model_starts_after_the_delay_and_couples_a
                          capture_output=True, text=True, check=True)
     summary = json.loads(out.stdout.strip().splitlines()[-1])
     assert summary["onset_s"] >= 0.35  # never before the transport delay
-    rows = list(csv.DictReader(open(tmp_path / "trajectory.csv")))
+    rows = list(csv.DictReader(gzip.open(tmp_path / "trajectory.csv.gz", "rt", newline="")))
     # a turn at speed makes the hull slip sideways, outward (to the left in a right turn): the axes are coupled
     last = rows[-1]
     yaw = float(last["yaw_rad"])

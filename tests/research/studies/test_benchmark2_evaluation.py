@@ -8,6 +8,7 @@ import pytest
 
 from research.studies import benchmark2
 from research.studies import benchmark2_evaluation as ev
+from services.runtime.provenance import write_json_gz
 
 HOUR = 90_000  # frames
 
@@ -59,7 +60,7 @@ def test_a_quick_evaluation_of_a_pid_arm_and_a_rate_arm(tmp_path, capsys):
         (pid / f"seed{s}").mkdir(parents=True)
         best = {"gains": {"yaw_kp": kp, "yaw_ki": 0.0, "yaw_kd": 0.2, "pitch_kp": 0.5, "pitch_ki": 0.0, "pitch_kd": 0.1},
                 "validation": {"objective": [1, 2, 3, -0.5]}}
-        (pid / f"seed{s}" / "search.json").write_text(json.dumps({"best": best}))
+        write_json_gz(pid / f"seed{s}" / "search.json.gz", {"best": best})
     ppo = tmp_path / "ppo"
     assert benchmark2.main(["ppo", "--quick", "--seeds", "10", "11", "--out", str(ppo)]) == 0
     out = tmp_path / "eval"

@@ -12,6 +12,7 @@ from research.engine.trials import batched_continuing_trials
 from research.gains import pre_search_pid
 from research.studies import pid_tune
 from services.pid.core import PidConfig
+from services.runtime.provenance import read_json
 
 
 def test_candidates_in_one_batch_run_as_each_alone():
@@ -63,7 +64,7 @@ def test_random_candidates_follow_the_plans_distributions():
 
 def test_the_quick_search_writes_a_finalist_as_best(tmp_path):
     assert pid_tune.main(["--quick", "--out", str(tmp_path)]) == 0
-    result = json.loads((tmp_path / "search.json").read_text())
+    result = read_json(tmp_path / "search.json.gz")
     finals = [result["candidates"][i] for i in result["ranking"]]
     assert [tuple(c["validation"]["objective"]) for c in finals] == sorted(tuple(c["validation"]["objective"]) for c in finals)
     assert json.loads((tmp_path / "best.json").read_text()) == finals[0]["gains"]
