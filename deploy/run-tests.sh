@@ -9,4 +9,6 @@ cd "$root"
 # import whom: [tool.importlinter] in pyproject.toml)
 "$root/.venv/bin/ruff" check "$root"
 "$root/.venv/bin/lint-imports" --config "$root/pyproject.toml" --no-cache
-exec "$root/deploy/isolated-bus.sh" "$root/.venv/bin/python" -m pytest "$@"
+# two pytest workers, one per core (pytest-xdist; AQUATRACK_TEST_WORKERS=0: one process), each test file whole on
+# one worker so that a module's shared fixtures run once
+exec "$root/deploy/isolated-bus.sh" "$root/.venv/bin/python" -m pytest -n "${AQUATRACK_TEST_WORKERS:-2}" --dist loadfile "$@"

@@ -6,7 +6,10 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-_ports = itertools.count(7700 + (os.getpid() % 50) * 20)
+_worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+_ports = itertools.count(7700 + (int(_worker[2:]) * 1000 if _worker.startswith("gw") else (os.getpid() % 50) * 20))
+"""udpm ports of this test process: a block of 1,000 per pytest-xdist worker (deploy/run-tests.sh runs two), so
+that two workers' tests never share a bus."""
 
 
 @pytest.fixture
