@@ -16,10 +16,11 @@
 # The real run uses the robot's own LCM network (LCM_DEFAULT_URL, default udpm ttl=0: this host only);
 # a dry run happens in a private network namespace, like the simulator, wherever --dry-run stands.
 set -euo pipefail
-# a signal before the launcher runs (set-up, argument handling) ends the script at once with 128 + its number,
+# a signal before the launcher runs (set-up, argument handling) ends the script at once, in one line, with 128 + its number,
 # whatever the child it interrupted did with it; the launcher, exec'd below, handles its own from its first line
-trap 'exit 130' INT
-trap 'exit 143' TERM
+stopped() { echo "start-robot: stopped by $1 while starting; nothing had started" >&2; exit "$2"; }
+trap 'stopped SIGINT 130' INT
+trap 'stopped SIGTERM 143' TERM
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
 
@@ -82,9 +83,17 @@ while [ $# -gt 0 ]; do
 done
 "$root/deploy/setup-env.sh"
 echo "start-robot: mode pid_only, DQN learning off, DQN and shield exploration off unless the flags below say otherwise: ${rest[*]:-(none)}"
+# from here to the launcher's first line (the namespace's set-up, the interpreter's own start) the stop signals
+# are blocked, not lost: they wait, pending, until the launcher's handler is in place and unblocks them
+# (services/runtime/early_signals.py), so a signal in that window too ends the run in one line with 128 + its
+# number. env --block-signal: GNU coreutils 8.31 or later; without it the window stays open, as before.
+block=()
+env --block-signal=INT true 2>/dev/null && block=(env --block-signal=INT,TERM,HUP)
 if [ -n "$dry_log" ]; then
     export AQUATRACK_ALLOW_TTL0=1
-    exec "$root/deploy/isolated-bus.sh" "$root/.venv/bin/python" -S -m services.launcher "${safe[@]}" \
+    exec ${block[@]+"${block[@]}"} "$root/deploy/isolated-bus.sh" "$root/.venv/bin/python" -S -m services.launcher \
+        "${safe[@]}" \
         --replay "$dry_log" ${rest[@]+"${rest[@]}"}
 fi
-exec "$root/.venv/bin/python" -S -m services.launcher "${safe[@]}" --backend cnn ${rest[@]+"${rest[@]}"}
+exec ${block[@]+"${block[@]}"} "$root/.venv/bin/python" -S -m services.launcher "${safe[@]}" --backend cnn \
+    ${rest[@]+"${rest[@]}"}

@@ -14,10 +14,11 @@
 # Creates .venv on first use. The report lands in runs/<date-time>/ (summary.md, summary.json,
 # summary.png, run.lcmlog, one log file per service) unless --report-dir says otherwise.
 set -euo pipefail
-# a signal before the launcher runs (set-up, argument handling) ends the script at once with 128 + its number,
+# a signal before the launcher runs (set-up, argument handling) ends the script at once, in one line, with 128 + its number,
 # whatever the child it interrupted did with it; the launcher, exec'd below, handles its own from its first line
-trap 'exit 130' INT
-trap 'exit 143' TERM
+stopped() { echo "start-sim: stopped by $1 while starting; nothing had started" >&2; exit "$2"; }
+trap 'stopped SIGINT 130' INT
+trap 'stopped SIGTERM 143' TERM
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
 "$root/deploy/setup-env.sh"
@@ -52,8 +53,15 @@ if [ "${AQUATRACK_ISOLATED:-0}" = 1 ] || ! { unshare -n true 2>/dev/null || unsh
     [ -n "$fox_port" ] && echo "start-sim: live in Foxglove at ws://127.0.0.1:$fox_port (Open connection > Foxglove WebSocket)"
     fox_port=""
 fi
+# from here to the launcher's first line (the namespace's set-up, the interpreter's own start) the stop signals
+# are blocked, not lost: they wait, pending, until the launcher's handler is in place and unblocks them
+# (services/runtime/early_signals.py), so a signal in that window too ends the run in one line with 128 + its
+# number. env --block-signal: GNU coreutils 8.31 or later; without it the window stays open, as before.
+block=()
+env --block-signal=INT true 2>/dev/null && block=(env --block-signal=INT,TERM,HUP)
 if [ -z "$fox_port" ]; then
-    exec "$root/deploy/isolated-bus.sh" "$root/.venv/bin/python" -S -m services.launcher --target sim --bus-auth "$@"
+    exec ${block[@]+"${block[@]}"} "$root/deploy/isolated-bus.sh" "$root/.venv/bin/python" -S -m services.launcher \
+        --target sim --bus-auth "$@"
 fi
 sock_dir=$(mktemp -d -t aquatrack-foxglove-XXXXXX)
 export AQUATRACK_FOXGLOVE_SOCKET="$sock_dir/live.sock"
@@ -62,10 +70,11 @@ export AQUATRACK_FOXGLOVE_SOCKET="$sock_dir/live.sock"
 relay=$!
 launcher=""
 trap 'kill "$relay" 2>/dev/null; wait "$relay" 2>/dev/null; rm -rf "$sock_dir"' EXIT
-trap '[ -n "$launcher" ] && kill -INT "$launcher" 2>/dev/null; [ -n "$launcher" ] || exit 130' INT
-trap '[ -n "$launcher" ] && kill -TERM "$launcher" 2>/dev/null; [ -n "$launcher" ] || exit 143' TERM
+trap '[ -n "$launcher" ] && kill -INT "$launcher" 2>/dev/null; [ -n "$launcher" ] || stopped SIGINT 130' INT
+trap '[ -n "$launcher" ] && kill -TERM "$launcher" 2>/dev/null; [ -n "$launcher" ] || stopped SIGTERM 143' TERM
 echo "start-sim: live in Foxglove at ws://127.0.0.1:$fox_port (Open connection > Foxglove WebSocket)"
-"$root/deploy/isolated-bus.sh" "$root/.venv/bin/python" -S -m services.launcher --target sim --bus-auth "$@" &
+${block[@]+"${block[@]}"} "$root/deploy/isolated-bus.sh" "$root/.venv/bin/python" -S -m services.launcher --target sim \
+    --bus-auth "$@" &
 launcher=$!
 status=0
 wait "$launcher" || status=$?

@@ -15,5 +15,9 @@ def exit_at_once_on_signal(prog: str) -> None:
         os.write(stderr, f"{prog}: stopped by {signal.Signals(signum).name} while starting; nothing had started\n".encode())
         os._exit(128 + signum)
 
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+    stops = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+    for sig in stops:
         signal.signal(sig, handler)
+    # the start scripts block these until now (deploy/start-sim.sh): one that came meanwhile is pending, and is
+    # delivered here, to this handler; the run's children inherit the mask as it is from now on
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, stops)

@@ -79,8 +79,9 @@ def test_a_signal_at_any_moment_of_the_start(stopped, index):
         assert summary["stopped_early"] == f"by {name}"
         assert "stopped early" in (report / "summary.md").read_text()
         assert f"stopped early (by {name})" in run["out"]
-    else:  # stopped while Python imported or the launcher checked: nothing had started, nothing to report
-        assert last == f"launcher: stopped by {name} while starting; nothing had started", last
+    else:  # stopped while the script set up, Python imported or the launcher checked: nothing had started
+        assert last in {f"{prog}: stopped by {name} while starting; nothing had started"
+                        for prog in ("start-sim", "launcher")}, last
 
 
 def test_the_moments_cover_both_endings(stopped):
