@@ -9,6 +9,7 @@ cd "$root"
 # import whom: [tool.importlinter] in pyproject.toml)
 "$root/.venv/bin/ruff" check "$root"
 "$root/.venv/bin/lint-imports" --config "$root/pyproject.toml" --no-cache
-# two pytest workers, one per core (pytest-xdist; AQUATRACK_TEST_WORKERS=0: one process), each test file whole on
-# one worker so that a module's shared fixtures run once
-exec "$root/deploy/isolated-bus.sh" "$root/.venv/bin/python" -m pytest -n "${AQUATRACK_TEST_WORKERS:-2}" --dist loadfile "$@"
+# AQUATRACK_TEST_WORKERS=2: two pytest workers, one per core (pytest-xdist), each test file whole on one worker so
+# that a module's shared fixtures run once: about 16 min where one process takes about 23, but a bus test that
+# compares a lockstep recording bit for bit can fail on a machine that loaded (README.md, Tests); CI runs one process
+exec "$root/deploy/isolated-bus.sh" "$root/.venv/bin/python" -m pytest -n "${AQUATRACK_TEST_WORKERS:-0}" --dist loadfile "$@"

@@ -84,7 +84,7 @@ def test_the_onnx_example_as_a_dry_run(main_job, tmp_path):
 def test_the_simulator_and_research_tools_at_quick_size(tmp_path):
     res = ok(run([PY, "-m", "sim.step_response", "--hydro", "coupled", "--speed-m-s", "0.6", "--yaw-rate-rad-s",
                   "0.4", "--step-at-s", "1", "--duration-s", "3", "--out", str(tmp_path / "step")]))
-    assert any((tmp_path / "step").glob("*.csv")), res.stdout
+    assert (tmp_path / "step" / "trajectory.csv.gz").is_file(), res.stdout
     res = ok(run([PY, "-m", "research.detector.evaluate", "--frames", "20", "--seed", "777"]))
     assert "recall" in json.loads(res.stdout.strip().splitlines()[-1])
 
